@@ -1,0 +1,30 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>trackdyn_odom</name>
+  <version>0.1.0</version>
+  <description>
+    Odometry for tracked vehicles from the two sprocket speeds with a steering dynamics model
+    (track shear, per-road-wheel pressure, load transfer, track tension, 3-DOF motion; Jia et al.
+    2024), published as nav_msgs/Odometry beside a kinematic differential-drive baseline.
+  </description>
+  <maintainer email="maintainers@trackdyn-odom.invalid">trackdyn_odom maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

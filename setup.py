@@ -1,0 +1,49 @@
+"""ament_python package that also installs with plain pip.
+
+colcon (``setup.py install``/``develop``) puts the ROS executables into lib/trackdyn_odom via
+setup.cfg, where ``ros2 run trackdyn_odom <name>`` finds them. A pip install builds a wheel,
+whose console scripts land on PATH: there only ``trackdyn-odom`` is installed, since a script
+named ``node`` would shadow Node.js (pip users run ``trackdyn-odom node`` instead).
+"""
+import sys
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "trackdyn_odom"
+WHEEL_COMMANDS = {"bdist_wheel", "editable_wheel", "dist_info", "sdist"}
+#: executables for `ros2 run`, installed by colcon only (see the module docstring)
+ROS_EXECUTABLES: dict[str, str] = {}
+
+console_scripts = ["trackdyn-odom = trackdyn_odom.cli:main"]
+if not WHEEL_COMMANDS.intersection(sys.argv):
+    console_scripts += [f"{name} = {target}" for name, target in ROS_EXECUTABLES.items()]
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={PACKAGE: ["data/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24",
+        "numba>=0.59",
+        "pyyaml>=6",
+        "rosbags>=0.9.20",
+        "ros-jazzy-rclpy[fastrtps]",
+        "ros-jazzy-common-interfaces",
+    ],
+    extras_require={"test": ["pytest>=7", "hypothesis>=6"]},
+    zip_safe=False,
+    maintainer="trackdyn_odom maintainers",
+    maintainer_email="maintainers@trackdyn-odom.invalid",
+    description="Tracked-vehicle odometry from sprocket speeds with a steering dynamics model",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": console_scripts},
+)

@@ -1,0 +1,135 @@
+"""The trackdyn-odom command as a user runs it: real subprocesses, real files."""
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.simulate import OUTPUT_COLUMNS
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli(cli_cmd, *args, stdin=None, cwd=None):
+    return subprocess.run([*cli_cmd, *args], capture_output=True, text=True, input=stdin,
+                          cwd=cwd, timeout=300)
+
+
+def write_csv(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def read_out(path: Path) -> tuple[list[str], np.ndarray]:
+    with open(path) as f:
+        header = next(csv.reader(f))
+    return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+def test_simulate_writes_one_row_per_step(cli_cmd, tmp_path):
+    inp = write_csv(tmp_path / "in.csv", "t,u_l,u_r\n0,0,0\n0.5,2.0,2.6\n3.0,1.0,1.0\n5.0,0,0\n")
+    out = tmp_path / "out.csv"
+    res = cli(cli_cmd, "simulate", "--params", str(REPO / "config/sand.yaml"),
+              "--input", str(inp), "--output", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "dynamics ends at" in res.stdout and res.stdout.count("\n") == 1
+    header, rows = read_out(out)
+    assert tuple(header) == OUTPUT_COLUMNS
+    assert rows.shape == (501, 10)
+    np.testing.assert_allclose(rows[:, 0], np.arange(501) * 0.01, atol=1e-9)
+    assert np.all(rows[0, 1:] == 0.0)                 # starts at the origin, at rest
+    assert np.all(rows[:51, 1:] == 0.0)               # and stays there while u = 0
+    assert rows[300, 6] > 0 and rows[300, 9] > 0      # u_r > u_l: left turn, both models
+    # kinematic columns follow the kinematic model exactly: v = 2.3 m/s, omega = 0.6/B
+    assert rows[300, 9] == pytest.approx(0.6 / 1.64 * 2.5, rel=1e-9)
+
+
+def test_simulate_bundled_example_and_set_override(cli_cmd, tmp_path):
+    a = cli(cli_cmd, "simulate", "--output", str(tmp_path / "a.csv"))
+    b = cli(cli_cmd, "simulate", "--set", "terrain.lateral_shear_ratio=0.4",
+            "--output", str(tmp_path / "b.csv"))
+    assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
+    _, ra = read_out(tmp_path / "a.csv")
+    _, rb = read_out(tmp_path / "b.csv")
+    assert ra.shape == rb.shape == (9001, 10)
+    assert np.abs(ra[:, 3] - rb[:, 3]).max() > 0.1    # kappa changed the turning
+    np.testing.assert_array_equal(ra[:, 7:], rb[:, 7:])   # not the kinematic baseline
+
+
+def test_simulate_rate_and_stdout(cli_cmd, tmp_path):
+    inp = write_csv(tmp_path / "in.csv", "u_r,t,u_l,extra\n1,0,1,x\n1,2,1,y\n")
+    res = cli(cli_cmd, "simulate", "--input", str(inp), "--output", "-", "--rate", "50")
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    assert lines[0] == ",".join(OUTPUT_COLUMNS) and len(lines) == 1 + 101
+    assert "dynamics ends at" in res.stderr
+
+
+@pytest.mark.parametrize("body, words", [
+    ("", ["empty"]),
+    ("t,u_l\n0,1\n", ["missing column", "u_r"]),
+    ("t,u_l,u_r\n", ["no data rows"]),
+    ("t,u_l,u_r\n0,1,1\n1,abc,1\n", ["line 3", "u_l", "abc", "not a number"]),
+    ("t,u_l,u_r\n0,1,1\n0,1,1\n", ["line 3", "does not increase"]),
+    ("t,u_l,u_r\n0,1,1\n2,1,1\n1,1,1\n", ["line 4", "does not increase"]),
+    ("t,u_l,u_r\n0,nan,1\n", ["line 2", "not finite"]),
+])
+def test_bad_csv_exits_2_with_one_line(cli_cmd, tmp_path, body, words):
+    inp = write_csv(tmp_path / "bad.csv", body)
+    res = cli(cli_cmd, "simulate", "--input", str(inp), "--output", str(tmp_path / "o.csv"))
+    assert res.returncode == 2
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in res.stderr
+    for w in words:
+        assert w in err, (w, err)
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--input", "/nonexistent/in.csv"], ["cannot read", "/nonexistent/in.csv"]),
+    (["--params", "/nonexistent/p.yaml"], ["not found", "/nonexistent/p.yaml"]),
+    (["--set", "vehicle.mass_kg=-5"], ["vehicle.mass_kg", "-5", "> 0"]),
+    (["--set", "vehicle.nope=1"], ["unknown parameter", "vehicle.nope"]),
+    (["--rate", "0"], ["--rate", "positive"]),
+])
+def test_bad_arguments_exit_2_with_one_line(cli_cmd, args, words):
+    res = cli(cli_cmd, "simulate", *args)
+    assert res.returncode == 2, res.stdout
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in res.stderr
+    for w in words:
+        assert w in err, (w, err)
+
+
+def test_cli_and_library_agree(cli_cmd, tmp_path, sand):
+    from trackdyn_odom import scenarios
+    from trackdyn_odom.model import DynamicsModel
+
+    t, ul, ur = scenarios.braked_track(10.0)
+    inp = tmp_path / "in.csv"
+    np.savetxt(inp, np.column_stack([t, ul, ur]), delimiter=",", header="t,u_l,u_r",
+               comments="", fmt="%.10g")
+    res = cli(cli_cmd, "simulate", "--input", str(inp), "--output", str(tmp_path / "o.csv"))
+    assert res.returncode == 0, res.stderr
+    _, rows = read_out(tmp_path / "o.csv")
+    ref = DynamicsModel(sand).run(ul[:-1], ur[:-1])
+    np.testing.assert_allclose(rows[1:, 1:4], ref[:, :3], rtol=0, atol=1e-8)
+    assert math.isfinite(rows[-1, 3])
+
+
+def test_no_console_script_named_node():
+    """A pip install must not put `node` on PATH (it would shadow Node.js)."""
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    try:
+        dist = distribution("trackdyn_odom")
+    except PackageNotFoundError:
+        pytest.skip("package not installed in this environment")
+    names = {ep.name for ep in dist.entry_points if ep.group == "console_scripts"}
+    assert "trackdyn-odom" in names and "node" not in names
+    assert not (Path(sys.prefix) / "bin" / "node").exists()

@@ -1,0 +1,117 @@
+"""Parameter files: Table 1 as shipped, overrides, and refusal of bad input."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from trackdyn_odom.parameters import ParameterError, Parameters, load, parse_assignments
+
+TABLE_1 = {
+    "terrain.cohesion_pa": 1.3, "terrain.friction_angle_deg": 31.1,
+    "terrain.shear_modulus_m": 0.012, "terrain.rolling_resistance": 0.065,
+    "vehicle.mass_kg": 13000.0, "vehicle.yaw_inertia_kgm2": 4500.0,
+    "vehicle.contact_length_m": 2.78, "vehicle.tread_m": 1.64, "vehicle.track_width_m": 0.28,
+    "vehicle.wheel_contact_length_m": 0.12, "vehicle.sprocket_radius_m": 0.183,
+    "vehicle.cog_height_m": 1.059, "vehicle.road_wheels": 4,
+    "terrain.lateral_shear_ratio": 1.0, "vehicle.approach_angle_deg": 0.0,
+}
+
+
+def write(tmp_path, body: str):
+    path = tmp_path / "p.yaml"
+    path.write_text(body)
+    return path
+
+
+def test_sand_yaml_is_table_1(sand):
+    for name, value in TABLE_1.items():
+        assert sand.get(name) == value, name
+
+
+def test_defaults_are_table_1():
+    p = Parameters()
+    for name, value in TABLE_1.items():
+        assert p.get(name) == value, name
+
+
+def test_default_road_wheels_evenly_spaced_within_contact(sand):
+    xs = sand.road_wheel_x()
+    half = (2.78 - 0.12) / 2
+    assert xs == pytest.approx((half, half / 3, -half / 3, -half))
+
+
+def test_nested_dotted_and_wildcard_keys(tmp_path):
+    path = write(tmp_path, "/**:\n  ros__parameters:\n    vehicle.mass_kg: 9000\n"
+                           "    terrain: {lateral_shear_ratio: 0.4}\n")
+    p, _ = load(path)
+    assert p.vehicle.mass_kg == 9000.0 and p.terrain.lateral_shear_ratio == 0.4
+
+
+def test_override_by_dotted_name(sand):
+    p, _ = load(None, parse_assignments(["terrain.lateral_shear_ratio=0.4",
+                                         "vehicle.road_wheel_x_m=[1.2, 0.4, -0.4, -1.2]"]))
+    assert p.terrain.lateral_shear_ratio == 0.4
+    assert p.road_wheel_x() == (1.2, 0.4, -0.4, -1.2)
+
+
+def test_extra_keys_are_returned_not_refused(tmp_path):
+    path = write(tmp_path, "trackdyn_odom:\n  ros__parameters:\n    rate_hz: 50.0\n"
+                           "    use_sim_time: true\n")
+    _, extras = load(path, extra_keys=["rate_hz"])
+    assert extras == {"rate_hz": 50.0, "use_sim_time": True}
+
+
+@pytest.mark.parametrize("body, words", [
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass: 3}\n", ["vehicle.mass", "unknown"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: .nan}\n",
+     ["vehicle.mass_kg", "nan", "finite"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: -1.0}\n",
+     ["vehicle.mass_kg", "-1.0", "> 0"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: 0}\n", ["vehicle.mass_kg", "> 0"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheels: 1}\n",
+     ["vehicle.road_wheels", "1", ">= 2"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheels: 2.5}\n",
+     ["vehicle.road_wheels", "whole"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheel_x_m: [1.0, 0.0, -1.0]}\n",
+     ["vehicle.road_wheel_x_m", "3 entries", "4"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheel_x_m: [1.0, 0.3, 0.4, -1.0]}\n",
+     ["vehicle.road_wheel_x_m", "decreasing"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    terrain: {shear_modulus_m: abc}\n",
+     ["terrain.shear_modulus_m", "abc", "number"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    model: {shear_displacement: both}\n",
+     ["model.shear_displacement", "resultant"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    terrain: {friction_angle_deg: 95}\n",
+     ["terrain.friction_angle_deg", "< 90"]),
+    ("other_node:\n  ros__parameters: {}\n", ["trackdyn_odom", "other_node"]),
+    ("trackdyn_odom: [1, 2\n", ["not valid YAML"]),
+])
+def test_bad_files_are_refused_with_key_and_value(tmp_path, body, words):
+    path = write(tmp_path, body)
+    with pytest.raises(ParameterError) as info:
+        load(path)
+    message = str(info.value)
+    assert "\n" not in message
+    for w in words:
+        assert w in message, (w, message)
+
+
+def test_missing_file_is_refused(tmp_path):
+    with pytest.raises(ParameterError, match="not found"):
+        load(tmp_path / "nope.yaml")
+
+
+def test_bad_assignment_syntax():
+    with pytest.raises(ParameterError, match="key=value"):
+        parse_assignments(["terrain.lateral_shear_ratio"])
+
+
+def test_boolean_is_not_a_number():
+    with pytest.raises(ParameterError, match="number"):
+        Parameters().replace({"vehicle.mass_kg": True})
+
+
+def test_parameters_are_immutable_and_finite(sand):
+    with pytest.raises(Exception):
+        sand.vehicle.mass_kg = 1.0  # type: ignore[misc]
+    assert all(math.isfinite(v) for v in sand.to_flat().values() if isinstance(v, float))

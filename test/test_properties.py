@@ -1,0 +1,28 @@
+"""Property-based: any input sequence gives finite states bounded by the track speeds."""
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from trackdyn_odom.model import DynamicsModel
+from trackdyn_odom.parameters import Parameters
+
+PARAMS = Parameters()
+speeds = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)
+segments = st.lists(st.tuples(speeds, speeds, st.integers(min_value=1, max_value=150)),
+                    min_size=1, max_size=12)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(segments, st.sampled_from([0.3, 1.0]))
+def test_random_inputs_stay_finite_and_bounded(segs, kappa):
+    ul = np.concatenate([np.full(k, a) for a, _, k in segs])
+    ur = np.concatenate([np.full(k, b) for _, b, k in segs])
+    params = PARAMS if kappa == 1.0 else PARAMS.replace({"terrain.lateral_shear_ratio": kappa})
+    m = DynamicsModel(params)
+    out = m.run(ul, ur)
+    assert np.all(np.isfinite(out))
+    vmax = max(np.abs(ul).max(), np.abs(ur).max())
+    assert np.hypot(out[:, 3], out[:, 4]).max() <= 1.2 * vmax + 1e-9
+    assert m.counters["forced"] == 0

@@ -1,0 +1,118 @@
+"""Benchmarks behind ``trackdyn-odom bench``: speed, start-up time and integrator accuracy.
+
+Speeds are measured in the same run for both models, so their ratio is meaningful on a noisy
+machine; absolute figures depend on the machine.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+from . import scenarios
+from .model import DynamicsModel, KinematicModel
+from .parameters import Parameters
+
+_START_PROBE = """
+import time
+t0 = time.perf_counter()
+from trackdyn_odom.model import DynamicsModel
+from trackdyn_odom.parameters import Parameters
+m = DynamicsModel(Parameters())
+m.advance(1.0, 1.2)
+print(time.perf_counter() - t0)
+"""
+
+
+def _timed_run(model, ul: np.ndarray, ur: np.ndarray, repeats: int = 3) -> float:
+    """Best-of-``repeats`` steps/s of ``model.run`` over the inputs."""
+    best = float("inf")
+    for _ in range(repeats):
+        model.reset()
+        t0 = time.perf_counter()
+        model.run(ul, ur)
+        best = min(best, time.perf_counter() - t0)
+    return ul.size / best
+
+
+def speed(hours: float = 1.0, rate_hz: float = 100.0, seed: int = 1) -> dict[str, Any]:
+    """Steps/s of both models over ``hours`` of random track-speed steps."""
+    _, ul, ur = scenarios.random_steps(hours * 3600.0, rate_hz, seed=seed)
+    params = Parameters()
+    dyn, kin = DynamicsModel(params, rate_hz), KinematicModel(params, rate_hz)
+    dyn.run(ul[:10], ur[:10])     # compile or load the kernels outside the timing
+    kin.run(ul[:10], ur[:10])
+    dyn_sps = _timed_run(dyn, ul, ur, repeats=2)
+    counters = dyn.counters
+    kin_sps = _timed_run(kin, ul, ur, repeats=3)
+    return {
+        "input": f"{hours:g} h of random steps of each track speed, uniform in +-5 m/s, "
+                 f"held 0.5-3 s, at {rate_hz:g} Hz ({ul.size} steps)",
+        "dynamics_steps_per_s": round(dyn_sps),
+        "kinematic_steps_per_s": round(kin_sps),
+        "kinematic_over_dynamics": round(kin_sps / dyn_sps, 1),
+        "dynamics_realtime_factor": round(dyn_sps / rate_hz),
+        "substeps_per_step": round(counters["substeps"] / ul.size, 3),
+        "rejected_per_step": round(counters["rejected"] / ul.size, 4),
+        "forced_substeps": counters["forced"],
+    }
+
+
+def start_times() -> dict[str, float]:
+    """Import + first step [s] in a fresh interpreter, with an empty and with a warm cache."""
+    with tempfile.TemporaryDirectory(prefix="trackdyn_bench_cache_") as cache:
+        env = dict(os.environ, TRACKDYN_ODOM_CACHE_DIR=cache)
+        env.pop("NUMBA_CACHE_DIR", None)
+        out = {}
+        for label in ("cold", "warm"):
+            t0 = time.perf_counter()
+            res = subprocess.run([sys.executable, "-c", _START_PROBE], env=env, check=True,
+                                 capture_output=True, text=True)
+            out[f"{label}_import_and_first_step_s"] = round(
+                float(res.stdout.strip().splitlines()[-1]), 3)
+            out[f"{label}_whole_process_s"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+def accuracy(fine_factor: int = 50, rate_hz: float = 100.0) -> dict[str, Any]:
+    """Max position and heading difference over 30 s against the same model at rate*factor."""
+    params = Parameters()
+    out: dict[str, Any] = {}
+    for name, make in scenarios.ACCURACY_SCENARIOS.items():
+        _, ul, ur = make(30.0, rate_hz)
+        coarse = DynamicsModel(params, rate_hz).run(ul, ur)
+        fine = DynamicsModel(params, rate_hz * fine_factor).run(
+            np.repeat(ul, fine_factor), np.repeat(ur, fine_factor))[fine_factor - 1::fine_factor]
+        out[name] = {
+            "max_position_diff_mm": round(1000 * float(np.hypot(*(coarse[:, :2] - fine[:, :2]).T)
+                                                     .max()), 4),
+            "max_heading_diff_rad": float(f"{np.abs(coarse[:, 2] - fine[:, 2]).max():.3g}"),
+            "distance_m": round(float(np.hypot(*np.diff(coarse[:, :2], axis=0).T).sum()), 1),
+        }
+    _, u, _ = scenarios.start_stop(30.0, rate_hz)
+    sym = DynamicsModel(params, rate_hz).run(u, u)
+    out["symmetric_input_max_abs_yaw_rad"] = float(np.abs(sym[:, 2]).max())
+    return out
+
+
+def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, Any]:
+    """All figures as one JSON-ready dict."""
+    import numba
+
+    report: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "numba": numba.__version__, "numpy": np.__version__},
+        "model": {"quadrature_points": Parameters().model.quadrature_points,
+                  "road_wheels": Parameters().vehicle.road_wheels, "rate_hz": 100.0},
+    }
+    report["speed"] = speed(hours)
+    report["start"] = start_times()
+    if accuracy_runs:
+        report["accuracy_vs_50x_finer"] = accuracy()
+    return report

@@ -1,0 +1,47 @@
+"""Locate the files the package ships: parameter YAMLs (config/) and example data.
+
+Parameter files are installed as ROS data files into ``<prefix>/share/trackdyn_odom/config``
+(colcon and plain pip alike); in a source checkout they are in ``config/`` beside the package.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+PACKAGE = "trackdyn_odom"
+_HERE = Path(__file__).resolve().parent
+
+
+def _share_dirs() -> list[Path]:
+    dirs = [Path(sys.prefix) / "share" / PACKAGE]
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            dirs.append(Path(prefix) / "share" / PACKAGE)
+    # an install prefix that is not sys.prefix (pip --prefix, colcon install/<pkg>)
+    for parent in _HERE.parents:
+        if parent.name == "lib" or parent.name.startswith("python"):
+            continue
+        candidate = parent / "share" / PACKAGE
+        if candidate.is_dir():
+            dirs.append(candidate)
+            break
+    return dirs
+
+
+def config_path(name: str = "sand.yaml") -> Path:
+    """Path of a bundled parameter file, e.g. ``config_path("sand.yaml")``."""
+    candidates = [d / "config" / name for d in _share_dirs()] + [_HERE.parent / "config" / name]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"bundled parameter file {name!r} not found (looked in "
+                            f"{', '.join(str(c.parent) for c in candidates)})")
+
+
+def data_path(name: str) -> Path:
+    """Path of a file shipped inside the package (``trackdyn_odom/data``)."""
+    path = _HERE / "data" / name
+    if not path.is_file():
+        raise FileNotFoundError(f"bundled data file {name!r} not found in {path.parent}")
+    return path
