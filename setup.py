@@ -13,7 +13,7 @@ from setuptools import find_packages, setup
 PACKAGE = "trackdyn_odom"
 WHEEL_COMMANDS = {"bdist_wheel", "editable_wheel", "dist_info", "sdist"}
 #: executables for `ros2 run`, installed by colcon only (see the module docstring)
-ROS_EXECUTABLES: dict[str, str] = {}
+ROS_EXECUTABLES = {"node": "trackdyn_odom.node:main"}
 
 console_scripts = ["trackdyn-odom = trackdyn_odom.cli:main"]
 if not WHEEL_COMMANDS.intersection(sys.argv):

@@ -1,4 +1,8 @@
-"""Property-based: any input sequence gives finite states bounded by the track speeds."""
+"""Property-based: any input sequence gives finite states bounded by the track speeds.
+
+The bound is 1.2 max|u| plus the integrator's absolute tolerance (2e-5 m/s per sub-step): for
+track speeds of micrometres per second the solution is only defined to that tolerance.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -14,7 +18,7 @@ segments = st.lists(st.tuples(speeds, speeds, st.integers(min_value=1, max_value
                     min_size=1, max_size=12)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(segments, st.sampled_from([0.3, 1.0]))
 def test_random_inputs_stay_finite_and_bounded(segs, kappa):
     ul = np.concatenate([np.full(k, a) for a, _, k in segs])
@@ -24,5 +28,6 @@ def test_random_inputs_stay_finite_and_bounded(segs, kappa):
     out = m.run(ul, ur)
     assert np.all(np.isfinite(out))
     vmax = max(np.abs(ul).max(), np.abs(ur).max())
-    assert np.hypot(out[:, 3], out[:, 4]).max() <= 1.2 * vmax + 1e-9
+    atol = params.model.abs_tolerance_mps
+    assert np.hypot(out[:, 3], out[:, 4]).max() <= 1.2 * vmax + atol
     assert m.counters["forced"] == 0

@@ -26,13 +26,15 @@ def _add_params_args(p: argparse.ArgumentParser) -> None:
                         "terrain.lateral_shear_ratio=0.4 (repeatable)")
 
 
-def load_params(args: argparse.Namespace, extra_keys: Sequence[str] = ()):
-    """Parameters from --params/--set (bundled sand.yaml by default)."""
-    from .parameters import load, parse_assignments
+def load_params(args: argparse.Namespace):
+    """Model parameters from --params/--set (bundled sand.yaml by default); node parameters
+    in the same file are accepted and returned, so one file serves the node and the tools."""
+    from .parameters import NODE_KEYS, load, parse_assignments, validate_node_values
     from .resources import config_path
 
     path = args.params if args.params else config_path("sand.yaml")
-    return load(path, parse_assignments(args.set), extra_keys)
+    params, extras = load(path, parse_assignments(args.set), NODE_KEYS)
+    return params, validate_node_values(extras)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -99,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", metavar="JSON", help="also write the report here")
     p.set_defaults(func=cmd_bench)
 
+    sub.add_parser("node", help="run the ROS 2 odometry node (what `ros2 run trackdyn_odom node` "
+                                "runs): trackdyn-odom node [--ros-args ...]", add_help=False)
     for extra in EXTRA_COMMANDS:
         extra(sub)
     return parser
@@ -112,6 +116,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .parameters import ParameterError
     from .simulate import InputError
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["node"]:
+        # everything after `node` belongs to ROS (--ros-args ...), not to argparse
+        from .node import main as node_main
+
+        return node_main([f"{PROG} node", *argv[1:]])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

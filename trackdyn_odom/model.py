@@ -28,6 +28,8 @@ class OdometryModel(Protocol):
 
     def reset(self) -> None: ...
 
+    def stop(self) -> None: ...
+
     def run(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> np.ndarray: ...
 
     def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None: ...
@@ -166,6 +168,10 @@ class DynamicsModel:
                 "track_load_n": nload, "shear_fx_n": fxt,
                 "ax_mps2": float(ld[0]), "ay_mps2": float(ld[1])}
 
+    def stop(self) -> None:
+        """Zero the twist and keep the pose (the node does this while its inputs are stale)."""
+        self.set_twist(0.0, 0.0, 0.0)
+
     def set_twist(self, vx_mps: float, vy_mps: float, omega_radps: float) -> None:
         """Set the body twist (for tests and diagnostics); pose and integrator memory stay."""
         self._state[dyn.S_VX] = vx_mps
@@ -194,6 +200,10 @@ class KinematicModel:
 
     def reset(self) -> None:
         self._state[:] = 0.0
+
+    def stop(self) -> None:
+        """Zero the twist and keep the pose."""
+        self._state[3:] = 0.0
 
     def run(self, u_l_mps, u_r_mps) -> np.ndarray:
         ul, ur = _inputs(u_l_mps, u_r_mps)

@@ -367,3 +367,76 @@ def parse_assignments(items: Iterable[str]) -> dict[str, str]:
                                  "terrain.lateral_shear_ratio=0.4")
         out[key.strip()] = value.strip()
     return out
+
+
+@dataclass(frozen=True)
+class NodeParameter:
+    """A parameter of the ROS node (not of the model): name, default, unit, meaning."""
+
+    name: str
+    default: Any
+    unit: str
+    text: str
+    choices: tuple[str, ...] | None = None
+    gt: float | None = None
+    ge: float | None = None
+    le: float | None = None
+
+
+NODE_PARAMETERS: tuple[NodeParameter, ...] = (
+    NodeParameter("rate_hz", 100.0, "Hz", "model step rate (fixed steps of 1/rate_hz)",
+                  gt=0.0, le=2000.0),
+    NodeParameter("input", "sprockets", "-", "'sprockets': std_msgs/Float64 on "
+                  "left_sprocket_speed and right_sprocket_speed; 'joint_states': "
+                  "sensor_msgs/JointState on joint_states", choices=("sprockets", "joint_states")),
+    NodeParameter("input_unit", "mps", "-", "unit of Float64 inputs: 'mps' track speed or "
+                  "'radps' sprocket speed (times vehicle.sprocket_radius_m)",
+                  choices=("mps", "radps")),
+    NodeParameter("left_joint", "left_sprocket_joint", "-",
+                  "JointState name of the left sprocket (velocity in rad/s)"),
+    NodeParameter("right_joint", "right_sprocket_joint", "-",
+                  "JointState name of the right sprocket (velocity in rad/s)"),
+    NodeParameter("odom_frame", "odom", "-", "header.frame_id of both odometry topics"),
+    NodeParameter("base_frame", "base_link", "-", "child_frame_id of both odometry topics"),
+    NodeParameter("pose_covariance_diagonal", (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "-",
+                  "diagonal of the pose covariance (x, y, z, roll, pitch, yaw), m^2 and rad^2"),
+    NodeParameter("twist_covariance_diagonal", (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "-",
+                  "diagonal of the twist covariance (vx, vy, vz, wx, wy, wz), (m/s)^2, (rad/s)^2"),
+    NodeParameter("input_timeout_s", 0.5, "s", "an input older than this is stale: pose held, "
+                  "twist zero, covariance inflated", gt=0.0),
+    NodeParameter("stale_covariance_factor", 1000.0, "-",
+                  "covariance multiplier while the inputs are stale", ge=1.0),
+    NodeParameter("max_track_speed_mps", 30.0, "m/s",
+                  "track speeds above this (absolute) are dropped as implausible", gt=0.0),
+    NodeParameter("diagnostics_period_s", 1.0, "s", "period of /diagnostics", gt=0.0),
+)
+NODE_KEYS = frozenset(p.name for p in NODE_PARAMETERS)
+
+
+def validate_node_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Node parameter values with defaults filled in, checked; raises ParameterError."""
+    out: dict[str, Any] = {}
+    for spec in NODE_PARAMETERS:
+        v = values.get(spec.name, spec.default)
+        name = spec.name
+        if isinstance(spec.default, tuple):
+            if not isinstance(v, (list, tuple)) or len(v) != 6:
+                raise ParameterError(f"{name} = {v!r}: expected a list of 6 numbers")
+            v = tuple(_number(name, x) for x in v)
+            if any(x < 0 for x in v) or not any(x > 0 for x in v):
+                raise ParameterError(f"{name} = {list(v)}: entries must be >= 0, not all 0")
+        elif isinstance(spec.default, str):
+            if not isinstance(v, str) or not v:
+                raise ParameterError(f"{name} = {v!r}: expected a non-empty string")
+            if spec.choices and v not in spec.choices:
+                raise ParameterError(f"{name} = {v!r}: must be one of {', '.join(spec.choices)}")
+        else:
+            v = _number(name, v)
+            if spec.gt is not None and not v > spec.gt:
+                raise ParameterError(f"{name} = {v!r}: must be > {spec.gt:g}")
+            if spec.ge is not None and not v >= spec.ge:
+                raise ParameterError(f"{name} = {v!r}: must be >= {spec.ge:g}")
+            if spec.le is not None and not v <= spec.le:
+                raise ParameterError(f"{name} = {v!r}: must be <= {spec.le:g}")
+        out[name] = v
+    return out

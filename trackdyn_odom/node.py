@@ -1,0 +1,340 @@
+"""The rclpy odometry node: sprocket speeds in, dynamics and kinematic nav_msgs/Odometry out.
+
+``ros2 run trackdyn_odom node --ros-args --params-file config/sand.yaml`` (a pip install runs
+the same as ``trackdyn-odom node --ros-args ...``). A thin shell around
+:class:`trackdyn_odom.stepping.FixedRateStepper`, which holds the models and the timing rules.
+
+Topics (REP-103/105; pose in ``odom_frame``, twist in ``base_frame``):
+
+* in: ``left_sprocket_speed``, ``right_sprocket_speed`` (std_msgs/Float64, ``input_unit`` m/s
+  or rad/s) or, with ``input: joint_states``, ``joint_states`` (sensor_msgs/JointState, joints
+  ``left_joint``/``right_joint``, velocity in rad/s); sensor-data QoS, so reliable and
+  best-effort publishers both connect;
+* out: ``odom`` (dynamics model), ``odom_kinematic`` (baseline), nav_msgs/Odometry;
+  ``/diagnostics`` (diagnostic_msgs/DiagnosticArray);
+* service ``~/reset`` (std_srvs/Trigger): both models back to the origin, at rest.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any, Optional, Sequence
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from .parameters import (NODE_NAME, NODE_PARAMETERS, ParameterError, Parameters,
+                         parameter_infos, validate_node_values)
+from .stepping import NS, FixedRateStepper
+
+_FLOAT_MAX = sys.float_info.max
+
+
+class StartupError(Exception):
+    """Invalid configuration at start-up: one line, non-zero exit."""
+
+
+def _range(meta: dict[str, Any], kind: type):
+    lo = meta.get("gt") if meta.get("gt") is not None else meta.get("ge")
+    hi = meta.get("lt") if meta.get("lt") is not None else meta.get("le")
+    if kind is int:
+        return {"integer_range": [IntegerRange(from_value=int(lo if lo is not None else 0),
+                                               to_value=int(hi if hi is not None else 2**31 - 1),
+                                               step=1)]}
+    if lo is None and hi is None:
+        return {}
+    return {"floating_point_range": [FloatingPointRange(
+        from_value=float(lo) if lo is not None else -_FLOAT_MAX,
+        to_value=float(hi) if hi is not None else _FLOAT_MAX, step=0.0)]}
+
+
+def _bounds_text(meta: dict[str, Any]) -> str:
+    parts = [f"{op} {meta[k]:g}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"),
+                                               ("le", "<=")) if meta.get(k) is not None]
+    if meta.get("choices"):
+        parts.append("one of " + ", ".join(meta["choices"]))
+    return f" [{', '.join(parts)}]" if parts else ""
+
+
+def _quaternion_z(theta: float) -> tuple[float, float]:
+    return math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+class OdometryNode(Node):
+    """Publishes the dynamics-model odometry and the kinematic baseline at ``rate_hz``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        model_values, node_values = self._declare_parameters()
+        try:
+            self.params = Parameters().replace(model_values)
+            self.cfg = validate_node_values(node_values)
+        except ParameterError as exc:
+            raise StartupError(str(exc)) from None
+        cfg = self.cfg
+        self.stepper = FixedRateStepper(self.params, cfg["rate_hz"], cfg["input_timeout_s"])
+        self._scale = self.params.vehicle.sprocket_radius_m if cfg["input_unit"] == "radps" \
+            else 1.0
+        self._max_speed = cfg["max_track_speed_mps"]
+        self._dropped = 0
+        self._received = [0, 0]
+        self._received_window = [0, 0]
+        self._step_time_s = 0.0
+        self._step_count_window = 0
+        self._pending_latency: list[float] = []      # receive wall times awaiting a publish
+        self.latencies_s: list[float] = []           # input -> next odometry (wall clock)
+        self._waiting_logged = False
+
+        self._odom_dyn = self._template()
+        self._odom_kin = self._template()
+        self._pub_dyn = self.create_publisher(Odometry, "odom", 10)
+        self._pub_kin = self.create_publisher(Odometry, "odom_kinematic", 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        if cfg["input"] == "joint_states":
+            self._joint_index: Optional[tuple[int, int]] = None
+            self.create_subscription(JointState, "joint_states", self._on_joints,
+                                     qos_profile_sensor_data)
+            self._scale = self.params.vehicle.sprocket_radius_m   # JointState is rad/s
+        else:
+            self.create_subscription(Float64, "left_sprocket_speed",
+                                     lambda m: self._on_speed(0, m.data), qos_profile_sensor_data)
+            self.create_subscription(Float64, "right_sprocket_speed",
+                                     lambda m: self._on_speed(1, m.data), qos_profile_sensor_data)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._timer = self.create_timer(1.0 / cfg["rate_hz"], self._on_timer)
+        self.create_timer(cfg["diagnostics_period_s"], self._on_diagnostics)
+        self.get_logger().info(
+            f"stepping both models at {cfg['rate_hz']:g} Hz; inputs: "
+            + ("joint_states" if cfg["input"] == "joint_states"
+               else f"left/right_sprocket_speed in {cfg['input_unit']}")
+            + f"; publishing odom and odom_kinematic in {cfg['odom_frame']}")
+
+    # -- parameters ----------------------------------------------------------------------
+    def _declare_parameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        model: dict[str, Any] = {}
+        for info in parameter_infos():
+            default = info.default
+            if info.type is tuple:
+                default = [] if default is None else list(default)   # [] = evenly spaced
+            meta = dict(info.metadata)
+            descriptor = ParameterDescriptor(
+                description=f"{info.text} [{info.unit}]{_bounds_text(meta)}", read_only=True,
+                **(_range(meta, info.type) if info.type in (int, float) else {}))
+            value = self._declare(info.name, default, descriptor, info.type)
+            if info.type is tuple:
+                value = tuple(value) if len(value) else None
+            model[info.name] = value
+        node: dict[str, Any] = {}
+        for spec in NODE_PARAMETERS:
+            default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+            meta = {"gt": spec.gt, "ge": spec.ge, "le": spec.le, "choices": spec.choices}
+            kind = type(spec.default) if not isinstance(spec.default, tuple) else tuple
+            descriptor = ParameterDescriptor(
+                description=f"{spec.text} [{spec.unit}]{_bounds_text(meta)}", read_only=True,
+                **(_range(meta, float) if kind is float else {}))
+            node[spec.name] = self._declare(spec.name, default, descriptor, kind)
+        return model, node
+
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor, kind: type):
+        from rclpy.exceptions import (InvalidParameterTypeException,
+                                      InvalidParameterValueException)
+
+        try:
+            return self.declare_parameter(name, default, descriptor).value
+        except InvalidParameterTypeException:
+            override = getattr(self, "_parameter_overrides", {}).get(name)
+            value = override.value if override is not None else None
+            # YAML writes 13000 for 13000.0: accept whole numbers where a double is declared
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                return self.declare_parameter(name, float(value), descriptor,
+                                              ignore_override=True).value
+            if kind is tuple and isinstance(value, (list, tuple)) and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                return self.declare_parameter(name, [float(v) for v in value], descriptor,
+                                              ignore_override=True).value
+            raise StartupError(f"{name} = {value!r}: wrong type, expected "
+                               f"{'a list of numbers' if kind is tuple else kind.__name__}") \
+                from None
+        except InvalidParameterValueException:
+            override = getattr(self, "_parameter_overrides", {}).get(name)
+            value = override.value if override is not None else "?"
+            raise StartupError(f"{name} = {value!r}: out of range{_bounds_text(_meta_of(name))}") \
+                from None
+
+    def _template(self) -> Odometry:
+        msg = Odometry()
+        msg.header.frame_id = self.cfg["odom_frame"]
+        msg.child_frame_id = self.cfg["base_frame"]
+        return msg
+
+    # -- inputs --------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_speed(self, side: int, value: float) -> None:
+        u = float(value) * self._scale
+        if not math.isfinite(u) or abs(u) > self._max_speed:
+            self._dropped += 1
+            self.get_logger().warning(
+                f"dropped {'left' if side == 0 else 'right'} track speed {value!r}: "
+                f"{'not finite' if not math.isfinite(u) else 'above max_track_speed_mps'} "
+                f"({self._dropped} dropped so far)", throttle_duration_sec=5.0)
+            return
+        self._received[side] += 1
+        self._received_window[side] += 1
+        self.stepper.add_sample(self._now_ns(), side, u)
+        self._pending_latency.append(time.perf_counter())
+
+    def _on_joints(self, msg: JointState) -> None:
+        names = list(msg.name)
+        try:
+            idx = (names.index(self.cfg["left_joint"]), names.index(self.cfg["right_joint"]))
+        except ValueError:
+            self._dropped += 1
+            self.get_logger().warning(
+                f"joint_states without {self.cfg['left_joint']!r} and "
+                f"{self.cfg['right_joint']!r} (names: {names}); dropped",
+                throttle_duration_sec=5.0)
+            return
+        if len(msg.velocity) <= max(idx):
+            self._dropped += 1
+            self.get_logger().warning("joint_states without velocities for the sprocket "
+                                      "joints; dropped", throttle_duration_sec=5.0)
+            return
+        for side, i in enumerate(idx):
+            self._on_speed(side, msg.velocity[i])
+
+    # -- stepping and publishing ---------------------------------------------------------
+    def _on_timer(self) -> None:
+        now = self._now_ns()
+        t0 = time.perf_counter()
+        res = self.stepper.advance_to(now)
+        if res.steps:
+            self._step_time_s += time.perf_counter() - t0
+            self._step_count_window += res.steps
+        log = self.get_logger()
+        if res.clock_jumped_back:
+            log.warning(f"clock jumped back to {now / NS:.3f} s: both models reset to the origin")
+        if res.became_stale:
+            ages = self.stepper.input_age_s(now)
+            log.warning("sprocket speeds stale (ages: "
+                        + ", ".join("never" if a is None else f"{a:.2f} s" for a in ages)
+                        + f" > input_timeout_s = {self.cfg['input_timeout_s']:g}): "
+                          "holding the pose, twist zero")
+        if res.became_fresh:
+            log.info("sprocket speeds received: odometry running")
+        elif self.stepper.stale and not self._waiting_logged and self.stepper.total_steps == 0:
+            self._waiting_logged = True
+            log.info("waiting for sprocket speeds")
+        if res.steps or res.stale_steps or res.clock_jumped_back:
+            self._publish()
+
+    def _publish(self) -> None:
+        stamp = Time(nanoseconds=self.stepper.time_ns,
+                     clock_type=self.get_clock().clock_type).to_msg()
+        factor = self.cfg["stale_covariance_factor"] if self.stepper.stale else 1.0
+        for msg, model, pub in ((self._odom_dyn, self.stepper.dynamics, self._pub_dyn),
+                                (self._odom_kin, self.stepper.kinematic, self._pub_kin)):
+            x, y, th = model.pose
+            vx, vy, om = model.twist
+            if not all(math.isfinite(v) for v in (x, y, th, vx, vy, om)):
+                self.get_logger().error("model state is not finite: both models reset")
+                self.stepper.reset()
+                return
+            msg.header.stamp = stamp
+            msg.pose.pose.position.x = x
+            msg.pose.pose.position.y = y
+            qz, qw = _quaternion_z(th)
+            msg.pose.pose.orientation.z = qz
+            msg.pose.pose.orientation.w = qw
+            msg.twist.twist.linear.x = vx
+            msg.twist.twist.linear.y = vy
+            msg.twist.twist.angular.z = om
+            for i, v in enumerate(self.cfg["pose_covariance_diagonal"]):
+                msg.pose.covariance[7 * i] = v * factor
+            for i, v in enumerate(self.cfg["twist_covariance_diagonal"]):
+                msg.twist.covariance[7 * i] = v * factor
+            pub.publish(msg)
+        if self._pending_latency:
+            now = time.perf_counter()
+            self.latencies_s.extend(now - t for t in self._pending_latency)
+            del self.latencies_s[:-10000]
+            self._pending_latency.clear()
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        self.stepper.reset()
+        self.get_logger().info("reset: both models back to the origin, at rest")
+        response.success = True
+        response.message = "both models reset to the origin, at rest"
+        return response
+
+    def _on_diagnostics(self) -> None:
+        period = self.cfg["diagnostics_period_s"]
+        ages = self.stepper.input_age_s(self._now_ns())
+        status = DiagnosticStatus(name=f"{NODE_NAME}: odometry", hardware_id=NODE_NAME)
+        status.level = DiagnosticStatus.WARN if self.stepper.stale else DiagnosticStatus.OK
+        status.message = "inputs stale: pose held" if self.stepper.stale else "running"
+        step_us = (1e6 * self._step_time_s / self._step_count_window
+                   if self._step_count_window else 0.0)
+        values = {
+            "left_input_age_s": "never" if ages[0] is None else f"{ages[0]:.3f}",
+            "right_input_age_s": "never" if ages[1] is None else f"{ages[1]:.3f}",
+            "left_input_rate_hz": f"{self._received_window[0] / period:.1f}",
+            "right_input_rate_hz": f"{self._received_window[1] / period:.1f}",
+            "dropped_messages": str(self._dropped),
+            "model_step_time_us": f"{step_us:.2f}",
+            "model_steps": str(self.stepper.total_steps),
+        }
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        self._received_window = [0, 0]
+        self._step_time_s = 0.0
+        self._step_count_window = 0
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(msg)
+
+
+def _meta_of(name: str) -> dict[str, Any]:
+    for info in parameter_infos():
+        if info.name == name:
+            return dict(info.metadata)
+    for spec in NODE_PARAMETERS:
+        if spec.name == name:
+            return {"gt": spec.gt, "ge": spec.ge, "le": spec.le, "choices": spec.choices}
+    return {}
+
+
+def main(args: Optional[Sequence[str]] = None) -> int:
+    """Entry point of ``ros2 run trackdyn_odom node`` and ``trackdyn-odom node``."""
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    try:
+        node = OdometryNode()
+    except StartupError as exc:
+        print(f"[{NODE_NAME}] error: invalid parameter {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

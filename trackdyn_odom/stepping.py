@@ -1,0 +1,138 @@
+"""Fixed-rate stepping of both models from timestamped track-speed samples (no ROS inside).
+
+The node and the offline bag replay share this class, so a replay is the node's computation.
+Time is an integer count of nanoseconds on one clock (the node clock, wall or simulated).
+
+* ``advance_to(t_ns)`` integrates exactly the clock time elapsed since the last call, in whole
+  steps of ``dt = 1/rate_hz``, carrying the remainder: the trajectory does not depend on how
+  often it is called (rcl timers skip missed periods, /clock may come at 40 Hz).
+* Each step k starts at time t_k and uses, per track, the last sample received at or before
+  t_k (zero-order hold), so samples received between two calls still act at their own time.
+* A track whose last sample is older than ``input_timeout_s`` (or that has none yet) makes the
+  inputs stale: the pose is held and the twist is zero until fresh samples arrive.
+* A clock that goes backwards resets both models to the origin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .model import DynamicsModel, KinematicModel
+from .parameters import Parameters
+
+NS = 1_000_000_000
+
+
+@dataclass
+class AdvanceResult:
+    """What one :meth:`FixedRateStepper.advance_to` did."""
+
+    steps: int                 # model steps integrated
+    stale_steps: int           # steps skipped because the inputs were stale
+    clock_jumped_back: bool    # the models were reset because time went backwards
+    became_stale: bool         # inputs turned stale during this call
+    became_fresh: bool         # inputs recovered during this call
+
+
+class FixedRateStepper:
+    """Both models stepped at a fixed rate from timestamped track speeds [m/s]."""
+
+    def __init__(self, params: Parameters, rate_hz: float = 100.0,
+                 input_timeout_s: float = 0.5) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
+        self.dynamics = DynamicsModel(params, rate_hz)
+        self.kinematic = KinematicModel(params, rate_hz)
+        self.dt_ns = int(round(NS / rate_hz))
+        self.input_timeout_ns = int(round(input_timeout_s * NS))
+        self._events: list[tuple[int, int, float]] = []   # (t_ns, side, u_mps), time order
+        self._held = [0.0, 0.0]
+        self._last_sample_ns: list[Optional[int]] = [None, None]
+        self._t_ns: Optional[int] = None                    # time of the next step start
+        self.stale = True
+        self.total_steps = 0
+
+    # -- inputs --------------------------------------------------------------------------
+    def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
+        """A track speed [m/s] for ``side`` (0 left, 1 right) received at ``t_ns``."""
+        if self._events and t_ns < self._events[-1][0]:
+            t_ns = self._events[-1][0]          # keep time order; arrival order wins
+        self._events.append((int(t_ns), side, float(u_mps)))
+
+    def input_age_s(self, now_ns: int) -> tuple[Optional[float], Optional[float]]:
+        """Age [s] of the last sample of each track at ``now_ns`` (None: never received)."""
+        latest = list(self._last_sample_ns)
+        for t, side, _ in self._events:
+            latest[side] = t
+        return tuple(None if t is None else max(0.0, (now_ns - t) / NS) for t in latest)
+
+    # -- time ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Both models back to the origin, at rest; inputs and clock kept."""
+        self.dynamics.reset()
+        self.kinematic.reset()
+
+    def advance_to(self, now_ns: int) -> AdvanceResult:
+        """Integrate every whole step that starts and ends at or before ``now_ns``."""
+        jumped = False
+        if self._t_ns is None:
+            self._t_ns = now_ns
+        elif now_ns < self._t_ns - self.dt_ns:
+            jumped = True
+            self.reset()
+            self._events = [e for e in self._events if e[0] <= now_ns]
+            self._last_sample_ns = [None if t is None or t > now_ns else t
+                                    for t in self._last_sample_ns]
+            self._t_ns = now_ns
+        n = max(0, (now_ns - self._t_ns) // self.dt_ns)
+        res = AdvanceResult(0, 0, jumped, False, False)
+        if n == 0:
+            return res
+        starts = self._t_ns + self.dt_ns * np.arange(n, dtype=np.int64)
+        ul = np.empty(n)
+        ur = np.empty(n)
+        fresh = np.empty(n, dtype=bool)
+        i = 0
+        for k in range(n):
+            t = int(starts[k])
+            while i < len(self._events) and self._events[i][0] <= t:
+                te, side, u = self._events[i]
+                self._held[side] = u
+                self._last_sample_ns[side] = te
+                i += 1
+            ul[k], ur[k] = self._held
+            fresh[k] = all(ts is not None and t - ts <= self.input_timeout_ns
+                           for ts in self._last_sample_ns)
+        del self._events[:i]
+        self._t_ns += n * self.dt_ns
+        self._run(ul, ur, fresh, res)
+        return res
+
+    def _run(self, ul: np.ndarray, ur: np.ndarray, fresh: np.ndarray, res: AdvanceResult) -> None:
+        # contiguous runs of fresh / stale steps
+        edges = np.flatnonzero(np.diff(fresh.astype(np.int8))) + 1
+        for a, b in zip(np.r_[0, edges], np.r_[edges, fresh.size]):
+            if fresh[a]:
+                if self.stale:
+                    res.became_fresh = True
+                self.stale = False
+                self.dynamics.run(ul[a:b], ur[a:b])
+                self.kinematic.run(ul[a:b], ur[a:b])
+                res.steps += b - a
+            else:
+                if not self.stale:
+                    res.became_stale = True
+                self.stale = True
+                # pose held, twist zero (and the dynamics restarts from rest)
+                self.dynamics.stop()
+                self.kinematic.stop()
+                res.stale_steps += b - a
+        self.total_steps += res.steps
+
+    @property
+    def time_ns(self) -> Optional[int]:
+        """Start time of the next step (the time the published state refers to)."""
+        return self._t_ns
