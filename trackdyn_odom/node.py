@@ -83,6 +83,7 @@ class OdometryNode(Node):
             raise StartupError(str(exc)) from None
         cfg = self.cfg
         self.stepper = FixedRateStepper(self.params, cfg["rate_hz"], cfg["input_timeout_s"])
+        self.stepper.warm_up()      # kernels loaded before the first cycle, not during it
         self._scale = self.params.vehicle.sprocket_radius_m if cfg["input_unit"] == "radps" \
             else 1.0
         self._max_speed = cfg["max_track_speed_mps"]
@@ -94,6 +95,19 @@ class OdometryNode(Node):
         self._pending_latency: list[float] = []      # receive wall times awaiting a publish
         self.latencies_s: list[float] = []           # input -> next odometry (wall clock)
         self._waiting_logged = False
+        # simulated time advances in /clock ticks (40 Hz from `ros2 bag play`): samples are
+        # stamped between ticks with the steady clock, at most one tick interval ahead
+        self._tick_ros_ns: Optional[int] = None
+        self._tick_wall_s = 0.0
+        self._tick_interval_ns = 0
+        if self.get_parameter("use_sim_time").value and cfg["interpolate_sim_time"]:
+            from rclpy.clock import JumpThreshold
+            from rclpy.duration import Duration
+
+            self._jump_handle = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=Duration(nanoseconds=1),
+                              min_backward=Duration(nanoseconds=-1), on_clock_change=True),
+                post_callback=self._on_clock_tick)
 
         self._odom_dyn = self._template()
         self._odom_kin = self._template()
@@ -181,6 +195,23 @@ class OdometryNode(Node):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
+    def _on_clock_tick(self, jump) -> None:
+        now = self.get_clock().now().nanoseconds
+        if self._tick_ros_ns is not None and now > self._tick_ros_ns:
+            self._tick_interval_ns = now - self._tick_ros_ns
+        else:
+            self._tick_interval_ns = 0
+        self._tick_ros_ns = now
+        self._tick_wall_s = time.monotonic()
+
+    def _sample_time_ns(self) -> int:
+        """Node-clock time of a sample received now (see _on_clock_tick)."""
+        now = self._now_ns()
+        if self._tick_ros_ns is None or now != self._tick_ros_ns:
+            return now
+        ahead = int((time.monotonic() - self._tick_wall_s) * NS)
+        return now + max(0, min(ahead, self._tick_interval_ns - 1))
+
     def _on_speed(self, side: int, value: float) -> None:
         u = float(value) * self._scale
         if not math.isfinite(u) or abs(u) > self._max_speed:
@@ -192,7 +223,7 @@ class OdometryNode(Node):
             return
         self._received[side] += 1
         self._received_window[side] += 1
-        self.stepper.add_sample(self._now_ns(), side, u)
+        self.stepper.add_sample(self._sample_time_ns(), side, u)
         self._pending_latency.append(time.perf_counter())
 
     def _on_joints(self, msg: JointState) -> None:

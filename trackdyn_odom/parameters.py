@@ -409,6 +409,9 @@ NODE_PARAMETERS: tuple[NodeParameter, ...] = (
     NodeParameter("max_track_speed_mps", 30.0, "m/s",
                   "track speeds above this (absolute) are dropped as implausible", gt=0.0),
     NodeParameter("diagnostics_period_s", 1.0, "s", "period of /diagnostics", gt=0.0),
+    NodeParameter("interpolate_sim_time", True, "-", "on simulated time, stamp inputs that "
+                  "arrive between two /clock ticks with the steady time since the last tick "
+                  "(at most one tick interval), instead of the last tick"),
 )
 NODE_KEYS = frozenset(p.name for p in NODE_PARAMETERS)
 
@@ -425,6 +428,9 @@ def validate_node_values(values: Mapping[str, Any]) -> dict[str, Any]:
             v = tuple(_number(name, x) for x in v)
             if any(x < 0 for x in v) or not any(x > 0 for x in v):
                 raise ParameterError(f"{name} = {list(v)}: entries must be >= 0, not all 0")
+        elif isinstance(spec.default, bool):
+            if not isinstance(v, bool):
+                raise ParameterError(f"{name} = {v!r}: expected true or false")
         elif isinstance(spec.default, str):
             if not isinstance(v, str) or not v:
                 raise ParameterError(f"{name} = {v!r}: expected a non-empty string")

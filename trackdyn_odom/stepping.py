@@ -4,10 +4,14 @@ The node and the offline bag replay share this class, so a replay is the node's 
 Time is an integer count of nanoseconds on one clock (the node clock, wall or simulated).
 
 * ``advance_to(t_ns)`` integrates exactly the clock time elapsed since the last call, in whole
-  steps of ``dt = 1/rate_hz``, carrying the remainder: the trajectory does not depend on how
-  often it is called (rcl timers skip missed periods, /clock may come at 40 Hz).
-* Each step k starts at time t_k and uses, per track, the last sample received at or before
-  t_k (zero-order hold), so samples received between two calls still act at their own time.
+  steps of ``dt = 1/rate_hz`` on the grid of multiples of dt, carrying the remainder: the
+  trajectory does not depend on how often it is called (rcl timers skip missed periods, /clock
+  may come at 40 Hz).
+* The track speeds are held from each sample to the next (zero-order hold); each step uses the
+  mean of that held signal over the step, which is the held value itself when samples fall on
+  step boundaries. Samples received between two calls still act at their own time, and the
+  result is continuous in the sample times (1 ms of delivery jitter moves it by 1 ms, not by a
+  whole step).
 * A track whose last sample is older than ``input_timeout_s`` (or that has none yet) makes the
   inputs stale: the pose is held and the twist is zero until fresh samples arrive.
 * A clock that goes backwards resets both models to the origin.
@@ -55,6 +59,12 @@ class FixedRateStepper:
         self.stale = True
         self.total_steps = 0
 
+    def warm_up(self) -> None:
+        """Load (or compile) the numba kernels now rather than in the first control cycle."""
+        self.dynamics.run(np.zeros(1), np.zeros(1))
+        self.kinematic.run(np.zeros(1), np.zeros(1))
+        self.reset()
+
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
         """A track speed [m/s] for ``side`` (0 left, 1 right) received at ``t_ns``."""
@@ -79,14 +89,16 @@ class FixedRateStepper:
         """Integrate every whole step that starts and ends at or before ``now_ns``."""
         jumped = False
         if self._t_ns is None:
-            self._t_ns = now_ns
+            # steps on the clock's dt grid, from the first sample if one came before this call
+            start = min([now_ns] + [e[0] for e in self._events[:1]])
+            self._t_ns = start - start % self.dt_ns
         elif now_ns < self._t_ns - self.dt_ns:
             jumped = True
             self.reset()
             self._events = [e for e in self._events if e[0] <= now_ns]
             self._last_sample_ns = [None if t is None or t > now_ns else t
                                     for t in self._last_sample_ns]
-            self._t_ns = now_ns
+            self._t_ns = now_ns - now_ns % self.dt_ns
         n = max(0, (now_ns - self._t_ns) // self.dt_ns)
         res = AdvanceResult(0, 0, jumped, False, False)
         if n == 0:
@@ -96,15 +108,27 @@ class FixedRateStepper:
         ur = np.empty(n)
         fresh = np.empty(n, dtype=bool)
         i = 0
+        events = self._events
         for k in range(n):
-            t = int(starts[k])
-            while i < len(self._events) and self._events[i][0] <= t:
-                te, side, u = self._events[i]
+            t0 = int(starts[k])
+            t1 = t0 + self.dt_ns
+            while i < len(events) and events[i][0] <= t0:     # samples up to the step start
+                te, side, u = events[i]
                 self._held[side] = u
                 self._last_sample_ns[side] = te
                 i += 1
-            ul[k], ur[k] = self._held
-            fresh[k] = all(ts is not None and t - ts <= self.input_timeout_ns
+            # mean of the held signal over [t0, t1): samples inside the step count from their
+            # own time, so the result is continuous in the sample times
+            acc = [self._held[0] * self.dt_ns, self._held[1] * self.dt_ns]
+            while i < len(events) and events[i][0] < t1:
+                te, side, u = events[i]
+                acc[side] += (u - self._held[side]) * (t1 - te)
+                self._held[side] = u
+                self._last_sample_ns[side] = te
+                i += 1
+            ul[k] = acc[0] / self.dt_ns
+            ur[k] = acc[1] / self.dt_ns
+            fresh[k] = all(ts is not None and t1 - ts <= self.input_timeout_ns
                            for ts in self._last_sample_ns)
         del self._events[:i]
         self._t_ns += n * self.dt_ns
