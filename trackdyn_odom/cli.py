@@ -65,7 +65,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     import json
 
-    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy)
+    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy,
+                            node_seconds=args.node_seconds)
     text = json.dumps(report, indent=2)
     print(text)
     if args.output:
@@ -98,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="length of the random drive in hours (default 1)")
     p.add_argument("--no-accuracy", action="store_true",
                    help="skip the accuracy runs (50x finer reference)")
+    p.add_argument("--node-seconds", type=float, default=20.0,
+                   help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--output", metavar="JSON", help="also write the report here")
     p.set_defaults(func=cmd_bench)
 

@@ -125,6 +125,12 @@ class DynamicsModel:
                          self.dt_s, out)
         return out
 
+    def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
+        """Like :meth:`run` without output rows or input checks: float64 arrays of equal length
+        and finite values only (the stepper's hot path)."""
+        dyn.dynamics_run(self._state, self._const, self._xw, self._xp, self._wp, u_l_mps,
+                         u_r_mps, self.dt_s, self._empty)
+
     def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None:
         """Advance ``steps`` steps with constant track speeds [m/s], without output rows."""
         if steps <= 0:
@@ -210,6 +216,10 @@ class KinematicModel:
         out = np.empty((ul.size, 6))
         kinematic_run(self._state, self._tread_m, ul, ur, self.dt_s, out)
         return out
+
+    def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
+        """Like :meth:`run` without output rows or input checks (the stepper's hot path)."""
+        kinematic_run(self._state, self._tread_m, u_l_mps, u_r_mps, self.dt_s, self._empty)
 
     def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None:
         if steps <= 0:

@@ -25,6 +25,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -92,8 +93,10 @@ class OdometryNode(Node):
         self._received_window = [0, 0]
         self._step_time_s = 0.0
         self._step_count_window = 0
-        self._pending_latency: list[float] = []      # receive wall times awaiting a publish
-        self.latencies_s: list[float] = []           # input -> next odometry (wall clock)
+        self._covariances = {stale: tuple(self._covariance(key, stale) for key in
+                                          ("pose_covariance_diagonal", "twist_covariance_diagonal"))
+                             for stale in (False, True)}
+        self._cov_state: dict[int, bool] = {}
         self._waiting_logged = False
         # simulated time advances in /clock ticks (40 Hz from `ros2 bag play`): samples are
         # stamped between ticks with the steady clock, at most one tick interval ahead
@@ -111,19 +114,26 @@ class OdometryNode(Node):
 
         self._odom_dyn = self._template()
         self._odom_kin = self._template()
-        self._pub_dyn = self.create_publisher(Odometry, "odom", 10)
-        self._pub_kin = self.create_publisher(Odometry, "odom_kinematic", 10)
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        # no QoS-event handlers: each one is polled in every executor wake-up (100s per second)
+        pub_events = PublisherEventCallbacks(use_default_callbacks=False)
+        sub_events = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self._pub_dyn = self.create_publisher(Odometry, "odom", 10, event_callbacks=pub_events)
+        self._pub_kin = self.create_publisher(Odometry, "odom_kinematic", 10,
+                                              event_callbacks=pub_events)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10,
+                                               event_callbacks=pub_events)
         if cfg["input"] == "joint_states":
             self._joint_index: Optional[tuple[int, int]] = None
             self.create_subscription(JointState, "joint_states", self._on_joints,
-                                     qos_profile_sensor_data)
+                                     qos_profile_sensor_data, event_callbacks=sub_events)
             self._scale = self.params.vehicle.sprocket_radius_m   # JointState is rad/s
         else:
             self.create_subscription(Float64, "left_sprocket_speed",
-                                     lambda m: self._on_speed(0, m.data), qos_profile_sensor_data)
+                                     lambda m: self._on_speed(0, m.data), qos_profile_sensor_data,
+                                     event_callbacks=sub_events)
             self.create_subscription(Float64, "right_sprocket_speed",
-                                     lambda m: self._on_speed(1, m.data), qos_profile_sensor_data)
+                                     lambda m: self._on_speed(1, m.data), qos_profile_sensor_data,
+                                     event_callbacks=sub_events)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(1.0 / cfg["rate_hz"], self._on_timer)
         self.create_timer(cfg["diagnostics_period_s"], self._on_diagnostics)
@@ -185,6 +195,12 @@ class OdometryNode(Node):
             raise StartupError(f"{name} = {value!r}: out of range{_bounds_text(_meta_of(name))}") \
                 from None
 
+    def _covariance(self, key: str, stale: bool):
+        import numpy as np
+
+        factor = self.cfg["stale_covariance_factor"] if stale else 1.0
+        return np.diag(np.asarray(self.cfg[key], dtype=float) * factor).ravel()
+
     def _template(self) -> Odometry:
         msg = Odometry()
         msg.header.frame_id = self.cfg["odom_frame"]
@@ -224,7 +240,6 @@ class OdometryNode(Node):
         self._received[side] += 1
         self._received_window[side] += 1
         self.stepper.add_sample(self._sample_time_ns(), side, u)
-        self._pending_latency.append(time.perf_counter())
 
     def _on_joints(self, msg: JointState) -> None:
         names = list(msg.name)
@@ -271,36 +286,31 @@ class OdometryNode(Node):
             self._publish()
 
     def _publish(self) -> None:
-        stamp = Time(nanoseconds=self.stepper.time_ns,
-                     clock_type=self.get_clock().clock_type).to_msg()
-        factor = self.cfg["stale_covariance_factor"] if self.stepper.stale else 1.0
+        sec, nanosec = divmod(self.stepper.time_ns, NS)
+        stale = self.stepper.stale
         for msg, model, pub in ((self._odom_dyn, self.stepper.dynamics, self._pub_dyn),
                                 (self._odom_kin, self.stepper.kinematic, self._pub_kin)):
             x, y, th = model.pose
             vx, vy, om = model.twist
-            if not all(math.isfinite(v) for v in (x, y, th, vx, vy, om)):
+            if not math.isfinite(x + y + th + vx + vy + om):
                 self.get_logger().error("model state is not finite: both models reset")
                 self.stepper.reset()
                 return
-            msg.header.stamp = stamp
-            msg.pose.pose.position.x = x
-            msg.pose.pose.position.y = y
-            qz, qw = _quaternion_z(th)
-            msg.pose.pose.orientation.z = qz
-            msg.pose.pose.orientation.w = qw
+            msg.header.stamp.sec = sec
+            msg.header.stamp.nanosec = nanosec
+            position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
+            position.x = x
+            position.y = y
+            orientation.z, orientation.w = _quaternion_z(th)
             msg.twist.twist.linear.x = vx
             msg.twist.twist.linear.y = vy
             msg.twist.twist.angular.z = om
-            for i, v in enumerate(self.cfg["pose_covariance_diagonal"]):
-                msg.pose.covariance[7 * i] = v * factor
-            for i, v in enumerate(self.cfg["twist_covariance_diagonal"]):
-                msg.twist.covariance[7 * i] = v * factor
+            if self._cov_state.get(id(msg)) is not stale:     # only when staleness changes
+                pose_cov, twist_cov = self._covariances[stale]
+                msg.pose.covariance = pose_cov
+                msg.twist.covariance = twist_cov
+                self._cov_state[id(msg)] = stale
             pub.publish(msg)
-        if self._pending_latency:
-            now = time.perf_counter()
-            self.latencies_s.extend(now - t for t in self._pending_latency)
-            del self.latencies_s[:-10000]
-            self._pending_latency.clear()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self.stepper.reset()
@@ -354,6 +364,13 @@ def main(args: Optional[Sequence[str]] = None) -> int:
         print(f"[{NODE_NAME}] error: invalid parameter {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        rclpy.try_shutdown()
+        return 0
+    except Exception:
+        if not rclpy.ok():       # a signal shut the context down while starting (compiling)
+            return 0
+        raise
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

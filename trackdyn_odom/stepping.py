@@ -68,6 +68,8 @@ class FixedRateStepper:
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
         """A track speed [m/s] for ``side`` (0 left, 1 right) received at ``t_ns``."""
+        if not math.isfinite(u_mps):
+            raise ValueError(f"track speed {u_mps!r} is not finite")
         if self._events and t_ns < self._events[-1][0]:
             t_ns = self._events[-1][0]          # keep time order; arrival order wins
         self._events.append((int(t_ns), side, float(u_mps)))
@@ -103,48 +105,55 @@ class FixedRateStepper:
         res = AdvanceResult(0, 0, jumped, False, False)
         if n == 0:
             return res
-        starts = self._t_ns + self.dt_ns * np.arange(n, dtype=np.int64)
-        ul = np.empty(n)
-        ur = np.empty(n)
-        fresh = np.empty(n, dtype=bool)
+        ul: list[float] = []
+        ur: list[float] = []
+        fresh: list[bool] = []
         i = 0
         events = self._events
-        for k in range(n):
-            t0 = int(starts[k])
-            t1 = t0 + self.dt_ns
+        held, last, dt, timeout = self._held, self._last_sample_ns, self.dt_ns, self.input_timeout_ns
+        t0 = self._t_ns
+        for _ in range(n):
+            t1 = t0 + dt
             while i < len(events) and events[i][0] <= t0:     # samples up to the step start
                 te, side, u = events[i]
-                self._held[side] = u
-                self._last_sample_ns[side] = te
+                held[side] = u
+                last[side] = te
                 i += 1
             # mean of the held signal over [t0, t1): samples inside the step count from their
             # own time, so the result is continuous in the sample times
-            acc = [self._held[0] * self.dt_ns, self._held[1] * self.dt_ns]
+            acc_l, acc_r = held[0] * dt, held[1] * dt
             while i < len(events) and events[i][0] < t1:
                 te, side, u = events[i]
-                acc[side] += (u - self._held[side]) * (t1 - te)
-                self._held[side] = u
-                self._last_sample_ns[side] = te
+                if side == 0:
+                    acc_l += (u - held[0]) * (t1 - te)
+                else:
+                    acc_r += (u - held[1]) * (t1 - te)
+                held[side] = u
+                last[side] = te
                 i += 1
-            ul[k] = acc[0] / self.dt_ns
-            ur[k] = acc[1] / self.dt_ns
-            fresh[k] = all(ts is not None and t1 - ts <= self.input_timeout_ns
-                           for ts in self._last_sample_ns)
-        del self._events[:i]
-        self._t_ns += n * self.dt_ns
+            ul.append(acc_l / dt)
+            ur.append(acc_r / dt)
+            fresh.append(last[0] is not None and last[1] is not None
+                         and t1 - last[0] <= timeout and t1 - last[1] <= timeout)
+            t0 = t1
+        del events[:i]
+        self._t_ns = t0
         self._run(ul, ur, fresh, res)
         return res
 
-    def _run(self, ul: np.ndarray, ur: np.ndarray, fresh: np.ndarray, res: AdvanceResult) -> None:
-        # contiguous runs of fresh / stale steps
-        edges = np.flatnonzero(np.diff(fresh.astype(np.int8))) + 1
-        for a, b in zip(np.r_[0, edges], np.r_[edges, fresh.size]):
+    def _run(self, ul: list[float], ur: list[float], fresh: list[bool],
+             res: AdvanceResult) -> None:
+        a = 0
+        while a < len(fresh):                    # contiguous runs of fresh / stale steps
+            b = a + 1
+            while b < len(fresh) and fresh[b] == fresh[a]:
+                b += 1
             if fresh[a]:
                 if self.stale:
                     res.became_fresh = True
                 self.stale = False
-                self.dynamics.run(ul[a:b], ur[a:b])
-                self.kinematic.run(ul[a:b], ur[a:b])
+                self.dynamics.run_trusted(np.array(ul[a:b]), np.array(ur[a:b]))
+                self.kinematic.run_trusted(np.array(ul[a:b]), np.array(ur[a:b]))
                 res.steps += b - a
             else:
                 if not self.stale:
@@ -154,6 +163,7 @@ class FixedRateStepper:
                 self.dynamics.stop()
                 self.kinematic.stop()
                 res.stale_steps += b - a
+            a = b
         self.total_steps += res.steps
 
     @property
