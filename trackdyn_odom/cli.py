@@ -74,6 +74,125 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenario(args: argparse.Namespace) -> int:
+    from .parameters import load, parse_assignments
+    from .resources import config_path
+    from .scenario_bags import Noise, write_scenario_bag
+
+    params, _ = load_params(args)
+    truth = params
+    if args.truth_params:
+        truth, _ = load(args.truth_params, parse_assignments(args.truth_set))
+    elif args.truth_set:
+        truth = params.replace(parse_assignments(args.truth_set))
+    del config_path
+    from .bagio import BagError
+
+    try:
+        info = write_scenario_bag(args.name, args.output, truth, args.storage,
+                                  Noise.parse(args.noise))
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    print(f"wrote {info['bag']}: {info['scenario']}, {info['duration_s']} s, "
+          f"{info['truth_distance_m']} m at a mean {info['mean_speed_mps']} m/s, "
+          f"{info['samples_per_side']} samples per side ({info['dropped']} dropped)")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import json
+
+    from .bagio import BagError, read_bag
+    from .evaluation import replay, report, write_plots
+
+    params, node_cfg = load_params(args)
+    lt, rt = args.input_topics
+    try:
+        data = read_bag(args.bag, (lt, rt), args.truth_topic,
+                        (node_cfg["left_joint"], node_cfg["right_joint"]),
+                        params.vehicle.sprocket_radius_m, node_cfg["input_unit"], progress=True)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    result = replay(data, params, node_cfg["rate_hz"], node_cfg["input_timeout_s"])
+    rep = report(data, result, str(args.params or "bundled sand.yaml"),
+                 args.truth_topic if data.truth is not None else None, node_cfg["rate_hz"])
+    if args.plots:
+        rep["plots"] = [str(p) for p in write_plots(data, result, args.plots)]
+    text = json.dumps(rep, indent=2)
+    if args.output:
+        try:
+            Path(args.output).write_text(text + "\n")
+        except OSError as exc:
+            raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
+    print(text if not args.output else _table(rep))
+    return 0
+
+
+def _table(rep: dict) -> str:
+    """Side-by-side summary of a replay report."""
+    models = rep["models"]
+    if "mean_position_error_m" not in models["dynamics"]:
+        return (f"{rep['bag']}: {rep['duration_s']} s, no ground truth; dynamics path "
+                f"{models['dynamics']['distance_m']} m, kinematic {models['kinematic']['distance_m']} m")
+    rows = [("mean position error [m]", "mean_position_error_m"),
+            ("max position error [m]", "max_position_error_m"),
+            ("mean position error [% of distance]", "mean_position_error_pct"),
+            ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
+            ("max heading error [deg]", "max_heading_error_deg")]
+    lines = [f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground truth",
+             f"{'':38s}{'kinematic':>12s}{'dynamics':>12s}"]
+    for label, key in rows:
+        lines.append(f"{label:38s}{models['kinematic'][key]:>12}{models['dynamics'][key]:>12}")
+    return "\n".join(lines)
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    import rclpy
+
+    from .bagio import BagError
+    from .player import play
+
+    rclpy.init()
+    try:
+        info = play(args.bag, args.rate, args.clock_hz, args.topics or None, args.wait_for)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        rclpy.try_shutdown()
+    print(f"played {info['messages']} messages, {info['duration_s']:.1f} s of bag in "
+          f"{info['wall_s']:.1f} s")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import rclpy
+
+    from .bagio import BagError
+    from .player import record
+
+    topics = {}
+    for item in args.topics:
+        topic, _, msgtype = item.partition(":")
+        topics[topic] = msgtype or "nav_msgs/msg/Odometry"
+    rclpy.init()
+    try:
+        n = record(args.bag, topics, args.duration, args.storage, not args.wall_clock)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        rclpy.try_shutdown()
+    print(f"recorded {n} messages to {args.bag}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return run_demo(args.output, args.scenario, args.rate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="Tracked-vehicle odometry from sprocket speeds with a steering "
@@ -103,6 +222,74 @@ def build_parser() -> argparse.ArgumentParser:
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--output", metavar="JSON", help="also write the report here")
     p.set_defaults(func=cmd_bench)
+
+    from .scenarios import DRIVES
+
+    p = sub.add_parser("scenario", help="write a synthetic driving scenario as a rosbag2 bag",
+                       description="Write a scenario bag: /clock (100 Hz), left/right_sprocket_"
+                       "speed (std_msgs/Float64, 50 Hz, with optional noise, quantisation and "
+                       "dropouts) and /ground_truth/odom (nav_msgs/Odometry, 20 Hz). The ground "
+                       "truth is made by the dynamics model itself with the truth parameters, "
+                       "so these bags test plumbing and robustness, not accuracy.")
+    p.add_argument("name", choices=sorted(DRIVES))
+    _add_params_args(p)
+    p.add_argument("--truth-params", metavar="YAML", help="parameters of the model that makes "
+                   "the ground truth (default: --params)")
+    p.add_argument("--truth-set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a truth parameter (repeatable)")
+    p.add_argument("--output", required=True, metavar="BAG", help="bag directory to create")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    p.add_argument("--noise", default="", metavar="SPEC",
+                   help="sensor faults, e.g. sigma=0.02,quantum=0.005,dropout=0.01,seed=1 "
+                        "(m/s, m/s, probability; default none)")
+    p.set_defaults(func=cmd_scenario)
+
+    p = sub.add_parser("replay", help="run both models offline over a bag and evaluate them",
+                       description="Replay a bag's sprocket speeds through both models with the "
+                       "node's stepping code; with ground truth, report the paper's metrics.")
+    p.add_argument("bag")
+    _add_params_args(p)
+    p.add_argument("--output", metavar="JSON", help="write the report here (and print a table)")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures here")
+    p.add_argument("--truth-topic", default="/ground_truth/odom",
+                   help="nav_msgs/Odometry or geometry_msgs/PoseStamped (default "
+                        "/ground_truth/odom)")
+    p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
+                   default=("left_sprocket_speed", "right_sprocket_speed"),
+                   help="Float64 topics, or the same JointState topic twice")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("play", help="publish a bag with rclpy, with /clock (no ros2 bag here)",
+                       description="Publish a bag's messages at their times (scaled by --rate) "
+                       "and /clock at --clock-hz (the bag's own /clock is dropped).")
+    p.add_argument("bag")
+    p.add_argument("--rate", type=float, default=1.0, help="playback speed (default 1)")
+    p.add_argument("--clock-hz", type=float, default=40.0,
+                   help="/clock rate in bag time (default 40, as ros2 bag play; 0: none)")
+    p.add_argument("--topics", nargs="*", help="only these topics")
+    p.add_argument("--wait-for", metavar="TOPIC",
+                   help="start when this topic has a subscriber (e.g. left_sprocket_speed)")
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser("record", help="record topics to a new bag (raw, mcap by default)")
+    p.add_argument("bag")
+    p.add_argument("--topics", nargs="+", default=["odom", "odom_kinematic"],
+                   metavar="TOPIC[:TYPE]", help="default type nav_msgs/msg/Odometry")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (wall)")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    p.add_argument("--wall-clock", action="store_true",
+                   help="log time from the wall clock instead of /clock")
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("demo", help="the bundled demo: a scenario bag through the real node",
+                       description="Writes a scenario bag, plays it through the real node on "
+                       "simulated time, records the node's odometry, and compares both models "
+                       "with the bag's ground truth (made by the model itself).")
+    p.add_argument("--output", default="trackdyn_demo", metavar="DIR",
+                   help="where the bag, recording, report and plots go (default ./trackdyn_demo)")
+    p.add_argument("--scenario", default="general", choices=sorted(DRIVES))
+    p.add_argument("--rate", type=float, default=4.0, help="playback speed (default 4)")
+    p.set_defaults(func=cmd_demo)
 
     sub.add_parser("node", help="run the ROS 2 odometry node (what `ros2 run trackdyn_odom node` "
                                 "runs): trackdyn-odom node [--ros-args ...]", add_help=False)

@@ -103,6 +103,7 @@ class OdometryNode(Node):
         self._tick_ros_ns: Optional[int] = None
         self._tick_wall_s = 0.0
         self._tick_interval_ns = 0
+        self._tick_ratio = 1.0
         if self.get_parameter("use_sim_time").value and cfg["interpolate_sim_time"]:
             from rclpy.clock import JumpThreshold
             from rclpy.duration import Duration
@@ -213,19 +214,24 @@ class OdometryNode(Node):
 
     def _on_clock_tick(self, jump) -> None:
         now = self.get_clock().now().nanoseconds
+        wall = time.monotonic()
         if self._tick_ros_ns is not None and now > self._tick_ros_ns:
             self._tick_interval_ns = now - self._tick_ros_ns
+            # simulated seconds per steady second (a bag played at --rate 5 gives 5)
+            self._tick_ratio = min(100.0, max(0.01, self._tick_interval_ns / NS
+                                              / max(wall - self._tick_wall_s, 1e-6)))
         else:
             self._tick_interval_ns = 0
+            self._tick_ratio = 1.0
         self._tick_ros_ns = now
-        self._tick_wall_s = time.monotonic()
+        self._tick_wall_s = wall
 
     def _sample_time_ns(self) -> int:
         """Node-clock time of a sample received now (see _on_clock_tick)."""
         now = self._now_ns()
         if self._tick_ros_ns is None or now != self._tick_ros_ns:
             return now
-        ahead = int((time.monotonic() - self._tick_wall_s) * NS)
+        ahead = int((time.monotonic() - self._tick_wall_s) * self._tick_ratio * NS)
         return now + max(0, min(ahead, self._tick_interval_ns - 1))
 
     def _on_speed(self, side: int, value: float) -> None:

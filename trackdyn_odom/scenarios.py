@@ -79,3 +79,77 @@ ACCURACY_SCENARIOS: dict[str, Callable[..., Inputs]] = {
     "circle": circle,
     "random_steps": random_steps,
 }
+
+
+# -- driving scenarios for bags (50 Hz samples) ----------------------------------------------
+
+def _smooth_step(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    s = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def _bump(t: np.ndarray, t0: float, t1: float, ramp: float = 1.5) -> np.ndarray:
+    return _smooth_step(t, t0, t0 + ramp) - _smooth_step(t, t1 - ramp, t1)
+
+
+def drive_circle(rate_hz: float = 50.0, speed_mps: float = 2.6, radius_m: float = 12.0,
+                 duration_s: float = 60.0, tread_m: float = 1.64) -> Inputs:
+    """Steady left circle: centroid speed ``speed_mps`` on a kinematic radius ``radius_m``
+    (u = v -+ B v / 2R), reached in a 3 s ramp."""
+    t = _times(duration_s, rate_hz)
+    v = speed_mps * _smooth_step(t, 0.0, 3.0)
+    d = tread_m * v / radius_m
+    return t, v - d / 2, v + d / 2
+
+
+def drive_general(rate_hz: float = 50.0) -> Inputs:
+    """The shape of the paper's sand drive (Fig. 9): accelerations, decelerations and turns
+    both ways, about 490 m at a mean 4.6 m/s over 107 s."""
+    t = _times(107.0, rate_hz)
+    v = 0.93 * (5.4 * _smooth_step(t, 0, 8) - 1.8 * _bump(t, 30, 48, 4)
+                + 0.9 * _bump(t, 55, 80, 4) - 5.4 * _smooth_step(t, 100, 107))
+    d = (0.55 * _bump(t, 12, 24) - 0.75 * _bump(t, 33, 45) + 0.9 * _bump(t, 52, 58)
+         - 0.5 * _bump(t, 62, 76) + 0.7 * _bump(t, 84, 96))
+    return t, v - d / 2, v + d / 2
+
+
+def drive_braked_turn(rate_hz: float = 50.0) -> Inputs:
+    """The shape of the paper's cement run (Fig. 11): low-speed, small-radius turning with one
+    track braked at times, about 244 s at a mean 0.68 m/s."""
+    t = _times(244.0, rate_hz)
+    phase = t % 40.0
+    ul = np.select([phase < 8, phase < 14, phase < 22, phase < 34],
+                   [0.0, 0.9, 1.3, 0.55], 0.75)
+    ur = np.select([phase < 8, phase < 14, phase < 22, phase < 34],
+                   [1.3, 0.9, 0.0, 0.85], 0.75)
+    ramp = _smooth_step(t, 0.0, 2.0) * (1.0 - _smooth_step(t, 242.0, 244.0))
+    return t, ul * ramp, ur * ramp
+
+
+def drive_pivot(rate_hz: float = 50.0) -> Inputs:
+    """Pivot turns in place (u_l = -u_r) both ways, with pauses; 40 s."""
+    t = _times(40.0, rate_hz)
+    w = 1.0 * _bump(t, 2, 14) - 1.4 * _bump(t, 20, 34)
+    return t, -w, w
+
+
+def drive_stop_and_go(rate_hz: float = 50.0) -> Inputs:
+    """Five starts to 3 m/s and full stops, slight turns; 60 s."""
+    t = _times(60.0, rate_hz)
+    v = sum(3.0 * _bump(t, 2 + 11 * k, 10 + 11 * k, 2.0) for k in range(5))
+    d = 0.3 * np.sin(0.3 * t) * v / 3.0
+    return t, v - d / 2, v + d / 2
+
+
+def drive_reverse(rate_hz: float = 50.0) -> Inputs:
+    """Forward, a stop, reversing straight and in a turn, forward again; 50 s."""
+    t = _times(50.0, rate_hz)
+    v = 2.5 * _bump(t, 1, 12) - 2.0 * _bump(t, 15, 35) + 1.5 * _bump(t, 38, 49)
+    d = -0.5 * _bump(t, 24, 33) + 0.4 * _bump(t, 5, 10)
+    return t, v - d / 2, v + d / 2
+
+
+DRIVES: dict[str, Callable[..., Inputs]] = {
+    "circle": drive_circle, "general": drive_general, "braked_turn": drive_braked_turn,
+    "pivot": drive_pivot, "stop_and_go": drive_stop_and_go, "reverse": drive_reverse,
+}

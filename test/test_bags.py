@@ -1,0 +1,210 @@
+"""Rosbag replay: scenario bags, offline replay and metrics, and the real node replayed from bags
+(player -> node on sim time -> recorder), decoded by a reader we did not write (mcap-ros2)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.bagio import BagError, read_bag
+from trackdyn_odom.evaluation import replay, report
+from trackdyn_odom.scenario_bags import Noise, write_scenario_bag
+
+REPO = Path(__file__).resolve().parents[1]
+SAND = REPO / "config" / "sand.yaml"
+
+
+def cli(cli_cmd, *args, timeout=600):
+    return subprocess.run([*cli_cmd, *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory, sand):
+    root = tmp_path_factory.mktemp("bags")
+    out = {}
+    for name, storage in (("circle", "mcap"), ("general", "sqlite3"), ("braked_turn", "mcap")):
+        out[name] = root / name
+        write_scenario_bag(name, out[name], sand, storage,
+                           Noise(sigma_mps=0.01, quantum_mps=0.001, dropout=0.005, seed=2))
+    return out
+
+
+def test_scenario_command_writes_the_described_bag(cli_cmd, tmp_path):
+    bag = tmp_path / "general"
+    res = cli(cli_cmd, "scenario", "general", "--params", str(SAND), "--output", str(bag),
+              "--storage", "sqlite3", "--noise", "sigma=0.02,dropout=0.01,seed=4")
+    assert res.returncode == 0, res.stderr
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as reader:
+        topics = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+        duration = (reader.end_time - reader.start_time) / 1e9
+    assert topics["/left_sprocket_speed"][0] == "std_msgs/msg/Float64"
+    assert topics["/ground_truth/odom"][0] == "nav_msgs/msg/Odometry"
+    assert topics["/clock"][0] == "rosgraph_msgs/msg/Clock"
+    assert 106 < duration < 108
+    assert 0.97 * 50 * duration < topics["/left_sprocket_speed"][1] < 50 * duration  # dropouts
+    assert abs(topics["/ground_truth/odom"][1] - 20 * duration) < 3
+    data = read_bag(bag)
+    dist = np.hypot(*np.diff(np.c_[data.truth.x_m, data.truth.y_m], axis=0).T).sum()
+    assert 450 < dist < 530                     # the paper's drive: ~490 m at ~4.6 m/s
+
+
+def test_replay_with_truth_parameters_and_clean_inputs_is_exact(tmp_path, sand):
+    """Plumbing: the same model on the same samples reproduces the truth."""
+    bag = tmp_path / "clean"
+    write_scenario_bag("stop_and_go", bag, sand, "mcap")
+    data = read_bag(bag)
+    rep = report(data, replay(data, sand))
+    assert rep["models"]["dynamics"]["max_position_error_m"] < 1e-6
+    assert rep["models"]["dynamics"]["max_heading_error_deg"] < 1e-6
+    assert rep["models"]["kinematic"]["max_position_error_m"] > 1.0
+
+
+def test_replay_command_report_and_plots(cli_cmd, bags, tmp_path):
+    out = tmp_path / "report.json"
+    res = cli(cli_cmd, "replay", str(bags["general"]), "--params", str(SAND), "--output",
+              str(out), "--plots", str(tmp_path / "plots"))
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(out.read_text())
+    for key in ("bag", "duration_s", "distance_m", "models"):
+        assert key in rep
+    for model in ("dynamics", "kinematic"):
+        for key in ("mean_position_error_m", "max_position_error_m", "mean_position_error_pct",
+                    "mean_yaw_rate_error_deg_s", "max_heading_error_deg"):
+            assert np.isfinite(rep["models"][model][key])
+    d, k = rep["models"]["dynamics"], rep["models"]["kinematic"]
+    assert d["mean_position_error_m"] < 0.1 * k["mean_position_error_m"]
+    assert "kinematic" in res.stdout and "dynamics" in res.stdout
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
+    assert pngs == ["errors.png", "heading.png", "speeds.png", "trajectory.png", "yaw_rate.png"]
+    assert all((tmp_path / "plots" / p).stat().st_size > 10_000 for p in pngs)
+
+
+def test_replay_without_truth_reports_summaries(cli_cmd, bags, tmp_path):
+    res = cli(cli_cmd, "replay", str(bags["circle"]), "--truth-topic", "/nope", "--output",
+              str(tmp_path / "r.json"))
+    assert res.returncode == 0, res.stderr
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["truth_topic"] is None and rep["models"]["dynamics"]["distance_m"] > 100
+
+
+def _corrupt(path: Path) -> None:
+    for f in path.iterdir():
+        if f.suffix in (".mcap", ".db3"):
+            f.write_bytes(f.read_bytes()[:300])
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty_dir", "corrupt", "truncated", "no_topics",
+                                  "not_a_bag"])
+def test_bad_bags_exit_2_with_one_line(cli_cmd, bags, tmp_path, kind):
+    target = tmp_path / kind
+    if kind == "empty_dir":
+        target.mkdir()
+    elif kind == "corrupt":
+        shutil.copytree(bags["circle"], target)
+        _corrupt(target)
+    elif kind == "truncated":
+        shutil.copytree(bags["general"], target)
+        db = next(target.glob("*.db3"))
+        db.write_bytes(db.read_bytes()[: db.stat().st_size // 3])
+    elif kind == "no_topics":
+        from trackdyn_odom.bagio import BagWriter, clock
+
+        with BagWriter(target) as w:
+            w.write("/clock", "rosgraph_msgs/msg/Clock", 1, clock(1))
+    elif kind == "not_a_bag":
+        target.write_text("hello")
+    res = cli(cli_cmd, "replay", str(target))
+    assert res.returncode == 2, res.stdout + res.stderr
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert str(target.name) in err
+
+
+# -- the live node, replayed from bags -------------------------------------------------------
+
+def _play_through_node(cli_cmd, bag: Path, out: Path, rate: float) -> None:
+    """Node process on sim time, recorder process, player process."""
+    domain = os.environ["ROS_DOMAIN_ID"]
+    env = dict(os.environ, ROS_DOMAIN_ID=domain)
+    node = subprocess.Popen([*cli_cmd, "node", "--ros-args", "--params-file", str(SAND), "-p",
+                             "use_sim_time:=true"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    rec = subprocess.Popen([*cli_cmd, "record", str(out), "--topics", "odom", "odom_kinematic"],
+                           env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        play = subprocess.run([*cli_cmd, "play", str(bag), "--rate", str(rate),
+                               "--wait-for", "left_sprocket_speed"], env=env,
+                              capture_output=True, text=True, timeout=900)
+        assert play.returncode == 0, play.stderr
+        time.sleep(2.0)
+    finally:
+        for p in (rec, node):
+            p.send_signal(signal.SIGINT)
+        rec_out, rec_err = rec.communicate(timeout=30)
+        node_out, node_err = node.communicate(timeout=30)
+    assert rec.returncode == 0, rec_err
+    assert node.returncode == 0 and "Traceback" not in node_err, node_err
+
+
+def _mcap_odometry(bag: Path, topic: str) -> np.ndarray:
+    """(stamp_s, x, y, yaw) rows decoded with the mcap / mcap-ros2-support readers."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    files = sorted(bag.glob("*.mcap"))
+    assert files, f"no mcap file in {bag}"
+    rows = []
+    for m in read_ros2_messages(str(files[0]), topics=[topic]):
+        msg = m.ros_msg
+        q = msg.pose.pose.orientation
+        rows.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                     msg.pose.pose.position.x, msg.pose.pose.position.y,
+                     2 * np.arctan2(q.z, q.w)))
+    return np.array(sorted(rows))
+
+
+@pytest.mark.parametrize("name, rate", [("circle", 5.0), ("general", 5.0),
+                                        ("braked_turn", 6.0)])
+def test_node_replayed_from_bag_agrees_with_offline_replay(cli_cmd, bags, tmp_path, sand,
+                                                           name, rate):
+    out = tmp_path / f"{name}_recorded"
+    _play_through_node(cli_cmd, bags[name], out, rate)
+    live = _mcap_odometry(out, "/odom")
+    live_kin = _mcap_odometry(out, "/odom_kinematic")
+    assert len(live) > 0.8 * 100 * (read_bag(bags[name]).end_ns
+                                     - read_bag(bags[name]).start_ns) / 1e9 / 2.5
+    data = read_bag(bags[name])
+    off = replay(data, sand)
+    t_off = off.t_ns / 1e9
+    dist = np.hypot(*np.diff(off.dynamics[:, :2], axis=0).T).sum()
+    for arr, ref in ((live, off.dynamics), (live_kin, off.kinematic)):
+        # compare at the offline times, using the node's message with the same stamp
+        idx = np.clip(np.searchsorted(arr[:, 0], t_off - 1e-6), 0, len(arr) - 1)
+        matched = np.abs(arr[idx, 0] - t_off) < 1e-6
+        assert matched.mean() > 0.9
+        err = np.hypot(*(arr[idx[matched], 1:3] - ref[matched, :2]).T)
+        assert err.max() < 0.01 * dist, (name, err.max(), dist)
+    # and the final pose
+    assert np.hypot(*(live[-1, 1:3] - off.dynamics[-1, :2])) < 0.01 * dist
+
+
+def test_demo_runs_the_node_and_reports(cli_cmd, tmp_path):
+    t0 = time.monotonic()
+    res = cli(cli_cmd, "demo", "--output", str(tmp_path / "demo"), timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "kinematic" in res.stdout and "dynamics" in res.stdout
+    rep = json.loads((tmp_path / "demo" / "report.json").read_text())
+    d, k = rep["models"]["dynamics"], rep["models"]["kinematic"]
+    assert d["mean_position_error_m"] < 0.2 * k["mean_position_error_m"]
+    assert (tmp_path / "demo" / "plots" / "trajectory.png").stat().st_size > 10_000
+    print(f"demo took {time.monotonic() - t0:.1f} s")

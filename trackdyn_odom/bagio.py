@@ -1,0 +1,287 @@
+"""rosbag2 I/O with rosbags (Jazzy typestore): scenario bags out, sprocket speeds and truth in.
+
+No ROS runtime is needed here; :mod:`trackdyn_odom.player` publishes bags with rclpy.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Optional
+
+import numpy as np
+
+NS = 1_000_000_000
+
+
+class BagError(ValueError):
+    """A bag that cannot be used: missing, corrupt, truncated, empty, or without the topics."""
+
+
+def typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+_TS = None
+
+
+def _ts():
+    global _TS
+    if _TS is None:
+        _TS = typestore()
+    return _TS
+
+
+def _time(t_ns: int):
+    T = _ts().types["builtin_interfaces/msg/Time"]
+    sec, nanosec = divmod(int(t_ns), NS)
+    return T(sec=sec, nanosec=nanosec)
+
+
+class BagWriter:
+    """Write messages to a rosbag2 bag (``storage`` 'mcap' or 'sqlite3')."""
+
+    def __init__(self, path: str | Path, storage: str = "mcap") -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
+        if plugin is None:
+            raise BagError(f"--storage {storage!r}: must be mcap or sqlite3")
+        path = Path(path)
+        if path.exists():
+            raise BagError(f"{path} exists already (rosbag2 writes a new directory)")
+        self._writer = Writer(path, version=9, storage_plugin=plugin)
+        self._writer.open()
+        self._connections: dict[str, object] = {}
+
+    def connection(self, topic: str, msgtype: str):
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype,
+                                                                   typestore=_ts())
+        return self._connections[topic]
+
+    def write(self, topic: str, msgtype: str, t_ns: int, msg) -> None:
+        conn = self.connection(topic, msgtype)
+        self._writer.write(conn, int(t_ns), bytes(_ts().serialize_cdr(msg, msgtype)))
+
+    def write_raw(self, topic: str, msgtype: str, t_ns: int, data: bytes) -> None:
+        self._writer.write(self.connection(topic, msgtype), int(t_ns), data)
+
+    def close(self) -> None:
+        self._writer.close()
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def float64(value: float):
+    return _ts().types["std_msgs/msg/Float64"](data=float(value))
+
+
+def clock(t_ns: int):
+    return _ts().types["rosgraph_msgs/msg/Clock"](clock=_time(t_ns))
+
+
+def odometry(t_ns: int, x: float, y: float, theta: float, vx: float, vy: float, omega: float,
+             frame_id: str = "odom", child_frame_id: str = "base_link"):
+    t = _ts().types
+    header = t["std_msgs/msg/Header"](stamp=_time(t_ns), frame_id=frame_id)
+    pose = t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(theta / 2),
+                                                      w=math.cos(theta / 2)))
+    twist = t["geometry_msgs/msg/Twist"](
+        linear=t["geometry_msgs/msg/Vector3"](x=float(vx), y=float(vy), z=0.0),
+        angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(omega)))
+    cov = np.zeros(36)
+    cov[::7] = 1e-4
+    return t["nav_msgs/msg/Odometry"](
+        header=header, child_frame_id=child_frame_id,
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=cov.copy()))
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+@dataclass
+class Samples:
+    """Track-speed samples of one side: receive (log) times [ns] and speeds [m/s]."""
+
+    t_ns: np.ndarray
+    u_mps: np.ndarray
+
+
+@dataclass
+class Truth:
+    """Ground-truth poses [m, rad] at their log times [ns]; yaw rate [rad/s] if the bag has it."""
+
+    t_ns: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+    omega_radps: Optional[np.ndarray]
+
+
+@dataclass
+class BagData:
+    path: Path
+    left: Samples
+    right: Samples
+    truth: Optional[Truth]
+    topics: dict[str, str]
+    start_ns: int
+    end_ns: int
+
+
+def _open_reader(path: Path):
+    from rosbags.rosbag2 import Reader
+
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:   # rosbags raises several types for broken bags
+        raise BagError(f"{path}: not a readable rosbag2 bag ({_one_line(exc)})") from None
+    return reader
+
+
+def _one_line(exc: Exception) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _yaw(qz: float, qw: float, qx: float = 0.0, qy: float = 0.0) -> float:
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def _norm(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
+def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_speed",
+                                                                 "right_sprocket_speed"),
+             truth_topic: Optional[str] = "/ground_truth/odom", joints: tuple[str, str] = (
+                 "left_sprocket_joint", "right_sprocket_joint"),
+             sprocket_radius_m: float = 1.0, input_unit: str = "mps",
+             progress: bool = False) -> BagData:
+    """Read the sprocket speeds (Float64 topics, or one JointState topic for both sides) and the
+    ground truth (nav_msgs/Odometry or geometry_msgs/PoseStamped) of a bag.
+
+    Float64 values are scaled by ``sprocket_radius_m`` when ``input_unit`` is 'radps';
+    JointState velocities are rad/s and always scaled. Raises BagError with one line.
+    """
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        return _read(reader, path, input_topics, truth_topic, joints, sprocket_radius_m,
+                     input_unit, progress)
+    except BagError:
+        raise
+    except Exception as exc:
+        raise BagError(f"{path}: cannot read the bag ({_one_line(exc)}); it may be corrupt or "
+                       "truncated") from None
+    finally:
+        try:
+            reader.close()
+        except Exception:
+            pass
+
+
+def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress):
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    if not topics or reader.message_count == 0:
+        raise BagError(f"{path}: the bag is empty")
+    lt, rt = (_norm(t) for t in input_topics)
+    joint_topic = None
+    if lt == rt and topics.get(lt) == "sensor_msgs/msg/JointState":
+        joint_topic = lt
+    else:
+        for topic, want in ((lt, "left"), (rt, "right")):
+            if topic not in topics:
+                raise BagError(f"{path}: no {want} input topic {topic} (topics: "
+                               f"{', '.join(sorted(topics))})")
+            if topics[topic] not in ("std_msgs/msg/Float64", "sensor_msgs/msg/JointState"):
+                raise BagError(f"{path}: {topic} is {topics[topic]}, expected "
+                               "std_msgs/msg/Float64 or sensor_msgs/msg/JointState")
+    tt = _norm(truth_topic) if truth_topic else None
+    if tt is not None and tt not in topics:
+        tt = None
+    if tt is not None and topics[tt] not in ("nav_msgs/msg/Odometry",
+                                             "geometry_msgs/msg/PoseStamped"):
+        raise BagError(f"{path}: truth topic {tt} is {topics[tt]}, expected "
+                       "nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped")
+    wanted = {lt, rt} | ({tt} if tt else set())
+    conns = [c for c in reader.connections if c.topic in wanted]
+    scale = radius if input_unit == "radps" else 1.0
+    side_t: list[list[int]] = [[], []]
+    side_u: list[list[float]] = [[], []]
+    truth_rows: list[tuple] = []
+    ts = _ts()
+    total = sum(c.msgcount for c in conns) or 1
+    done = 0
+    show = progress and sys.stderr.isatty()
+    unpack = struct.Struct("<d").unpack_from
+    for conn, t_ns, raw in reader.messages(connections=conns):
+        done += 1
+        if show and done % 5000 == 0:
+            print(f"\rreading {path.name}: {100 * done / total:5.1f} %", end="", file=sys.stderr)
+        if conn.topic == tt:
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            if conn.msgtype == "nav_msgs/msg/Odometry":
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                truth_rows.append((t_ns, p.x, p.y, _yaw(q.z, q.w, q.x, q.y),
+                                   msg.twist.twist.angular.z))
+            else:
+                p, q = msg.pose.position, msg.pose.orientation
+                truth_rows.append((t_ns, p.x, p.y, _yaw(q.z, q.w, q.x, q.y), math.nan))
+            continue
+        if conn.msgtype == "std_msgs/msg/Float64":
+            side = 0 if conn.topic == lt else 1
+            if raw[1] == 1:                       # CDR little endian: 4-byte header, double
+                value = unpack(raw, 4)[0]
+            else:
+                value = ts.deserialize_cdr(raw, conn.msgtype).data
+            side_t[side].append(t_ns)
+            side_u[side].append(value * scale)
+            continue
+        msg = ts.deserialize_cdr(raw, conn.msgtype)    # JointState
+        names = list(msg.name)
+        for side, joint in enumerate(joints):
+            if joint in names and names.index(joint) < len(msg.velocity):
+                side_t[side].append(t_ns)
+                side_u[side].append(float(msg.velocity[names.index(joint)]) * radius)
+    if show:
+        print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
+    for side, name in ((0, "left"), (1, "right")):
+        if not side_t[side]:
+            raise BagError(f"{path}: no {name} sprocket speeds in the bag")
+    truth = None
+    if truth_rows:
+        a = np.array(truth_rows, dtype=float)
+        omega = a[:, 4] if np.all(np.isfinite(a[:, 4])) else None
+        truth = Truth(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3], omega)
+    left = Samples(np.array(side_t[0], dtype=np.int64), np.array(side_u[0]))
+    right = Samples(np.array(side_t[1], dtype=np.int64), np.array(side_u[1]))
+    return BagData(path, left, right, truth, topics, int(reader.start_time),
+                   int(reader.end_time))
+
+
+def iter_raw(path: str | Path, topics: Optional[Iterable[str]] = None):
+    """(topic, msgtype, t_ns, raw CDR bytes) of a bag in log-time order."""
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        wanted = None if topics is None else {_norm(t) for t in topics}
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for conn, t_ns, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, t_ns, bytes(raw)
+    finally:
+        reader.close()

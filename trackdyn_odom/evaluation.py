@@ -1,0 +1,211 @@
+"""Offline replay of a bag through the node's stepping code, the paper's metrics, and plots.
+
+The replay feeds every sprocket sample at its log time to :class:`FixedRateStepper` (what the
+node does with perfectly stamped samples) and reads both models at each ground-truth time.
+Trajectories are compared from a common start: each is expressed relative to its own pose at
+the first ground-truth sample ("aligned at the first truth sample").
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from .bagio import NS, BagData
+from .parameters import Parameters
+from .stepping import FixedRateStepper
+
+
+@dataclass
+class ReplayResult:
+    """Both models at the query times: t_ns (k,), dynamics and kinematic (k, 6) rows of
+    (x_m, y_m, theta_rad, vx_mps, vy_mps, omega_radps)."""
+
+    t_ns: np.ndarray
+    dynamics: np.ndarray
+    kinematic: np.ndarray
+    steps: int
+    stale_steps: int
+
+
+def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
+           input_timeout_s: float = 0.5) -> ReplayResult:
+    """Run both models over the bag's samples at ``rate_hz`` with the node's stepping."""
+    stepper = FixedRateStepper(params, rate_hz, input_timeout_s)
+    t = np.concatenate([data.left.t_ns, data.right.t_ns])
+    side = np.concatenate([np.zeros(data.left.t_ns.size, np.int64),
+                           np.ones(data.right.t_ns.size, np.int64)])
+    u = np.concatenate([data.left.u_mps, data.right.u_mps])
+    order = np.argsort(t, kind="stable")
+    t, side, u = t[order], side[order], u[order]
+    keep = np.isfinite(u) & (np.abs(u) <= 30.0)       # the node drops these too
+    t, side, u = t[keep], side[keep], u[keep]
+    if data.truth is not None:
+        query = data.truth.t_ns
+    else:
+        query = np.arange(t[0], t[-1] + 1, NS // 10, dtype=np.int64)
+    rows_t, dyn, kin = [], [], []
+    j = 0
+    steps = stale = 0
+    for q in query:
+        while j < t.size and t[j] <= q:
+            stepper.add_sample(int(t[j]), int(side[j]), float(u[j]))
+            j += 1
+        res = stepper.advance_to(int(q))
+        steps += res.steps
+        stale += res.stale_steps
+        rows_t.append(stepper.time_ns)
+        dyn.append(stepper.dynamics.pose + stepper.dynamics.twist)
+        kin.append(stepper.kinematic.pose + stepper.kinematic.twist)
+    return ReplayResult(np.array(rows_t, dtype=np.int64), np.array(dyn), np.array(kin),
+                        steps, stale)
+
+
+def _relative(x, y, th, i0: int = 0):
+    """Poses expressed in the frame of pose i0 (translation and rotation removed)."""
+    c, s = math.cos(th[i0]), math.sin(th[i0])
+    dx, dy = x - x[i0], y - y[i0]
+    return c * dx + s * dy, -s * dx + c * dy, th - th[i0]
+
+
+def path_length(x: np.ndarray, y: np.ndarray) -> float:
+    return float(np.hypot(np.diff(x), np.diff(y)).sum())
+
+
+def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
+    """The paper's metrics for both models against the bag's ground truth."""
+    tr = data.truth
+    assert tr is not None
+    tx, ty, tth = _relative(tr.x_m, tr.y_m, np.unwrap(tr.yaw_rad))
+    if tr.omega_radps is not None:
+        tw = tr.omega_radps
+    else:
+        tw = np.gradient(np.unwrap(tr.yaw_rad), tr.t_ns / NS)
+    dist = path_length(tx, ty)
+    out: dict[str, Any] = {}
+    for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic)):
+        x, y, th = _relative(arr[:, 0], arr[:, 1], arr[:, 2])
+        err = np.hypot(x - tx, y - ty)
+        herr = np.degrees(np.abs(np.angle(np.exp(1j * (th - tth)))))
+        werr = np.degrees(np.abs(arr[:, 5] - tw))
+        out[name] = {
+            "mean_position_error_m": round(float(err.mean()), 4),
+            "max_position_error_m": round(float(err.max()), 4),
+            "final_position_error_m": round(float(err[-1]), 4),
+            "mean_position_error_pct": round(100.0 * float(err.mean()) / dist, 3) if dist > 0
+            else None,
+            "mean_yaw_rate_error_deg_s": round(float(werr.mean()), 4),
+            "max_heading_error_deg": round(float(herr.max()), 3),
+        }
+    return {"distance_m": round(dist, 2), "models": out}
+
+
+def summary(result: ReplayResult) -> dict[str, Any]:
+    """Trajectory summaries when the bag has no ground truth."""
+    out = {}
+    for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic)):
+        out[name] = {"distance_m": round(path_length(arr[:, 0], arr[:, 1]), 2),
+                     "final_x_m": round(float(arr[-1, 0]), 3),
+                     "final_y_m": round(float(arr[-1, 1]), 3),
+                     "final_heading_deg": round(math.degrees(float(arr[-1, 2])), 2)}
+    return {"distance_m": out["dynamics"]["distance_m"], "models": out}
+
+
+def report(data: BagData, result: ReplayResult, params_path: Optional[str] = None,
+           truth_topic: Optional[str] = None, rate_hz: float = 100.0) -> dict[str, Any]:
+    """The JSON report of ``trackdyn-odom replay``."""
+    start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    end = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]))
+    rep: dict[str, Any] = {"bag": str(data.path), "duration_s": round((end - start) / NS, 3)}
+    if data.truth is not None:
+        rep.update(metrics(data, result))
+        rep["truth_topic"] = truth_topic
+        rep["truth_samples"] = int(data.truth.t_ns.size)
+    else:
+        rep.update(summary(result))
+        rep["truth_topic"] = None
+    rep.update({"rate_hz": rate_hz, "params": params_path,
+                "input_samples": {"left": int(data.left.t_ns.size),
+                                  "right": int(data.right.t_ns.size)},
+                "model_steps": result.steps, "stale_steps": result.stale_steps})
+    return rep
+
+
+def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> list[Path]:
+    """PNG figures like the paper's Figures 7-12; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    files = []
+
+    def save(fig, name):
+        path = out / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        files.append(path)
+
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.plot((data.left.t_ns - t0) / NS, data.left.u_mps, lw=0.8, label="left track")
+    ax.plot((data.right.t_ns - t0) / NS, data.right.u_mps, lw=0.8, label="right track")
+    ax.set(xlabel="time [s]", ylabel="track speed [m/s]", title="Sprocket (track) speeds")
+    ax.legend()
+    save(fig, "speeds.png")
+
+    t = (result.t_ns - t0) / NS
+    dyn, kin = result.dynamics, result.kinematic
+    truth = data.truth
+    if truth is not None:
+        tx, ty, tth = _relative(truth.x_m, truth.y_m, np.unwrap(truth.yaw_rad))
+        tw = truth.omega_radps if truth.omega_radps is not None else \
+            np.gradient(np.unwrap(truth.yaw_rad), truth.t_ns / NS)
+    dx, dy, dth = _relative(dyn[:, 0], dyn[:, 1], dyn[:, 2])
+    kx, ky, kth = _relative(kin[:, 0], kin[:, 1], kin[:, 2])
+
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    if truth is not None:
+        ax.plot(tx, ty, "k", lw=1.6, label="ground truth")
+    ax.plot(dx, dy, lw=1.2, label="dynamics model")
+    ax.plot(kx, ky, lw=1.2, ls="--", label="kinematic model")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory")
+    ax.axis("equal")
+    ax.legend()
+    save(fig, "trajectory.png")
+
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    if truth is not None:
+        ax.plot(t, np.degrees(tth), "k", lw=1.4, label="ground truth")
+    ax.plot(t, np.degrees(dth), label="dynamics")
+    ax.plot(t, np.degrees(kth), ls="--", label="kinematic")
+    ax.set(xlabel="time [s]", ylabel="heading [deg]", title="Heading")
+    ax.legend()
+    save(fig, "heading.png")
+
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    if truth is not None:
+        ax.plot(t, np.degrees(tw), "k", lw=1.4, label="ground truth")
+    ax.plot(t, np.degrees(dyn[:, 5]), label="dynamics")
+    ax.plot(t, np.degrees(kin[:, 5]), ls="--", label="kinematic")
+    ax.set(xlabel="time [s]", ylabel="yaw rate [deg/s]", title="Yaw rate")
+    ax.legend()
+    save(fig, "yaw_rate.png")
+
+    if truth is not None:
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
+        a1.plot(t, np.hypot(dx - tx, dy - ty), label="dynamics")
+        a1.plot(t, np.hypot(kx - tx, ky - ty), ls="--", label="kinematic")
+        a1.set(ylabel="position error [m]", title="Errors against ground truth")
+        a1.legend()
+        a2.plot(t, np.degrees(np.abs(dyn[:, 5] - tw)), label="dynamics")
+        a2.plot(t, np.degrees(np.abs(kin[:, 5] - tw)), ls="--", label="kinematic")
+        a2.set(xlabel="time [s]", ylabel="yaw-rate error [deg/s]")
+        save(fig, "errors.png")
+    return files
