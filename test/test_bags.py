@@ -7,15 +7,13 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from trackdyn_odom.bagio import BagError, read_bag
+from trackdyn_odom.bagio import read_bag
 from trackdyn_odom.evaluation import replay, report
 from trackdyn_odom.scenario_bags import Noise, write_scenario_bag
 

@@ -200,10 +200,7 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     if not topics or reader.message_count == 0:
         raise BagError(f"{path}: the bag is empty")
     lt, rt = (_norm(t) for t in input_topics)
-    joint_topic = None
-    if lt == rt and topics.get(lt) == "sensor_msgs/msg/JointState":
-        joint_topic = lt
-    else:
+    if not (lt == rt and topics.get(lt) == "sensor_msgs/msg/JointState"):
         for topic, want in ((lt, "left"), (rt, "right")):
             if topic not in topics:
                 raise BagError(f"{path}: no {want} input topic {topic} (topics: "

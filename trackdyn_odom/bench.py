@@ -13,6 +13,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -193,6 +194,29 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
     }
 
 
+def replay_speed(minutes: float = 10.0) -> dict[str, Any]:
+    """Offline replay of a ``minutes`` long 50 Hz bag (random steps, ground truth at 20 Hz),
+    bag reading included, against real time."""
+    from .bagio import read_bag
+    from .evaluation import replay, report
+    from .scenario_bags import Noise, write_scenario_bag
+
+    params = Parameters()
+    with tempfile.TemporaryDirectory(prefix="trackdyn_bench_bag_") as tmp:
+        bag = Path(tmp) / "drive"
+        drive = scenarios.random_steps(minutes * 60.0, 50.0, seed=5, hold_s=(1.0, 6.0))
+        write_scenario_bag("random", bag, params, "mcap", Noise(sigma_mps=0.01), drive=drive)
+        t0 = time.perf_counter()
+        data = read_bag(bag)
+        t1 = time.perf_counter()
+        rep = report(data, replay(data, params))
+        t2 = time.perf_counter()
+    duration = rep["duration_s"]
+    return {"bag": f"{minutes:g} min, sprocket speeds at 50 Hz, truth at 20 Hz, mcap",
+            "read_s": round(t1 - t0, 3), "replay_and_metrics_s": round(t2 - t1, 3),
+            "realtime_factor": round(duration / (t2 - t0), 1)}
+
+
 def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
                    node_seconds: float = 20.0) -> dict[str, Any]:
     """All figures as one JSON-ready dict."""
@@ -206,6 +230,7 @@ def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
     }
     report["speed"] = speed(hours)
     report["start"] = start_times()
+    report["replay"] = replay_speed()
     if node_seconds > 0:
         report["node"] = node_load(node_seconds)
     if accuracy_runs:

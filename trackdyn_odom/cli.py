@@ -75,8 +75,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario(args: argparse.Namespace) -> int:
+    from .bagio import BagError
     from .parameters import load, parse_assignments
-    from .resources import config_path
     from .scenario_bags import Noise, write_scenario_bag
 
     params, _ = load_params(args)
@@ -85,9 +85,6 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         truth, _ = load(args.truth_params, parse_assignments(args.truth_set))
     elif args.truth_set:
         truth = params.replace(parse_assignments(args.truth_set))
-    del config_path
-    from .bagio import BagError
-
     try:
         info = write_scenario_bag(args.name, args.output, truth, args.storage,
                                   Noise.parse(args.noise))

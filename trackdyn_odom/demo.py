@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bagio import NS, BagData, Samples, Truth, read_bag, iter_raw, typestore
+from .bagio import NS, iter_raw, read_bag, typestore
 from .evaluation import ReplayResult, metrics, write_plots
 from .parameters import load
 from .resources import config_path

@@ -56,11 +56,12 @@ class Noise:
 def write_scenario_bag(name: str, output: str | Path, truth_params: Parameters,
                        storage: str = "mcap", noise: Noise = Noise(),
                        truth_rate_hz: float = 20.0, input_rate_hz: float = 50.0,
-                       clock_hz: float = 100.0) -> dict:
-    """Write scenario ``name`` (see :data:`scenarios.DRIVES`) as a rosbag2 bag."""
-    if name not in DRIVES:
+                       clock_hz: float = 100.0, drive=None) -> dict:
+    """Write scenario ``name`` (see :data:`scenarios.DRIVES`) as a rosbag2 bag; ``drive``
+    (t_s, u_l, u_r) at input_rate_hz replaces the named drive."""
+    if drive is None and name not in DRIVES:
         raise ParameterError(f"unknown scenario {name!r} (known: {', '.join(DRIVES)})")
-    t, ul, ur = DRIVES[name](input_rate_hz)
+    t, ul, ur = drive if drive is not None else DRIVES[name](input_rate_hz)
     t_ns = START_NS + np.round(t * NS).astype(np.int64)
     # ground truth: the model on the clean samples, read at truth_rate_hz
     stepper = FixedRateStepper(truth_params, 100.0, input_timeout_s=1e9)
