@@ -36,6 +36,7 @@ setup(
         "pyyaml>=6",
         "rosbags>=0.9.20",
         "matplotlib>=3.6",
+        "scipy>=1.10",
         "ros-jazzy-rclpy[fastrtps]",
         "ros-jazzy-common-interfaces",
     ],

@@ -217,6 +217,27 @@ def replay_speed(minutes: float = 10.0) -> dict[str, Any]:
             "realtime_factor": round(duration / (t2 - t0), 1)}
 
 
+def calibration_speed(minutes: float = 5.0) -> dict[str, Any]:
+    """Calibrating K, kappa, f, phi on one ``minutes`` long 50 Hz drive with ground truth."""
+    from .bagio import read_bag
+    from .calibration import calibrate, prepare
+    from .scenario_bags import write_scenario_bag
+
+    truth = Parameters().replace({"terrain.lateral_shear_ratio": 0.5,
+                                  "terrain.shear_modulus_m": 0.03})
+    with tempfile.TemporaryDirectory(prefix="trackdyn_bench_cal_") as tmp:
+        bag = Path(tmp) / "drive"
+        drive = scenarios.random_steps(minutes * 60.0, 50.0, seed=9, max_speed_mps=4.0,
+                                       hold_s=(2.0, 8.0))
+        write_scenario_bag("random", bag, truth, "mcap", drive=drive)
+        t0 = time.perf_counter()
+        fit = calibrate([prepare(read_bag(bag))], Parameters())
+        elapsed = time.perf_counter() - t0
+    return {"drive": f"{minutes:g} min of random steps at 50 Hz, truth made with K = 0.03 m, "
+                     "kappa = 0.5", "seconds": round(elapsed, 1), "evaluations": fit.evaluations,
+            "fitted": {n: float(f"{v:.4g}") for n, v in zip(fit.names, fit.values)}}
+
+
 def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
                    node_seconds: float = 20.0) -> dict[str, Any]:
     """All figures as one JSON-ready dict."""
@@ -231,6 +252,7 @@ def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
     report["speed"] = speed(hours)
     report["start"] = start_times()
     report["replay"] = replay_speed()
+    report["calibration"] = calibration_speed()
     if node_seconds > 0:
         report["node"] = node_load(node_seconds)
     if accuracy_runs:

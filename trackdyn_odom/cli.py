@@ -190,6 +190,40 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.output, args.scenario, args.rate)
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    import time
+
+    from .bagio import BagError, read_bag
+    from .calibration import DEFAULT_FIT, calibrate, fit_report, prepare, write_parameter_file
+
+    t0 = time.monotonic()
+    params, node_cfg = load_params(args)
+    fit = [n.strip() for n in args.fit.split(",") if n.strip()] if args.fit else DEFAULT_FIT
+    runs = []
+    for bag in args.bags:
+        try:
+            data = read_bag(bag, tuple(args.input_topics), args.truth_topic,
+                            (node_cfg["left_joint"], node_cfg["right_joint"]),
+                            params.vehicle.sprocket_radius_m, node_cfg["input_unit"])
+            runs.append(prepare(data, node_cfg["rate_hz"], args.settle_s))
+        except BagError as exc:
+            raise CliError(str(exc)) from None
+    result = calibrate(runs, params, fit, node_cfg["rate_hz"])
+    report = fit_report(result)
+    print(report)
+    header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
+              + "".join(f"  {b}\n" for b in args.bags)
+              + f"base parameters: {args.params or 'bundled sand.yaml'}\n" + report)
+    extras = {k: v for k, v in node_cfg.items() if k not in ("input",)} if args.keep_node \
+        else None
+    try:
+        write_parameter_file(args.output, result.params, header, extras)
+    except OSError as exc:
+        raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
+    print(f"wrote {args.output} ({time.monotonic() - t0:.1f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="Tracked-vehicle odometry from sprocket speeds with a steering "
@@ -255,6 +289,25 @@ def build_parser() -> argparse.ArgumentParser:
                    default=("left_sprocket_speed", "right_sprocket_speed"),
                    help="Float64 topics, or the same JointState topic twice")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("calibrate", help="fit terrain parameters to drives with ground truth",
+                       description="Bounded least squares of the chosen parameters against the "
+                       "bags' ground truth (yaw rate, body speed, 5 s position drift); prints a "
+                       "fit report and writes a complete parameter file.")
+    p.add_argument("bags", nargs="+", metavar="BAG")
+    _add_params_args(p)
+    p.add_argument("--output", required=True, metavar="YAML")
+    p.add_argument("--fit", metavar="NAMES", help="comma-separated dotted names (default "
+                   "terrain.shear_modulus_m,terrain.lateral_shear_ratio,"
+                   "terrain.rolling_resistance,terrain.friction_angle_deg)")
+    p.add_argument("--truth-topic", default="/ground_truth/odom")
+    p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
+                   default=("left_sprocket_speed", "right_sprocket_speed"))
+    p.add_argument("--settle-s", type=float, default=5.0,
+                   help="ignore the first seconds of each bag (the model starts at rest)")
+    p.add_argument("--keep-node", action="store_true",
+                   help="also write the node parameters of --params into the output")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("play", help="publish a bag with rclpy, with /clock (no ros2 bag here)",
                        description="Publish a bag's messages at their times (scaled by --rate) "

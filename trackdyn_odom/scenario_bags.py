@@ -6,6 +6,7 @@ the model's accuracy against a real vehicle.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,3 +113,46 @@ def write_scenario_bag(name: str, output: str | Path, truth_params: Parameters,
             "truth_distance_m": round(dist, 1),
             "mean_speed_mps": round(float(np.mean((ul + ur) / 2)), 3),
             "samples_per_side": int(t.size), "dropped": int((~keep_l).sum() + (~keep_r).sum())}
+
+
+#: Paper Table 2: steady circular runs on sand, (v_th [m/s], R [m], kinematic yaw-rate error
+#: [deg/s], dynamics-model yaw-rate error [deg/s]).
+TABLE_2 = ((2.3, 12.28, 2.036, 0.278), (2.6, 11.24, 2.44, 0.866), (2.6, 16.35, 1.86, 0.07),
+           (2.6, 18.12, 1.78, 0.103), (2.6, 18.5, 1.68, 0.21), (2.6, 19.64, 1.46, 0.213),
+           (3.3, 12.6, 2.66, 0.53), (3.5, 19.5, 2.11, 0.34), (3.6, 12.8, 3.21, 0.57),
+           (3.7, 20.3, 2.18, 0.07))
+
+
+def write_circle_run_bag(output: str | Path, v_th_mps: float, radius_m: float,
+                         kinematic_error_deg_s: float, tread_m: float = 1.64,
+                         duration_s: float = 40.0, storage: str = "mcap") -> None:
+    """A Table 2 run rebuilt as MODEL.md section 7 describes: the truth is a left circle of
+    radius R at the centroid speed v_th (omega_t = v_th/R); the track speeds are those of the
+    kinematic model with the run's kinematic yaw-rate error, u = v_th -+ B omega_k/2 with
+    omega_k = omega_t + error (the kinematic model over-predicts turning). Speeds at 50 Hz,
+    truth at 20 Hz."""
+    w_t = v_th_mps / radius_m
+    w_k = w_t + math.radians(kinematic_error_deg_s)
+    ul, ur = v_th_mps - tread_m * w_k / 2, v_th_mps + tread_m * w_k / 2
+    types = {"/left_sprocket_speed": "std_msgs/msg/Float64",
+             "/right_sprocket_speed": "std_msgs/msg/Float64",
+             "/ground_truth/odom": "nav_msgs/msg/Odometry", "/clock": "rosgraph_msgs/msg/Clock"}
+    events = []
+    for k in range(int(duration_s * 50) + 1):
+        t = START_NS + k * NS // 50
+        events += [(t, 1, "/left_sprocket_speed", float64(ul)),
+                   (t, 2, "/right_sprocket_speed", float64(ur))]
+    for k in range(int(duration_s * 20) + 1):
+        t = START_NS + k * NS // 20
+        s = k / 20.0
+        th = w_t * s
+        events.append((t, 3, "/ground_truth/odom",
+                       odometry(t, radius_m * math.sin(th), radius_m * (1 - math.cos(th)), th,
+                                v_th_mps, 0.0, w_t)))
+    for k in range(int(duration_s * 100) + 1):
+        t = START_NS + k * NS // 100
+        events.append((t, 0, "/clock", clock(t)))
+    events.sort(key=lambda e: (e[0], e[1]))
+    with BagWriter(output, storage) as w:
+        for t, _, topic, msg in events:
+            w.write(topic, types[topic], t, msg)

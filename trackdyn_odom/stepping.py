@@ -101,10 +101,22 @@ class FixedRateStepper:
             self._last_sample_ns = [None if t is None or t > now_ns else t
                                     for t in self._last_sample_ns]
             self._t_ns = now_ns - now_ns % self.dt_ns
-        n = max(0, (now_ns - self._t_ns) // self.dt_ns)
         res = AdvanceResult(0, 0, jumped, False, False)
+        ul, ur, fresh = self.schedule(now_ns)
+        if ul:
+            self._run(ul, ur, fresh, res)
+        return res
+
+    def schedule(self, now_ns: int) -> tuple[list[float], list[float], list[bool]]:
+        """The inputs (u_l, u_r) [m/s] and freshness of every whole step up to ``now_ns``,
+        consuming the samples and advancing time, without running the models (advance_to
+        runs them; calibration runs them many times over one schedule)."""
+        if self._t_ns is None:
+            start = min([now_ns] + [e[0] for e in self._events[:1]])
+            self._t_ns = start - start % self.dt_ns
+        n = max(0, (now_ns - self._t_ns) // self.dt_ns)
         if n == 0:
-            return res
+            return [], [], []
         ul: list[float] = []
         ur: list[float] = []
         fresh: list[bool] = []
@@ -138,8 +150,7 @@ class FixedRateStepper:
             t0 = t1
         del events[:i]
         self._t_ns = t0
-        self._run(ul, ur, fresh, res)
-        return res
+        return ul, ur, fresh
 
     def _run(self, ul: list[float], ur: list[float], fresh: list[bool],
              res: AdvanceResult) -> None:

@@ -1,0 +1,113 @@
+"""Terrain calibration: the paper's Table 2 held out, trust warnings, refusals, output files."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.bagio import BagError, read_bag
+from trackdyn_odom.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
+from trackdyn_odom.parameters import load
+from trackdyn_odom.scenario_bags import TABLE_2, write_circle_run_bag, write_scenario_bag
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def table2(tmp_path_factory):
+    root = tmp_path_factory.mktemp("table2")
+    paths = []
+    for i, (v, radius, kin_err, _) in enumerate(TABLE_2):
+        path = root / f"run{i + 1:02d}"
+        write_circle_run_bag(path, v, radius, kin_err)
+        paths.append(path)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def runs(table2):
+    return [prepare(read_bag(p)) for p in table2]
+
+
+def test_rebuilt_runs_reproduce_the_kinematic_errors(runs, sand):
+    """The rebuilt inputs give the kinematic model exactly Table 2's yaw-rate errors."""
+    from trackdyn_odom.model import KinematicModel
+
+    for run, row in zip(runs, TABLE_2):
+        k = KinematicModel(sand).run(run.ul[:10], run.ur[:10])
+        assert np.degrees(k[-1, 5] - run.omega.mean()) == pytest.approx(row[2], abs=1e-9)
+
+
+def test_table_1_alone_is_worse_than_kinematic(runs, sand):
+    """MODEL.md section 7: about 4 deg/s with Table 1 and kappa = 1."""
+    assert 3.5 < mean_yaw_rate_error_deg_s(sand, runs) < 4.5
+
+
+@pytest.mark.parametrize("train, test", [((0, 2, 4, 6, 8), (1, 3, 5, 7, 9)),
+                                         ((1, 3, 5, 7, 9), (0, 2, 4, 6, 8))])
+def test_held_out_yaw_rate_error_at_the_papers_level(runs, sand, train, test):
+    fit = calibrate([runs[i] for i in train], sand)
+    held_out = mean_yaw_rate_error_deg_s(fit.params, [runs[i] for i in test])
+    print(f"fit on runs {[i + 1 for i in train]}: {dict(zip(fit.names, fit.values))}, "
+          f"held-out mean yaw-rate error {held_out:.3f} deg/s")
+    assert held_out <= 0.325
+    assert fit.after["yaw_rate_deg_s"] < 0.1 * fit.before["yaw_rate_deg_s"]
+
+
+def test_shipped_calibrated_sand_is_at_the_papers_level(runs):
+    params, _ = load(REPO / "config" / "sand_calibrated.yaml")
+    assert mean_yaw_rate_error_deg_s(params, runs) <= 0.325
+    assert params.terrain.lateral_shear_ratio < 1.0
+
+
+def test_shipped_cement_is_a_valid_parameter_file():
+    params, _ = load(REPO / "config" / "cement.yaml")
+    assert "STARTING POINT TO CALIBRATE" in (REPO / "config" / "cement.yaml").read_text()
+    assert params.terrain.cohesion_pa == 0.0
+
+
+def test_calibrate_command_recovers_truth_and_writes_a_loadable_file(cli_cmd, tmp_path, sand):
+    truth = sand.replace({"terrain.lateral_shear_ratio": 0.5, "terrain.shear_modulus_m": 0.03})
+    bag = tmp_path / "site"
+    write_scenario_bag("general", bag, truth, "mcap")
+    out = tmp_path / "fitted.yaml"
+    res = subprocess.run([*cli_cmd, "calibrate", str(bag), "--params",
+                          str(REPO / "config/sand.yaml"), "--output", str(out), "--fit",
+                          "terrain.shear_modulus_m,terrain.lateral_shear_ratio"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "before" in res.stdout and "+- 1 sigma" in res.stdout
+    fitted, _ = load(out)
+    assert fitted.terrain.lateral_shear_ratio == pytest.approx(0.5, rel=1e-3)
+    assert fitted.terrain.shear_modulus_m == pytest.approx(0.03, rel=1e-3)
+    text = out.read_text()
+    assert str(bag) in text and "residuals" in text
+    # the node's tools load it
+    sim = subprocess.run([*cli_cmd, "simulate", "--params", str(out)], capture_output=True,
+                         text=True, timeout=300)
+    assert sim.returncode == 0, sim.stderr
+
+
+def test_a_straight_drive_does_not_excite_lateral_parameters(tmp_path, sand):
+    bag = tmp_path / "straight"
+    t = np.arange(0, 60, 0.02)
+    u = np.minimum(t / 3, 1.0) * 2.5
+    write_scenario_bag("straight", bag, sand, "mcap", drive=(t, u, u.copy()))
+    fit = calibrate([prepare(read_bag(bag))], sand, ("terrain.lateral_shear_ratio",
+                                                      "terrain.shear_modulus_m"))
+    assert any("terrain.lateral_shear_ratio" in w and "excite" in w for w in fit.warnings)
+
+
+def test_bag_without_ground_truth_is_refused(cli_cmd, tmp_path, sand):
+    bag = tmp_path / "no_truth"
+    write_scenario_bag("circle", bag, sand, "mcap")
+    with pytest.raises(BagError, match="no ground truth"):
+        prepare(read_bag(bag, truth_topic="/nope"))
+    res = subprocess.run([*cli_cmd, "calibrate", str(bag), "--truth-topic", "/nope",
+                          "--output", str(tmp_path / "o.yaml")], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 2
+    assert "no ground truth" in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1

@@ -1,0 +1,252 @@
+"""Terrain calibration from drives with ground truth (bounded least squares, scipy).
+
+Residuals, after a settling time at the start of each bag (the model starts at rest):
+
+* yaw rate, model minus truth, in units of 0.2 deg/s;
+* body speed |v|, model minus truth, in units of 0.1 m/s;
+* position drift over 5 s windows: each window's displacement expressed in the frame of its
+  own starting heading (so a heading error made earlier does not count again), model minus
+  truth, in units of 1 m (it integrates the two others, so it counts less).
+
+The step inputs are built once per bag with the node's stepping rules
+(:meth:`FixedRateStepper.schedule`); each evaluation only reruns the dynamics kernel.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from .bagio import NS, BagData, BagError
+from .model import DynamicsModel
+from .parameters import NODE_NAME, ParameterError, Parameters, parameter_infos
+from .stepping import FixedRateStepper
+
+DEFAULT_FIT = ("terrain.shear_modulus_m", "terrain.lateral_shear_ratio",
+               "terrain.rolling_resistance", "terrain.friction_angle_deg")
+BOUNDS = {"terrain.shear_modulus_m": (0.001, 0.2), "terrain.lateral_shear_ratio": (0.05, 2.0),
+          "terrain.rolling_resistance": (0.0, 0.3), "terrain.friction_angle_deg": (5.0, 45.0),
+          "terrain.cohesion_pa": (0.0, 50000.0), "vehicle.yaw_inertia_kgm2": (100.0, 1e6),
+          "vehicle.cog_height_m": (0.0, 3.0)}
+SCALE = {"yaw_rate_deg_s": 0.2, "speed_mps": 0.1, "drift_m": 1.0}
+WINDOW_S = 5.0
+
+
+@dataclass
+class Run:
+    """One bag prepared for fitting: step inputs and the truth at the compared steps."""
+
+    name: str
+    ul: np.ndarray
+    ur: np.ndarray
+    idx: np.ndarray            # step index (row of DynamicsModel.run) of each truth sample used
+    t_s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    omega: np.ndarray
+    speed: np.ndarray
+    turning: float             # mean |omega| of the truth [rad/s]
+
+
+def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run:
+    """Step inputs and aligned truth of one bag; refuses a bag without ground truth."""
+    if data.truth is None:
+        raise BagError(f"{data.path}: no ground truth (nav_msgs/Odometry or "
+                       "geometry_msgs/PoseStamped): it cannot be used for calibration")
+    st = FixedRateStepper(Parameters(), rate_hz, input_timeout_s=1e9)
+    t = np.concatenate([data.left.t_ns, data.right.t_ns])
+    side = np.r_[np.zeros(data.left.t_ns.size, int), np.ones(data.right.t_ns.size, int)]
+    u = np.concatenate([data.left.u_mps, data.right.u_mps])
+    for k in np.argsort(t, kind="stable"):                       # both sides in time order
+        if math.isfinite(u[k]):
+            st.add_sample(int(t[k]), int(side[k]), float(u[k]))
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    end = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(data.truth.t_ns[-1]))
+    ul, ur, _ = st.schedule(end)
+    t_start = first - first % st.dt_ns
+    tr = data.truth
+    idx = (tr.t_ns - t_start) // st.dt_ns - 1                    # state after the step ending at t
+    keep = (idx >= 0) & (idx < len(ul)) & ((tr.t_ns - first) / NS >= settle_s)
+    if keep.sum() < 10:
+        raise BagError(f"{data.path}: fewer than 10 ground-truth samples after the first "
+                       f"{settle_s:g} s")
+    yaw = np.unwrap(tr.yaw_rad)
+    t_s = tr.t_ns / NS
+    omega = tr.omega_radps if tr.omega_radps is not None else np.gradient(yaw, t_s)
+    vx = np.gradient(tr.x_m, t_s)
+    vy = np.gradient(tr.y_m, t_s)
+    speed = np.hypot(vx, vy)
+    return Run(str(data.path), np.asarray(ul), np.asarray(ur), idx[keep].astype(np.int64),
+               t_s[keep], tr.x_m[keep], tr.y_m[keep], yaw[keep], omega[keep], speed[keep],
+               float(np.mean(np.abs(omega[keep]))))
+
+
+def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0) -> np.ndarray:
+    """Dynamics-model rows (x, y, theta, vx, vy, omega) at the run's truth samples."""
+    return DynamicsModel(params, rate_hz).run(run.ul, run.ur)[run.idx]
+
+
+def _windows(t: np.ndarray) -> list[tuple[int, int]]:
+    out, i = [], 0
+    while i < len(t):
+        j = int(np.searchsorted(t, t[i] + WINDOW_S))
+        if j >= len(t):
+            break
+        out.append((i, j))
+        i = j
+    return out
+
+
+def residual_groups(params: Parameters, runs: Sequence[Run],
+                    rate_hz: float = 100.0) -> dict[str, np.ndarray]:
+    """Unscaled residuals by group: yaw rate [deg/s], speed [m/s], window drift [m]."""
+    yaw, spd, drift = [], [], []
+    for run in runs:
+        m = model_at_truth(params, run, rate_hz)
+        yaw.append(np.degrees(m[:, 5] - run.omega))
+        spd.append(np.hypot(m[:, 3], m[:, 4]) - run.speed)
+        for i, j in _windows(run.t_s):
+            for src, (x, y, th) in (("m", (m[:, 0], m[:, 1], m[:, 2])),
+                                    ("t", (run.x, run.y, run.yaw))):
+                c, s = math.cos(th[i]), math.sin(th[i])
+                dx, dy = x[j] - x[i], y[j] - y[i]
+                if src == "m":
+                    mx, my = c * dx + s * dy, -s * dx + c * dy
+                else:
+                    drift.append(mx - (c * dx + s * dy))
+                    drift.append(my - (-s * dx + c * dy))
+    return {"yaw_rate_deg_s": np.concatenate(yaw), "speed_mps": np.concatenate(spd),
+            "drift_m": np.asarray(drift)}
+
+
+def mean_yaw_rate_error_deg_s(params: Parameters, runs: Sequence[Run]) -> float:
+    """Mean over runs of the mean |yaw-rate error| [deg/s] after settling (Table 2's metric)."""
+    return float(np.mean([np.mean(np.abs(residual_groups(params, [r])["yaw_rate_deg_s"]))
+                          for r in runs]))
+
+
+@dataclass
+class FitResult:
+    names: list[str]
+    values: np.ndarray
+    initial: np.ndarray
+    sigma: np.ndarray
+    correlation: np.ndarray
+    before: dict[str, float]
+    after: dict[str, float]
+    params: Parameters
+    warnings: list[str] = field(default_factory=list)
+    evaluations: int = 0
+
+
+def _rms(groups: dict[str, np.ndarray]) -> dict[str, float]:
+    out = {k: float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0 for k, v in groups.items()}
+    out["mean_abs_yaw_rate_deg_s"] = float(np.mean(np.abs(groups["yaw_rate_deg_s"])))
+    return out
+
+
+def calibrate(runs: Sequence[Run], base: Parameters,
+              fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0) -> FitResult:
+    """Bounded least squares of the chosen parameters; warnings for weak fits."""
+    from scipy.optimize import least_squares
+
+    names = list(fit)
+    known = {i.name for i in parameter_infos()}
+    for n in names:
+        if n not in known:
+            raise ParameterError(f"--fit {n}: unknown parameter")
+        if n not in BOUNDS:
+            raise ParameterError(f"--fit {n}: not a fittable parameter (fittable: "
+                                 f"{', '.join(BOUNDS)})")
+    lb = np.array([BOUNDS[n][0] for n in names])
+    ub = np.array([BOUNDS[n][1] for n in names])
+    x0 = np.clip(np.array([float(base.get(n)) for n in names]), lb, ub)
+    weights = {k: 1.0 / v for k, v in SCALE.items()}
+    count = [0]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        count[0] += 1
+        p = base.replace(dict(zip(names, x)))
+        groups = residual_groups(p, runs, rate_hz)
+        # each group weighted per sample and by its scale; groups of different sizes count
+        # by their own number of samples
+        return np.concatenate([groups[k] * weights[k] / math.sqrt(max(1, groups[k].size))
+                               for k in SCALE])
+
+    before = _rms(residual_groups(base.replace(dict(zip(names, x0))), runs, rate_hz))
+    res = least_squares(fun, x0, bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
+                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=200)
+    fitted = base.replace(dict(zip(names, res.x)))
+    after = _rms(residual_groups(fitted, runs, rate_hz))
+    jac = res.jac
+    dof = max(1, res.fun.size - len(names))
+    s2 = 2.0 * res.cost / dof
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2
+    except np.linalg.LinAlgError:
+        cov = np.full((len(names), len(names)), np.nan)
+    sigma = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sigma, sigma)
+    warnings = []
+    col = np.linalg.norm(jac, axis=0) * np.maximum(np.abs(res.x), 1e-9)
+    for i, n in enumerate(names):
+        if col[i] < 1e-3 * max(col.max(), 1e-300) or not np.isfinite(sigma[i]) or \
+                sigma[i] > abs(res.x[i]):
+            hint = " (no turns in the drive?)" if "lateral" in n or "shear_modulus" in n \
+                and max(r.turning for r in runs) < 0.02 else ""
+            warnings.append(f"{n}: the drive does not excite it{hint}; its value is not "
+                            "determined by these bags")
+        span = ub[i] - lb[i]
+        if res.x[i] - lb[i] < 1e-3 * span or ub[i] - res.x[i] < 1e-3 * span:
+            warnings.append(f"{n} = {res.x[i]:.6g} ended at its bound [{lb[i]:g}, {ub[i]:g}]")
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.95:
+                warnings.append(f"{names[i]} and {names[j]} are strongly correlated "
+                                f"({corr[i, j]:+.2f}): the bags cannot separate them")
+    if max(r.turning for r in runs) < 0.02 and not any("excite" in w for w in warnings):
+        warnings.append("the drives hardly turn (mean |yaw rate| < 1 deg/s): lateral terrain "
+                        "parameters are weakly determined")
+    return FitResult(names, res.x, x0, sigma, corr, before, after, fitted, warnings, count[0])
+
+
+def fit_report(fit: FitResult) -> str:
+    lines = ["residuals (RMS)               before       after"]
+    for key, label in (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),
+                       ("drift_m", "5 s window drift [m]"),
+                       ("mean_abs_yaw_rate_deg_s", "mean |yaw-rate error| [deg/s]")):
+        lines.append(f"  {label:28s}{fit.before[key]:>9.4f}{fit.after[key]:>12.4f}")
+    lines.append("parameters                     initial      fitted   +- 1 sigma")
+    for n, x0, x, s in zip(fit.names, fit.initial, fit.values, fit.sigma):
+        lines.append(f"  {n:28s}{x0:>10.5g}{x:>12.5g}{s:>12.3g}")
+    if len(fit.names) > 1:
+        lines.append("correlations")
+        for i, n in enumerate(fit.names):
+            lines.append(f"  {n:28s}" + "".join(f"{fit.correlation[i, j]:>7.2f}"
+                                                 for j in range(len(fit.names))))
+    lines += [f"warning: {w}" for w in fit.warnings]
+    lines.append(f"({fit.evaluations} model evaluations)")
+    return "\n".join(lines)
+
+
+def write_parameter_file(path: str | Path, params: Parameters, header: str,
+                         extras: Optional[dict[str, Any]] = None) -> None:
+    """A complete ROS parameter YAML that the node and the tools load."""
+    tree: dict[str, Any] = {}
+    for name, value in params.to_flat().items():
+        if value is None:
+            continue
+        section, key = name.split(".", 1)
+        tree.setdefault(section, {})[key] = float(f"{value:.6g}") if isinstance(value, float) \
+            else value
+    for k, v in (extras or {}).items():
+        tree[k] = list(v) if isinstance(v, tuple) else v
+    body = yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}, sort_keys=False)
+    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    Path(path).write_text(comment + body)
