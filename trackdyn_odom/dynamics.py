@@ -741,6 +741,18 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
 
 
 @njit(cache=True, error_model="numpy")
+def _sums_at(prm, xp, wp, nw, ul, ur, vx, vy, om):
+    """Per-wheel shear sums with their Jacobian columns at one state (for the test helpers)."""
+    tc = np.empty((2, xp.size))
+    xm = np.empty((2, xp.size))
+    sums = np.zeros((2, nw, N_SUMS))
+    _contact(ul, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 0)
+    _contact(ur, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 1)
+    _all_sums(prm, xp, wp, xp.size // nw, tc, xm, ul, ur, vx, vy, om, True, sums)
+    return sums
+
+
+@njit(cache=True, error_model="numpy")
 def forces_at(prm, xw, xp, wp, state, ul, ur, f, jm, pc, nload, fxt, ld):
     """Velocity derivatives and Jacobian at ``state`` with its consistent loads.
 
@@ -750,13 +762,7 @@ def forces_at(prm, xw, xp, wp, state, ul, ur, f, jm, pc, nload, fxt, ld):
     the starting guess).
     """
     nw = xw.size
-    nq = xp.size // nw
-    tc = np.empty((2, xp.size))
-    xm = np.empty((2, xp.size))
-    sums = np.zeros((2, nw, N_SUMS))
-    _contact(ul, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 0)
-    _contact(ur, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 1)
-    _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, state[S_VX], state[S_VY], state[S_W], True, sums)
+    sums = _sums_at(prm, xp, wp, nw, ul, ur, state[S_VX], state[S_VY], state[S_W])
     _consistent_derivs(prm, xw, sums, pc, nload, math.tanh(ul / prm[I_VEPS]),
                        math.tanh(ur / prm[I_VEPS]), state[S_VX], state[S_VY], state[S_W], True,
                        f, jm, fxt, np.zeros(9), ld, False,
@@ -769,14 +775,7 @@ def forces_fixed_loads(prm, xw, xp, wp, vel, ul, ur, pc, nload, f, jm):
 
     For tests: the analytic Jacobian jm must match finite differences of f at fixed loads.
     """
-    nw = xw.size
-    nq = xp.size // nw
-    tc = np.empty((2, xp.size))
-    xm = np.empty((2, xp.size))
-    sums = np.zeros((2, nw, N_SUMS))
-    _contact(ul, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 0)
-    _contact(ur, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 1)
-    _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, vel[0], vel[1], vel[2], True, sums)
+    sums = _sums_at(prm, xp, wp, xw.size, ul, ur, vel[0], vel[1], vel[2])
     _derivs(prm, sums, pc, nload, math.tanh(ul / prm[I_VEPS]), math.tanh(ur / prm[I_VEPS]),
             vel[0], vel[1], vel[2], True, f, jm, np.zeros(2), np.zeros(9))
 

@@ -94,7 +94,38 @@ def _inputs(u_l_mps, u_r_mps) -> tuple[np.ndarray, np.ndarray]:
     return ul, ur
 
 
-class DynamicsModel:
+class _FixedRateModel:
+    """Shared stepping interface; subclasses provide ``_kernel(ul, ur, out)`` and a state."""
+
+    dt_s: float
+    _empty: np.ndarray
+
+    def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def run(self, u_l_mps, u_r_mps) -> np.ndarray:
+        """Advance one step per input pair; returns (k, 6) rows of :data:`COLUMNS`."""
+        ul, ur = _inputs(u_l_mps, u_r_mps)
+        out = np.empty((ul.size, 6))
+        self._kernel(ul, ur, out)
+        return out
+
+    def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
+        """Like :meth:`run` without output rows or input checks: float64 arrays of equal length
+        and finite values only (the stepper's hot path)."""
+        self._kernel(u_l_mps, u_r_mps, self._empty)
+
+    def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None:
+        """Advance ``steps`` steps with constant track speeds [m/s], without output rows."""
+        if steps <= 0:
+            return
+        if not (math.isfinite(u_l_mps) and math.isfinite(u_r_mps)):
+            raise ValueError("track speeds must be finite")
+        self._kernel(np.full(steps, float(u_l_mps)), np.full(steps, float(u_r_mps)),
+                     self._empty)
+
+
+class DynamicsModel(_FixedRateModel):
     """The steering dynamics model of MODEL.md, stepped at a fixed rate.
 
     Parameters
@@ -117,30 +148,9 @@ class DynamicsModel:
         """Back to the origin, at rest, heading 0, static loads."""
         self._state[:] = 0.0
 
-    def run(self, u_l_mps, u_r_mps) -> np.ndarray:
-        """Advance one step per input pair; returns (k, 6) rows of :data:`COLUMNS`."""
-        ul, ur = _inputs(u_l_mps, u_r_mps)
-        out = np.empty((ul.size, 6))
+    def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
         dyn.dynamics_run(self._state, self._const, self._xw, self._xp, self._wp, ul, ur,
                          self.dt_s, out)
-        return out
-
-    def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
-        """Like :meth:`run` without output rows or input checks: float64 arrays of equal length
-        and finite values only (the stepper's hot path)."""
-        dyn.dynamics_run(self._state, self._const, self._xw, self._xp, self._wp, u_l_mps,
-                         u_r_mps, self.dt_s, self._empty)
-
-    def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None:
-        """Advance ``steps`` steps with constant track speeds [m/s], without output rows."""
-        if steps <= 0:
-            return
-        ul = np.full(steps, float(u_l_mps))
-        ur = np.full(steps, float(u_r_mps))
-        if not (math.isfinite(ul[0]) and math.isfinite(ur[0])):
-            raise ValueError("track speeds must be finite")
-        dyn.dynamics_run(self._state, self._const, self._xw, self._xp, self._wp, ul, ur,
-                         self.dt_s, self._empty)
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -192,7 +202,7 @@ class DynamicsModel:
                 "forced": int(s[dyn.S_NFORCED])}
 
 
-class KinematicModel:
+class KinematicModel(_FixedRateModel):
     """The kinematic baseline (MODEL.md section 3) with the same interface."""
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0) -> None:
@@ -211,24 +221,8 @@ class KinematicModel:
         """Zero the twist and keep the pose."""
         self._state[3:] = 0.0
 
-    def run(self, u_l_mps, u_r_mps) -> np.ndarray:
-        ul, ur = _inputs(u_l_mps, u_r_mps)
-        out = np.empty((ul.size, 6))
+    def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
         kinematic_run(self._state, self._tread_m, ul, ur, self.dt_s, out)
-        return out
-
-    def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
-        """Like :meth:`run` without output rows or input checks (the stepper's hot path)."""
-        kinematic_run(self._state, self._tread_m, u_l_mps, u_r_mps, self.dt_s, self._empty)
-
-    def advance(self, u_l_mps: float, u_r_mps: float, steps: int = 1) -> None:
-        if steps <= 0:
-            return
-        ul = np.full(steps, float(u_l_mps))
-        ur = np.full(steps, float(u_r_mps))
-        if not (math.isfinite(ul[0]) and math.isfinite(ur[0])):
-            raise ValueError("track speeds must be finite")
-        kinematic_run(self._state, self._tread_m, ul, ur, self.dt_s, self._empty)
 
     @property
     def pose(self) -> tuple[float, float, float]:
