@@ -280,11 +280,13 @@ def wait_started(listener: Listener, proc, timeout_s=60.0):
         listener.executor.spin_once(timeout_sec=0.05)
 
 
-def test_node_process_publishes_at_rate(context, cli_cmd):
+@pytest.mark.parametrize("executor", ["events", "single"])
+def test_node_process_publishes_at_rate(context, cli_cmd, executor):
     proc = subprocess.Popen(node_cmd(cli_cmd) + ["--ros-args", "--params-file",
                                                  str(REPO / "config/sand.yaml")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    listener = Listener(context, "process_listener")
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, TRACKDYN_ODOM_EXECUTOR=executor))
+    listener = Listener(context, f"process_listener_{executor}")
     try:
         wait_started(listener, proc)
         listener.run(4.0)
