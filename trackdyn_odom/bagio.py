@@ -128,6 +128,12 @@ class Truth:
     yaw_rad: np.ndarray
     omega_radps: Optional[np.ndarray]
 
+    def yaw_rate_radps(self) -> np.ndarray:
+        """The recorded yaw rate, or the derivative of the unwrapped heading without one."""
+        if self.omega_radps is not None:
+            return self.omega_radps
+        return np.gradient(np.unwrap(self.yaw_rad), self.t_ns / NS)
+
 
 @dataclass
 class BagData:
@@ -138,6 +144,18 @@ class BagData:
     topics: dict[str, str]
     start_ns: int
     end_ns: int
+
+    def merged_samples(self, max_speed_mps: float = math.inf):
+        """Both tracks' samples in time order (left first at equal times), without the ones
+        the node drops (not finite, or faster than ``max_speed_mps``): (t_ns, side, u_mps)."""
+        t = np.concatenate([self.left.t_ns, self.right.t_ns])
+        side = np.concatenate([np.zeros(self.left.t_ns.size, np.int64),
+                               np.ones(self.right.t_ns.size, np.int64)])
+        u = np.concatenate([self.left.u_mps, self.right.u_mps])
+        order = np.argsort(t, kind="stable")
+        t, side, u = t[order], side[order], u[order]
+        keep = np.isfinite(u) & (np.abs(u) <= max_speed_mps)
+        return t[keep], side[keep], u[keep]
 
 
 def _open_reader(path: Path):

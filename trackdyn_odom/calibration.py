@@ -59,12 +59,8 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run
         raise BagError(f"{data.path}: no ground truth (nav_msgs/Odometry or "
                        "geometry_msgs/PoseStamped): it cannot be used for calibration")
     st = FixedRateStepper(Parameters(), rate_hz, input_timeout_s=1e9)
-    t = np.concatenate([data.left.t_ns, data.right.t_ns])
-    side = np.r_[np.zeros(data.left.t_ns.size, int), np.ones(data.right.t_ns.size, int)]
-    u = np.concatenate([data.left.u_mps, data.right.u_mps])
-    for k in np.argsort(t, kind="stable"):                       # both sides in time order
-        if math.isfinite(u[k]):
-            st.add_sample(int(t[k]), int(side[k]), float(u[k]))
+    for t, side, u in zip(*data.merged_samples()):
+        st.add_sample(int(t), int(side), float(u))
     first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
     end = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(data.truth.t_ns[-1]))
     ul, ur, _ = st.schedule(end)
@@ -77,7 +73,7 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run
                        f"{settle_s:g} s")
     yaw = np.unwrap(tr.yaw_rad)
     t_s = tr.t_ns / NS
-    omega = tr.omega_radps if tr.omega_radps is not None else np.gradient(yaw, t_s)
+    omega = tr.yaw_rate_radps()
     vx = np.gradient(tr.x_m, t_s)
     vy = np.gradient(tr.y_m, t_s)
     speed = np.hypot(vx, vy)

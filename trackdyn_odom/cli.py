@@ -99,18 +99,12 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     import json
 
-    from .bagio import BagError, read_bag
     from .evaluation import replay, report, write_plots
 
     params, node_cfg = load_params(args)
-    lt, rt = args.input_topics
-    try:
-        data = read_bag(args.bag, (lt, rt), args.truth_topic,
-                        (node_cfg["left_joint"], node_cfg["right_joint"]),
-                        params.vehicle.sprocket_radius_m, node_cfg["input_unit"], progress=True)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
-    result = replay(data, params, node_cfg["rate_hz"], node_cfg["input_timeout_s"])
+    data = _read_bag(args, args.bag, params, node_cfg, progress=True)
+    result = replay(data, params, node_cfg["rate_hz"], node_cfg["input_timeout_s"],
+                    node_cfg["max_track_speed_mps"])
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg["rate_hz"])
     if args.plots:
@@ -125,22 +119,38 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bool = False):
+    """A bag's sprocket speeds and truth as the node would read them (--input-topics,
+    --truth-topic, the node's joint names and input unit); bag errors become CliError."""
+    from .bagio import BagError, read_bag
+
+    try:
+        return read_bag(bag, tuple(args.input_topics), args.truth_topic,
+                        (node_cfg["left_joint"], node_cfg["right_joint"]),
+                        params.vehicle.sprocket_radius_m, node_cfg["input_unit"], progress)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--truth-topic", default="/ground_truth/odom",
+                   help="nav_msgs/Odometry or geometry_msgs/PoseStamped (default "
+                        "/ground_truth/odom)")
+    p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
+                   default=("left_sprocket_speed", "right_sprocket_speed"),
+                   help="Float64 topics, or the same JointState topic twice")
+
+
 def _table(rep: dict) -> str:
     """Side-by-side summary of a replay report."""
+    from .evaluation import comparison_table
+
     models = rep["models"]
     if "mean_position_error_m" not in models["dynamics"]:
         return (f"{rep['bag']}: {rep['duration_s']} s, no ground truth; dynamics path "
                 f"{models['dynamics']['distance_m']} m, kinematic {models['kinematic']['distance_m']} m")
-    rows = [("mean position error [m]", "mean_position_error_m"),
-            ("max position error [m]", "max_position_error_m"),
-            ("mean position error [% of distance]", "mean_position_error_pct"),
-            ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
-            ("max heading error [deg]", "max_heading_error_deg")]
-    lines = [f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground truth",
-             f"{'':38s}{'kinematic':>12s}{'dynamics':>12s}"]
-    for label, key in rows:
-        lines.append(f"{label:38s}{models['kinematic'][key]:>12}{models['dynamics'][key]:>12}")
-    return "\n".join(lines)
+    return "\n".join([f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground "
+                      "truth"] + comparison_table(models))
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -193,7 +203,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
-    from .bagio import BagError, read_bag
+    from .bagio import BagError
     from .calibration import DEFAULT_FIT, calibrate, fit_report, prepare, write_parameter_file
 
     t0 = time.monotonic()
@@ -201,10 +211,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     fit = [n.strip() for n in args.fit.split(",") if n.strip()] if args.fit else DEFAULT_FIT
     runs = []
     for bag in args.bags:
+        data = _read_bag(args, bag, params, node_cfg)
         try:
-            data = read_bag(bag, tuple(args.input_topics), args.truth_topic,
-                            (node_cfg["left_joint"], node_cfg["right_joint"]),
-                            params.vehicle.sprocket_radius_m, node_cfg["input_unit"])
             runs.append(prepare(data, node_cfg["rate_hz"], args.settle_s))
         except BagError as exc:
             raise CliError(str(exc)) from None
@@ -282,12 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params_args(p)
     p.add_argument("--output", metavar="JSON", help="write the report here (and print a table)")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures here")
-    p.add_argument("--truth-topic", default="/ground_truth/odom",
-                   help="nav_msgs/Odometry or geometry_msgs/PoseStamped (default "
-                        "/ground_truth/odom)")
-    p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
-                   default=("left_sprocket_speed", "right_sprocket_speed"),
-                   help="Float64 topics, or the same JointState topic twice")
+    _add_bag_input_args(p)
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("calibrate", help="fit terrain parameters to drives with ground truth",
@@ -300,9 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fit", metavar="NAMES", help="comma-separated dotted names (default "
                    "terrain.shear_modulus_m,terrain.lateral_shear_ratio,"
                    "terrain.rolling_resistance,terrain.friction_angle_deg)")
-    p.add_argument("--truth-topic", default="/ground_truth/odom")
-    p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
-                   default=("left_sprocket_speed", "right_sprocket_speed"))
+    _add_bag_input_args(p)
     p.add_argument("--settle-s", type=float, default=5.0,
                    help="ignore the first seconds of each bag (the model starts at rest)")
     p.add_argument("--keep-node", action="store_true",

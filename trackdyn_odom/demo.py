@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .bagio import NS, iter_raw, read_bag, typestore
-from .evaluation import ReplayResult, metrics, write_plots
+from .evaluation import ReplayResult, comparison_table, metrics, write_plots
 from .parameters import load
 from .resources import config_path
 from .scenario_bags import Noise, write_scenario_bag
@@ -123,15 +123,8 @@ def run_demo(out_dir: str, scenario: str = "general", rate: float = 4.0) -> int:
                    "accuracy on a real vehicle",
            "plots": [str(p) for p in write_plots(data, result, out / "plots")]}
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-    m = rep["models"]
     print(f"3/3 the node's odometry against ground truth ({rep['distance_m']} m):")
-    print(f"  {'':36s}{'kinematic':>12s}{'dynamics':>12s}")
-    for label, key in (("mean position error [m]", "mean_position_error_m"),
-                       ("max position error [m]", "max_position_error_m"),
-                       ("mean position error [% distance]", "mean_position_error_pct"),
-                       ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
-                       ("max heading error [deg]", "max_heading_error_deg")):
-        print(f"  {label:36s}{m['kinematic'][key]:>12}{m['dynamics'][key]:>12}")
+    print("\n".join(comparison_table(rep["models"], indent="  ")))
     print(f"report {out / 'report.json'}, plots in {out / 'plots'} "
           f"({time.monotonic() - t_start:.0f} s)")
     return 0 if run["node_exit"] == 0 else 1

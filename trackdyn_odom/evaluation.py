@@ -32,17 +32,11 @@ class ReplayResult:
 
 
 def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
-           input_timeout_s: float = 0.5) -> ReplayResult:
-    """Run both models over the bag's samples at ``rate_hz`` with the node's stepping."""
+           input_timeout_s: float = 0.5, max_track_speed_mps: float = 30.0) -> ReplayResult:
+    """Run both models over the bag's samples at ``rate_hz`` with the node's stepping; the
+    samples the node would drop (non-finite, above ``max_track_speed_mps``) are dropped."""
     stepper = FixedRateStepper(params, rate_hz, input_timeout_s)
-    t = np.concatenate([data.left.t_ns, data.right.t_ns])
-    side = np.concatenate([np.zeros(data.left.t_ns.size, np.int64),
-                           np.ones(data.right.t_ns.size, np.int64)])
-    u = np.concatenate([data.left.u_mps, data.right.u_mps])
-    order = np.argsort(t, kind="stable")
-    t, side, u = t[order], side[order], u[order]
-    keep = np.isfinite(u) & (np.abs(u) <= 30.0)       # the node drops these too
-    t, side, u = t[keep], side[keep], u[keep]
+    t, side, u = data.merged_samples(max_track_speed_mps)
     if data.truth is not None:
         query = data.truth.t_ns
     else:
@@ -80,10 +74,7 @@ def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
     tr = data.truth
     assert tr is not None
     tx, ty, tth = _relative(tr.x_m, tr.y_m, np.unwrap(tr.yaw_rad))
-    if tr.omega_radps is not None:
-        tw = tr.omega_radps
-    else:
-        tw = np.gradient(np.unwrap(tr.yaw_rad), tr.t_ns / NS)
+    tw = tr.yaw_rate_radps()
     dist = path_length(tx, ty)
     out: dict[str, Any] = {}
     for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic)):
@@ -112,6 +103,22 @@ def summary(result: ReplayResult) -> dict[str, Any]:
                      "final_y_m": round(float(arr[-1, 1]), 3),
                      "final_heading_deg": round(math.degrees(float(arr[-1, 2])), 2)}
     return {"distance_m": out["dynamics"]["distance_m"], "models": out}
+
+
+TABLE_ROWS = (("mean position error [m]", "mean_position_error_m"),
+              ("max position error [m]", "max_position_error_m"),
+              ("mean position error [% of distance]", "mean_position_error_pct"),
+              ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
+              ("max heading error [deg]", "max_heading_error_deg"))
+
+
+def comparison_table(models: dict[str, dict[str, Any]], indent: str = "") -> list[str]:
+    """Lines of a kinematic-vs-dynamics table of the metrics of :func:`metrics`."""
+    lines = [f"{indent}{'':38s}{'kinematic':>12s}{'dynamics':>12s}"]
+    for label, key in TABLE_ROWS:
+        lines.append(f"{indent}{label:38s}{models['kinematic'][key]:>12}"
+                     f"{models['dynamics'][key]:>12}")
+    return lines
 
 
 def report(data: BagData, result: ReplayResult, params_path: Optional[str] = None,
@@ -165,8 +172,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> lis
     truth = data.truth
     if truth is not None:
         tx, ty, tth = _relative(truth.x_m, truth.y_m, np.unwrap(truth.yaw_rad))
-        tw = truth.omega_radps if truth.omega_radps is not None else \
-            np.gradient(np.unwrap(truth.yaw_rad), truth.t_ns / NS)
+        tw = truth.yaw_rate_radps()
     dx, dy, dth = _relative(dyn[:, 0], dyn[:, 1], dyn[:, 2])
     kx, ky, kth = _relative(kin[:, 0], kin[:, 1], kin[:, 2])
 
