@@ -13,7 +13,7 @@ from setuptools import find_packages, setup
 PACKAGE = "trackdyn_odom"
 WHEEL_COMMANDS = {"bdist_wheel", "editable_wheel", "dist_info", "sdist"}
 #: executables for `ros2 run`, installed by colcon only (see the module docstring)
-ROS_EXECUTABLES = {"node": "trackdyn_odom.node:main"}
+ROS_EXECUTABLES = {"node": "trackdyn_odom.ros.node:main"}
 
 console_scripts = ["trackdyn-odom = trackdyn_odom.cli:main"]
 if not WHEEL_COMMANDS.intersection(sys.argv):
@@ -23,7 +23,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["data/*"]},
+    package_data={f"{PACKAGE}.tools": ["data/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def sand():
-    from trackdyn_odom.parameters import load
+    from trackdyn_odom.tools.paramfile import load
 
     params, _ = load(REPO / "config" / "sand.yaml")
     return params

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
-from trackdyn_odom.node import OdometryNode
+from trackdyn_odom.ros.node import OdometryNode
 
 
 @dataclass
@@ -59,7 +59,7 @@ class SimHarness:
         self.tester.create_subscription(DiagnosticArray, "/diagnostics",
                                         self.got.diagnostics.append, 10)
         self.now_ns = 0
-        sprockets = self.node.cfg["input"] == "sprockets"
+        sprockets = self.node.cfg.input == "sprockets"
         self.wait_for(lambda: self.clock_pub.get_subscription_count() > 0 and (
             not sprockets or (self.left.get_subscription_count() > 0
                               and self.right.get_subscription_count() > 0)), what="discovery")

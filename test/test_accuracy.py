@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdyn_odom import scenarios
-from trackdyn_odom.model import DynamicsModel
+from trackdyn_odom.tools import scenarios
+from trackdyn_odom.model.models import DynamicsModel
 
 FINE = 50
 

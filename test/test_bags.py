@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.bagio import read_bag
-from trackdyn_odom.evaluation import replay, report
-from trackdyn_odom.scenario_bags import Noise, write_scenario_bag
+from trackdyn_odom.tools.bagio import read_bag
+from trackdyn_odom.tools.evaluation import replay, report
+from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
 
 REPO = Path(__file__).resolve().parents[1]
 SAND = REPO / "config" / "sand.yaml"
@@ -116,7 +116,7 @@ def test_bad_bags_exit_2_with_one_line(cli_cmd, bags, tmp_path, kind):
         db = next(target.glob("*.db3"))
         db.write_bytes(db.read_bytes()[: db.stat().st_size // 3])
     elif kind == "no_topics":
-        from trackdyn_odom.bagio import BagWriter, clock
+        from trackdyn_odom.tools.bagio import BagWriter, clock
 
         with BagWriter(target) as w:
             w.write("/clock", "rosgraph_msgs/msg/Clock", 1, clock(1))

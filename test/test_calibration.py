@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.bagio import BagError, read_bag
-from trackdyn_odom.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
-from trackdyn_odom.parameters import load
-from trackdyn_odom.scenario_bags import TABLE_2, write_circle_run_bag, write_scenario_bag
+from trackdyn_odom.tools.bagio import BagError, read_bag
+from trackdyn_odom.tools.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
+from trackdyn_odom.tools.paramfile import load
+from trackdyn_odom.tools.scenario_bags import TABLE_2, write_circle_run_bag, write_scenario_bag
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -33,7 +33,7 @@ def runs(table2):
 
 def test_rebuilt_runs_reproduce_the_kinematic_errors(runs, sand):
     """The rebuilt inputs give the kinematic model exactly Table 2's yaw-rate errors."""
-    from trackdyn_odom.model import KinematicModel
+    from trackdyn_odom.model.models import KinematicModel
 
     for run, row in zip(runs, TABLE_2):
         k = KinematicModel(sand).run(run.ul[:10], run.ur[:10])

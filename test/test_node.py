@@ -19,7 +19,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from roshelpers import SimHarness, new_context, pose_of
-from trackdyn_odom.simulate import simulate
+from trackdyn_odom.tools.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -348,3 +348,35 @@ def test_integer_yaml_values_are_accepted(tmp_path, cli_cmd, context):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0 and "Traceback" not in err, err
+
+
+def test_parameters_are_declared_from_the_spec_with_real_types(context):
+    """Arrays are DOUBLE_ARRAY (also the computed-default road-wheel layout), whole numbers
+    are accepted for doubles, and every descriptor carries the spec's description."""
+    from rcl_interfaces.msg import ParameterType
+    from rclpy.parameter import Parameter
+
+    from trackdyn_odom.model.parameters import MODEL_SPECS, NODE_SPECS
+    from trackdyn_odom.ros.node import OdometryNode
+
+    node = OdometryNode(context=context, parameter_overrides=[
+        Parameter("vehicle.road_wheel_x_m", value=[1.2, 0.4, -0.4, -1.2]),
+        Parameter("vehicle.mass_kg", value=9000)])
+    try:
+        assert node.params.road_wheel_x() == (1.2, 0.4, -0.4, -1.2)
+        assert node.params.vehicle.mass_kg == 9000.0
+        d = node.describe_parameter("vehicle.road_wheel_x_m")
+        assert d.type == ParameterType.PARAMETER_DOUBLE_ARRAY and d.read_only
+        assert node.describe_parameter("vehicle.mass_kg").type == ParameterType.PARAMETER_DOUBLE
+        for spec in MODEL_SPECS + NODE_SPECS:
+            assert node.describe_parameter(spec.name).description == spec.description()
+    finally:
+        node.destroy_node()
+    plain = OdometryNode(context=context)
+    try:
+        # declared typed but unset: the computed default (evenly spaced) applies
+        assert plain.describe_parameter("vehicle.road_wheel_x_m").type == \
+            ParameterType.PARAMETER_DOUBLE_ARRAY
+        assert plain.params.road_wheel_x() == pytest.approx((1.33, 1.33 / 3, -1.33 / 3, -1.33))
+    finally:
+        plain.destroy_node()

@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from trackdyn_odom.parameters import ParameterError, Parameters, load, parse_assignments
+from trackdyn_odom.model.parameters import ParameterError, Parameters
+from trackdyn_odom.tools.paramfile import load, parse_assignments
 
 TABLE_1 = {
     "terrain.cohesion_pa": 1.3, "terrain.friction_angle_deg": 31.1,
@@ -115,3 +116,46 @@ def test_parameters_are_immutable_and_finite(sand):
     with pytest.raises(Exception):
         sand.vehicle.mass_kg = 1.0  # type: ignore[misc]
     assert all(math.isfinite(v) for v in sand.to_flat().values() if isinstance(v, float))
+
+
+def test_readme_parameter_tables_are_the_spec():
+    """The README's tables are generated from the one parameter specification."""
+    from pathlib import Path
+
+    from trackdyn_odom.model.parameters import MODEL_SPECS, NODE_SPECS, markdown_table
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert markdown_table(MODEL_SPECS) in readme
+    assert markdown_table(NODE_SPECS) in readme
+
+
+def test_node_settings_share_the_spec_checks():
+    from trackdyn_odom.model.parameters import NodeSettings
+
+    assert NodeSettings.from_values({"rate_hz": 50}).rate_hz == 50.0
+    for values, words in (({"rate_hz": -5.0}, "> 0"), ({"input_unit": "furlongs"}, "one of"),
+                          ({"pose_covariance_diagonal": [0.0] * 6}, "not all be 0"),
+                          ({"twist_covariance_diagonal": [1.0] * 5}, "list of 6"),
+                          ({"rate_hz_typo": 5.0}, "unknown")):
+        with pytest.raises(ParameterError, match=words):
+            NodeSettings.from_values(values)
+
+
+def test_imports_go_one_way():
+    """model imports nothing of tools/ros/cli; tools never imports ros or rclpy."""
+    import ast
+    from pathlib import Path
+
+    pkg = Path(__file__).resolve().parents[1] / "trackdyn_odom"
+    forbidden = {"model": ("tools", "ros", "cli", "rclpy", "yaml", "rosbags"),
+                 "tools": ("ros", "cli", "rclpy")}
+    for sub, bad in forbidden.items():
+        for path in (pkg / sub).glob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = []
+                if isinstance(node, ast.ImportFrom):
+                    names = [("." * node.level) + (node.module or "")]
+                elif isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                for name in names:
+                    assert name.lstrip(".").split(".")[0] not in bad, f"{path.name}: {name}"

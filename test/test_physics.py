@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdyn_odom import dynamics as dyn
-from trackdyn_odom import scenarios
-from trackdyn_odom.model import DynamicsModel, KinematicModel, pack_constants, quadrature
-from trackdyn_odom.parameters import Parameters
+from trackdyn_odom.model import dynamics as dyn
+from trackdyn_odom.tools import scenarios
+from trackdyn_odom.model.models import DynamicsModel, KinematicModel, pack_constants, quadrature
+from trackdyn_odom.model.parameters import Parameters
 
 
 def run(params, ul, ur, rate_hz=100.0):

@@ -9,8 +9,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trackdyn_odom.model import DynamicsModel
-from trackdyn_odom.parameters import Parameters
+from trackdyn_odom.model.models import DynamicsModel
+from trackdyn_odom.model.parameters import Parameters
 
 PARAMS = Parameters()
 speeds = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False)

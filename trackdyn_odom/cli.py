@@ -29,17 +29,18 @@ def _add_params_args(p: argparse.ArgumentParser) -> None:
 def load_params(args: argparse.Namespace):
     """Model parameters from --params/--set (bundled sand.yaml by default); node parameters
     in the same file are accepted and returned, so one file serves the node and the tools."""
-    from .parameters import NODE_KEYS, load, parse_assignments, validate_node_values
-    from .resources import config_path
+    from .model.parameters import NODE_KEYS, NodeSettings
+    from .tools.paramfile import load, parse_assignments
+    from .tools.resources import config_path
 
     path = args.params if args.params else config_path("sand.yaml")
     params, extras = load(path, parse_assignments(args.set), NODE_KEYS)
-    return params, validate_node_values(extras)
+    return params, NodeSettings.from_values(extras)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .resources import data_path
-    from .simulate import read_inputs_csv, simulate, summary, write_trajectories_csv
+    from .tools.resources import data_path
+    from .tools.simulate import read_inputs_csv, simulate, summary, write_trajectories_csv
 
     if args.rate <= 0 or args.rate != args.rate:
         raise CliError(f"--rate {args.rate:g}: must be a positive number of Hz")
@@ -61,12 +62,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_benchmarks
+    from .ros.bench import node_load
+    from .tools.bench import run_benchmarks
 
     import json
 
-    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy,
-                            node_seconds=args.node_seconds)
+    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy)
+    if args.node_seconds > 0:
+        report["node"] = node_load(args.node_seconds)
     text = json.dumps(report, indent=2)
     print(text)
     if args.output:
@@ -75,16 +78,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario(args: argparse.Namespace) -> int:
-    from .bagio import BagError
-    from .parameters import load, parse_assignments
-    from .scenario_bags import Noise, write_scenario_bag
+    from .tools.bagio import BagError
+    from .tools.paramfile import apply_overrides, load, parse_assignments
+    from .tools.scenario_bags import Noise, write_scenario_bag
 
     params, _ = load_params(args)
     truth = params
     if args.truth_params:
         truth, _ = load(args.truth_params, parse_assignments(args.truth_set))
     elif args.truth_set:
-        truth = params.replace(parse_assignments(args.truth_set))
+        truth = apply_overrides(params, parse_assignments(args.truth_set))
     try:
         info = write_scenario_bag(args.name, args.output, truth, args.storage,
                                   Noise.parse(args.noise))
@@ -99,14 +102,14 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     import json
 
-    from .evaluation import replay, report, write_plots
+    from .tools.evaluation import replay, report, write_plots
 
     params, node_cfg = load_params(args)
     data = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    result = replay(data, params, node_cfg["rate_hz"], node_cfg["input_timeout_s"],
-                    node_cfg["max_track_speed_mps"])
+    result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                    node_cfg.max_track_speed_mps)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
-                 args.truth_topic if data.truth is not None else None, node_cfg["rate_hz"])
+                 args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     if args.plots:
         rep["plots"] = [str(p) for p in write_plots(data, result, args.plots)]
     text = json.dumps(rep, indent=2)
@@ -122,12 +125,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bool = False):
     """A bag's sprocket speeds and truth as the node would read them (--input-topics,
     --truth-topic, the node's joint names and input unit); bag errors become CliError."""
-    from .bagio import BagError, read_bag
+    from .tools.bagio import BagError, read_bag
 
     try:
         return read_bag(bag, tuple(args.input_topics), args.truth_topic,
-                        (node_cfg["left_joint"], node_cfg["right_joint"]),
-                        params.vehicle.sprocket_radius_m, node_cfg["input_unit"], progress)
+                        (node_cfg.left_joint, node_cfg.right_joint),
+                        params.vehicle.sprocket_radius_m, node_cfg.input_unit, progress)
     except BagError as exc:
         raise CliError(str(exc)) from None
 
@@ -143,12 +146,13 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
 
 def _table(rep: dict) -> str:
     """Side-by-side summary of a replay report."""
-    from .evaluation import comparison_table
+    from .tools.evaluation import comparison_table
 
     models = rep["models"]
     if "mean_position_error_m" not in models["dynamics"]:
         return (f"{rep['bag']}: {rep['duration_s']} s, no ground truth; dynamics path "
-                f"{models['dynamics']['distance_m']} m, kinematic {models['kinematic']['distance_m']} m")
+                f"{models['dynamics']['distance_m']} m, "
+                f"kinematic {models['kinematic']['distance_m']} m")
     return "\n".join([f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground "
                       "truth"] + comparison_table(models))
 
@@ -156,8 +160,8 @@ def _table(rep: dict) -> str:
 def cmd_play(args: argparse.Namespace) -> int:
     import rclpy
 
-    from .bagio import BagError
-    from .player import play
+    from .tools.bagio import BagError
+    from .ros.player import play
 
     rclpy.init()
     try:
@@ -176,8 +180,8 @@ def cmd_play(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     import rclpy
 
-    from .bagio import BagError
-    from .player import record
+    from .tools.bagio import BagError
+    from .ros.player import record
 
     topics = {}
     for item in args.topics:
@@ -195,7 +199,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from .ros.demo import run_demo
 
     return run_demo(args.output, args.scenario, args.rate)
 
@@ -203,8 +207,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
-    from .bagio import BagError
-    from .calibration import DEFAULT_FIT, calibrate, fit_report, prepare, write_parameter_file
+    from .tools.bagio import BagError
+    from .tools.calibration import DEFAULT_FIT, calibrate, fit_report, prepare
+    from .tools.paramfile import write_parameter_file
 
     t0 = time.monotonic()
     params, node_cfg = load_params(args)
@@ -213,17 +218,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for bag in args.bags:
         data = _read_bag(args, bag, params, node_cfg)
         try:
-            runs.append(prepare(data, node_cfg["rate_hz"], args.settle_s))
+            runs.append(prepare(data, node_cfg.rate_hz, args.settle_s))
         except BagError as exc:
             raise CliError(str(exc)) from None
-    result = calibrate(runs, params, fit, node_cfg["rate_hz"])
+    result = calibrate(runs, params, fit, node_cfg.rate_hz)
     report = fit_report(result)
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)
               + f"base parameters: {args.params or 'bundled sand.yaml'}\n" + report)
-    extras = {k: v for k, v in node_cfg.items() if k not in ("input",)} if args.keep_node \
-        else None
+    extras = {k: v for k, v in node_cfg.as_dict().items() if k not in ("input",)} \
+        if args.keep_node else None
     try:
         write_parameter_file(args.output, result.params, header, extras)
     except OSError as exc:
@@ -262,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", metavar="JSON", help="also write the report here")
     p.set_defaults(func=cmd_bench)
 
-    from .scenarios import DRIVES
+    from .tools.scenarios import DRIVES
 
     p = sub.add_parser("scenario", help="write a synthetic driving scenario as a rosbag2 bag",
                        description="Write a scenario bag: /clock (100 Hz), left/right_sprocket_"
@@ -354,13 +359,13 @@ EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .parameters import ParameterError
-    from .simulate import InputError
+    from .model.parameters import ParameterError
+    from .tools.simulate import InputError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["node"]:
         # everything after `node` belongs to ROS (--ros-args ...), not to argparse
-        from .node import main as node_main
+        from .ros.node import main as node_main
 
         return node_main([f"{PROG} node", *argv[1:]])
     parser = build_parser()

@@ -14,8 +14,8 @@ from typing import TextIO
 
 import numpy as np
 
-from .model import DynamicsModel, KinematicModel
-from .parameters import Parameters
+from ..model.models import DynamicsModel, KinematicModel
+from ..model.parameters import Parameters
 
 OUTPUT_COLUMNS = ("t", "dyn_x", "dyn_y", "dyn_theta", "dyn_vx", "dyn_vy", "dyn_omega",
                   "kin_x", "kin_y", "kin_theta")

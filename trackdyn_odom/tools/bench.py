@@ -5,10 +5,8 @@ machine; absolute figures depend on the machine.
 """
 from __future__ import annotations
 
-import math
 import os
 import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -19,14 +17,13 @@ from typing import Any
 import numpy as np
 
 from . import scenarios
-from .model import DynamicsModel, KinematicModel
-from .parameters import Parameters
+from ..model.models import DynamicsModel, KinematicModel
+from ..model.parameters import Parameters
 
 _START_PROBE = """
 import time
 t0 = time.perf_counter()
-from trackdyn_odom.model import DynamicsModel
-from trackdyn_odom.parameters import Parameters
+from trackdyn_odom.model import DynamicsModel, Parameters
 m = DynamicsModel(Parameters())
 m.advance(1.0, 1.2)
 print(time.perf_counter() - t0)
@@ -104,96 +101,6 @@ def accuracy(fine_factor: int = 50, rate_hz: float = 100.0) -> dict[str, Any]:
     return out
 
 
-def _proc_cpu_s(pid: int) -> float:
-    """User + system CPU time [s] of a process, from /proc (Linux)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
-    """CPU of the node process and input-to-odometry latency, 100 Hz, both inputs at 50 Hz.
-
-    The node runs as its own process (``trackdyn-odom node``, wall clock, default parameters)
-    on a private ROS domain; this process publishes the inputs and receives the odometry.
-    Latency: from publishing a left/right pair to receiving the next ``odom`` message.
-    """
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Float64
-
-    domain = 150 + os.getpid() % 80
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([sys.executable, "-m", "trackdyn_odom.cli", "node"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("trackdyn_bench", context=ctx)
-    pending: list[float] = []
-    latencies: list[float] = []
-    received = [0]
-
-    def on_odom(_msg) -> None:
-        now = time.perf_counter()
-        received[0] += 1
-        latencies.extend(now - t for t in pending)
-        pending.clear()
-
-    node.create_subscription(Odometry, "odom", on_odom, 50)
-    left = node.create_publisher(Float64, "left_sprocket_speed", 10)
-    right = node.create_publisher(Float64, "right_sprocket_speed", 10)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    try:
-        deadline = time.monotonic() + 120.0
-        while left.get_subscription_count() == 0:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("the node did not start")
-            executor.spin_once(timeout_sec=0.05)
-
-        def drive(duration: float, record: bool) -> None:
-            t_end = time.monotonic() + duration
-            next_pub = time.monotonic()
-            k = 0
-            while time.monotonic() < t_end:
-                if time.monotonic() >= next_pub:
-                    u = 2.0 + 0.5 * math.sin(0.2 * k / input_hz)
-                    left.publish(Float64(data=u - 0.2))
-                    right.publish(Float64(data=u + 0.2))
-                    if record:
-                        pending.append(time.perf_counter())
-                    next_pub += 1.0 / input_hz
-                    k += 1
-                executor.spin_once(timeout_sec=max(0.0, min(0.002, next_pub - time.monotonic())))
-
-        drive(3.0, record=False)                 # warm-up
-        latencies.clear()
-        received[0] = 0
-        cpu0, wall0 = _proc_cpu_s(proc.pid), time.monotonic()
-        drive(seconds, record=True)
-        cpu1, wall1 = _proc_cpu_s(proc.pid), time.monotonic()
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    lat = np.sort(np.asarray(latencies)) * 1000.0
-    return {
-        "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
-                 f"{seconds:g} s measured",
-        "node_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
-        "odom_rate_hz": round(received[0] / (wall1 - wall0), 1),
-        "input_to_odom_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),
-                                     "p99": round(float(np.percentile(lat, 99)), 2),
-                                     "max": round(float(lat.max()), 2), "samples": int(lat.size)},
-    }
-
-
 def replay_speed(minutes: float = 10.0) -> dict[str, Any]:
     """Offline replay of a ``minutes`` long 50 Hz bag (random steps, ground truth at 20 Hz),
     bag reading included, against real time."""
@@ -238,9 +145,9 @@ def calibration_speed(minutes: float = 5.0) -> dict[str, Any]:
             "fitted": {n: float(f"{v:.4g}") for n, v in zip(fit.names, fit.values)}}
 
 
-def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
-                   node_seconds: float = 20.0) -> dict[str, Any]:
-    """All figures as one JSON-ready dict."""
+def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, Any]:
+    """All offline figures as one JSON-ready dict (the node's CPU and latency are measured by
+    :func:`trackdyn_odom.ros.bench.node_load`, which needs rclpy)."""
     import numba
 
     report: dict[str, Any] = {
@@ -253,8 +160,6 @@ def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
     report["start"] = start_times()
     report["replay"] = replay_speed()
     report["calibration"] = calibration_speed()
-    if node_seconds > 0:
-        report["node"] = node_load(node_seconds)
     if accuracy_runs:
         report["accuracy_vs_50x_finer"] = accuracy()
     return report

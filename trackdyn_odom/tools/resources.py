@@ -31,7 +31,7 @@ def _share_dirs() -> list[Path]:
 
 def config_path(name: str = "sand.yaml") -> Path:
     """Path of a bundled parameter file, e.g. ``config_path("sand.yaml")``."""
-    candidates = [d / "config" / name for d in _share_dirs()] + [_HERE.parent / "config" / name]
+    candidates = [d / "config" / name for d in _share_dirs()] + [_HERE.parents[1] / "config" / name]
     for c in candidates:
         if c.is_file():
             return c

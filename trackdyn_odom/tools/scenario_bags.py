@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from .bagio import NS, BagWriter, clock, float64, odometry
-from .parameters import ParameterError, Parameters
+from ..model.parameters import ParameterError, Parameters
+from ..model.stepping import FixedRateStepper
 from .scenarios import DRIVES
-from .stepping import FixedRateStepper
 
 START_NS = 1000 * NS          # bag time of the first sample
 

@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from .bagio import NS, BagError, BagWriter, iter_raw
+from ..tools.bagio import NS, BagError, BagWriter, iter_raw
 
 
 def msg_class(msgtype: str):

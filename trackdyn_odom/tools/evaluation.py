@@ -15,8 +15,8 @@ from typing import Any, Optional
 import numpy as np
 
 from .bagio import NS, BagData
-from .parameters import Parameters
-from .stepping import FixedRateStepper
+from ..model.parameters import Parameters
+from ..model.stepping import FixedRateStepper
 
 
 @dataclass

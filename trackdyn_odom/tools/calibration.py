@@ -15,16 +15,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Sequence
 
 import numpy as np
-import yaml
-
+from ..model.models import DynamicsModel
+from ..model.parameters import ParameterError, Parameters, model_keys
+from ..model.stepping import FixedRateStepper
 from .bagio import NS, BagData, BagError
-from .model import DynamicsModel
-from .parameters import NODE_NAME, ParameterError, Parameters, parameter_infos
-from .stepping import FixedRateStepper
 
 DEFAULT_FIT = ("terrain.shear_modulus_m", "terrain.lateral_shear_ratio",
                "terrain.rolling_resistance", "terrain.friction_angle_deg")
@@ -152,7 +149,7 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     from scipy.optimize import least_squares
 
     names = list(fit)
-    known = {i.name for i in parameter_infos()}
+    known = model_keys()
     for n in names:
         if n not in known:
             raise ParameterError(f"--fit {n}: unknown parameter")
@@ -229,20 +226,3 @@ def fit_report(fit: FitResult) -> str:
     lines += [f"warning: {w}" for w in fit.warnings]
     lines.append(f"({fit.evaluations} model evaluations)")
     return "\n".join(lines)
-
-
-def write_parameter_file(path: str | Path, params: Parameters, header: str,
-                         extras: Optional[dict[str, Any]] = None) -> None:
-    """A complete ROS parameter YAML that the node and the tools load."""
-    tree: dict[str, Any] = {}
-    for name, value in params.to_flat().items():
-        if value is None:
-            continue
-        section, key = name.split(".", 1)
-        tree.setdefault(section, {})[key] = float(f"{value:.6g}") if isinstance(value, float) \
-            else value
-    for k, v in (extras or {}).items():
-        tree[k] = list(v) if isinstance(v, tuple) else v
-    body = yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}, sort_keys=False)
-    comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
-    Path(path).write_text(comment + body)

@@ -18,7 +18,7 @@ def _times(duration_s: float, rate_hz: float) -> np.ndarray:
 
 
 def start_stop(duration_s: float = 30.0, rate_hz: float = 100.0) -> Inputs:
-    """Rest, straight at 4 m/s from 1 s, a full stop at 12 s, 2 m/s again from 18 s, stop at 26 s."""
+    """Rest, straight at 4 m/s from 1 s, a full stop at 12 s, 2 m/s from 18 s, stop at 26 s."""
     t = _times(duration_s, rate_hz)
     u = np.select([t < 1, t < 12, t < 18, t < 26], [0.0, 4.0, 0.0, 2.0], 0.0)
     return t, u, u.copy()

@@ -2,7 +2,7 @@
 
 ``ros2 run trackdyn_odom node --ros-args --params-file config/sand.yaml`` (a pip install runs
 the same as ``trackdyn-odom node --ros-args ...``). A thin shell around
-:class:`trackdyn_odom.stepping.FixedRateStepper`, which holds the models and the timing rules.
+:class:`trackdyn_odom.model.stepping.FixedRateStepper`, which holds the models and the timing rules.
 
 Topics (REP-103/105; pose in ``odom_frame``, twist in ``base_frame``):
 
@@ -24,7 +24,6 @@ from typing import Any, Optional, Sequence
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -33,37 +32,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from .parameters import (NODE_NAME, NODE_PARAMETERS, ParameterError, Parameters,
-                         parameter_infos, validate_node_values)
-from .stepping import NS, FixedRateStepper
-
-_FLOAT_MAX = sys.float_info.max
+from ..model.parameters import NODE_NAME, NodeSettings, ParameterError, Parameters
+from ..model.stepping import NS, FixedRateStepper
+from .params import declare_all
 
 
 class StartupError(Exception):
     """Invalid configuration at start-up: one line, non-zero exit."""
-
-
-def _range(meta: dict[str, Any], kind: type):
-    lo = meta.get("gt") if meta.get("gt") is not None else meta.get("ge")
-    hi = meta.get("lt") if meta.get("lt") is not None else meta.get("le")
-    if kind is int:
-        return {"integer_range": [IntegerRange(from_value=int(lo if lo is not None else 0),
-                                               to_value=int(hi if hi is not None else 2**31 - 1),
-                                               step=1)]}
-    if lo is None and hi is None:
-        return {}
-    return {"floating_point_range": [FloatingPointRange(
-        from_value=float(lo) if lo is not None else -_FLOAT_MAX,
-        to_value=float(hi) if hi is not None else _FLOAT_MAX, step=0.0)]}
-
-
-def _bounds_text(meta: dict[str, Any]) -> str:
-    parts = [f"{op} {meta[k]:g}" for k, op in (("gt", ">"), ("ge", ">="), ("lt", "<"),
-                                               ("le", "<=")) if meta.get(k) is not None]
-    if meta.get("choices"):
-        parts.append("one of " + ", ".join(meta["choices"]))
-    return f" [{', '.join(parts)}]" if parts else ""
 
 
 def _quaternion_z(theta: float) -> tuple[float, float]:
@@ -75,18 +50,18 @@ class OdometryNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        model_values, node_values = self._declare_parameters()
         try:
+            model_values, node_values = declare_all(self)
             self.params = Parameters().replace(model_values)
-            self.cfg = validate_node_values(node_values)
+            self.cfg = NodeSettings.from_values(node_values)
         except ParameterError as exc:
             raise StartupError(str(exc)) from None
         cfg = self.cfg
-        self.stepper = FixedRateStepper(self.params, cfg["rate_hz"], cfg["input_timeout_s"])
+        self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s)
         self.stepper.warm_up()      # kernels loaded before the first cycle, not during it
-        self._scale = self.params.vehicle.sprocket_radius_m if cfg["input_unit"] == "radps" \
+        self._scale = self.params.vehicle.sprocket_radius_m if cfg.input_unit == "radps" \
             else 1.0
-        self._max_speed = cfg["max_track_speed_mps"]
+        self._max_speed = cfg.max_track_speed_mps
         self._dropped = 0
         self._received = [0, 0]
         self._received_window = [0, 0]
@@ -103,7 +78,7 @@ class OdometryNode(Node):
         self._tick_wall_s = 0.0
         self._tick_interval_ns = 0
         self._tick_ratio = 1.0
-        if self.get_parameter("use_sim_time").value and cfg["interpolate_sim_time"]:
+        if self.get_parameter("use_sim_time").value and cfg.interpolate_sim_time:
             from rclpy.clock import JumpThreshold
             from rclpy.duration import Duration
 
@@ -122,7 +97,7 @@ class OdometryNode(Node):
                                               event_callbacks=pub_events)
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10,
                                                event_callbacks=pub_events)
-        if cfg["input"] == "joint_states":
+        if cfg.input == "joint_states":
             self._joint_index: Optional[tuple[int, int]] = None
             self.create_subscription(JointState, "joint_states", self._on_joints,
                                      qos_profile_sensor_data, event_callbacks=sub_events)
@@ -135,76 +110,24 @@ class OdometryNode(Node):
                                      lambda m: self._on_speed(1, m.data), qos_profile_sensor_data,
                                      event_callbacks=sub_events)
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._timer = self.create_timer(1.0 / cfg["rate_hz"], self._on_timer)
-        self.create_timer(cfg["diagnostics_period_s"], self._on_diagnostics)
+        self._timer = self.create_timer(1.0 / cfg.rate_hz, self._on_timer)
+        self.create_timer(cfg.diagnostics_period_s, self._on_diagnostics)
         self.get_logger().info(
-            f"stepping both models at {cfg['rate_hz']:g} Hz; inputs: "
-            + ("joint_states" if cfg["input"] == "joint_states"
-               else f"left/right_sprocket_speed in {cfg['input_unit']}")
-            + f"; publishing odom and odom_kinematic in {cfg['odom_frame']}")
-
-    # -- parameters ----------------------------------------------------------------------
-    def _declare_parameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        model: dict[str, Any] = {}
-        for info in parameter_infos():
-            default = info.default
-            if info.type is tuple:
-                default = [] if default is None else list(default)   # [] = evenly spaced
-            meta = dict(info.metadata)
-            descriptor = ParameterDescriptor(
-                description=f"{info.text} [{info.unit}]{_bounds_text(meta)}", read_only=True,
-                **(_range(meta, info.type) if info.type in (int, float) else {}))
-            value = self._declare(info.name, default, descriptor, info.type)
-            if info.type is tuple:
-                value = tuple(value) if len(value) else None
-            model[info.name] = value
-        node: dict[str, Any] = {}
-        for spec in NODE_PARAMETERS:
-            default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
-            meta = {"gt": spec.gt, "ge": spec.ge, "le": spec.le, "choices": spec.choices}
-            kind = type(spec.default) if not isinstance(spec.default, tuple) else tuple
-            descriptor = ParameterDescriptor(
-                description=f"{spec.text} [{spec.unit}]{_bounds_text(meta)}", read_only=True,
-                **(_range(meta, float) if kind is float else {}))
-            node[spec.name] = self._declare(spec.name, default, descriptor, kind)
-        return model, node
-
-    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor, kind: type):
-        from rclpy.exceptions import (InvalidParameterTypeException,
-                                      InvalidParameterValueException)
-
-        try:
-            return self.declare_parameter(name, default, descriptor).value
-        except InvalidParameterTypeException:
-            override = getattr(self, "_parameter_overrides", {}).get(name)
-            value = override.value if override is not None else None
-            # YAML writes 13000 for 13000.0: accept whole numbers where a double is declared
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
-                return self.declare_parameter(name, float(value), descriptor,
-                                              ignore_override=True).value
-            if kind is tuple and isinstance(value, (list, tuple)) and all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                return self.declare_parameter(name, [float(v) for v in value], descriptor,
-                                              ignore_override=True).value
-            raise StartupError(f"{name} = {value!r}: wrong type, expected "
-                               f"{'a list of numbers' if kind is tuple else kind.__name__}") \
-                from None
-        except InvalidParameterValueException:
-            override = getattr(self, "_parameter_overrides", {}).get(name)
-            value = override.value if override is not None else "?"
-            raise StartupError(f"{name} = {value!r}: out of range{_bounds_text(_meta_of(name))}") \
-                from None
+            f"stepping both models at {cfg.rate_hz:g} Hz; inputs: "
+            + ("joint_states" if cfg.input == "joint_states"
+               else f"left/right_sprocket_speed in {cfg.input_unit}")
+            + f"; publishing odom and odom_kinematic in {cfg.odom_frame}")
 
     def _covariance(self, key: str, stale: bool):
         import numpy as np
 
-        factor = self.cfg["stale_covariance_factor"] if stale else 1.0
-        return np.diag(np.asarray(self.cfg[key], dtype=float) * factor).ravel()
+        factor = self.cfg.stale_covariance_factor if stale else 1.0
+        return np.diag(np.asarray(getattr(self.cfg, key), dtype=float) * factor).ravel()
 
     def _template(self) -> Odometry:
         msg = Odometry()
-        msg.header.frame_id = self.cfg["odom_frame"]
-        msg.child_frame_id = self.cfg["base_frame"]
+        msg.header.frame_id = self.cfg.odom_frame
+        msg.child_frame_id = self.cfg.base_frame
         return msg
 
     # -- inputs --------------------------------------------------------------------------
@@ -249,12 +172,12 @@ class OdometryNode(Node):
     def _on_joints(self, msg: JointState) -> None:
         names = list(msg.name)
         try:
-            idx = (names.index(self.cfg["left_joint"]), names.index(self.cfg["right_joint"]))
+            idx = (names.index(self.cfg.left_joint), names.index(self.cfg.right_joint))
         except ValueError:
             self._dropped += 1
             self.get_logger().warning(
-                f"joint_states without {self.cfg['left_joint']!r} and "
-                f"{self.cfg['right_joint']!r} (names: {names}); dropped",
+                f"joint_states without {self.cfg.left_joint!r} and "
+                f"{self.cfg.right_joint!r} (names: {names}); dropped",
                 throttle_duration_sec=5.0)
             return
         if len(msg.velocity) <= max(idx):
@@ -280,7 +203,7 @@ class OdometryNode(Node):
             ages = self.stepper.input_age_s(now)
             log.warning("sprocket speeds stale (ages: "
                         + ", ".join("never" if a is None else f"{a:.2f} s" for a in ages)
-                        + f" > input_timeout_s = {self.cfg['input_timeout_s']:g}): "
+                        + f" > input_timeout_s = {self.cfg.input_timeout_s:g}): "
                           "holding the pose, twist zero")
         if res.became_fresh:
             log.info("sprocket speeds received: odometry running")
@@ -325,7 +248,7 @@ class OdometryNode(Node):
         return response
 
     def _on_diagnostics(self) -> None:
-        period = self.cfg["diagnostics_period_s"]
+        period = self.cfg.diagnostics_period_s
         ages = self.stepper.input_age_s(self._now_ns())
         status = DiagnosticStatus(name=f"{NODE_NAME}: odometry", hardware_id=NODE_NAME)
         status.level = DiagnosticStatus.WARN if self.stepper.stale else DiagnosticStatus.OK
@@ -348,16 +271,6 @@ class OdometryNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(msg)
-
-
-def _meta_of(name: str) -> dict[str, Any]:
-    for info in parameter_infos():
-        if info.name == name:
-            return dict(info.metadata)
-    for spec in NODE_PARAMETERS:
-        if spec.name == name:
-            return {"gt": spec.gt, "ge": spec.ge, "le": spec.le, "choices": spec.choices}
-    return {}
 
 
 def _executor():

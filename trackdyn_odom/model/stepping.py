@@ -24,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from .model import DynamicsModel, KinematicModel
+from .models import DynamicsModel, KinematicModel
 from .parameters import Parameters
 
 NS = 1_000_000_000
@@ -122,7 +122,8 @@ class FixedRateStepper:
         fresh: list[bool] = []
         i = 0
         events = self._events
-        held, last, dt, timeout = self._held, self._last_sample_ns, self.dt_ns, self.input_timeout_ns
+        held, last = self._held, self._last_sample_ns
+        dt, timeout = self.dt_ns, self.input_timeout_ns
         t0 = self._t_ns
         for _ in range(n):
             t1 = t0 + dt

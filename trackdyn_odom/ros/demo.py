@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .bagio import NS, iter_raw, read_bag, typestore
-from .evaluation import ReplayResult, comparison_table, metrics, write_plots
-from .parameters import load
-from .resources import config_path
-from .scenario_bags import Noise, write_scenario_bag
+from ..tools.bagio import NS, iter_raw, read_bag, typestore
+from ..tools.evaluation import ReplayResult, comparison_table, metrics, write_plots
+from ..tools.paramfile import load
+from ..tools.resources import config_path
+from ..tools.scenario_bags import Noise, write_scenario_bag
 
 
 def recorded_trajectories(bag: Path, query_ns: np.ndarray) -> ReplayResult:

@@ -1,8 +1,8 @@
-"""Numba kernels of the steering dynamics model (MODEL.md sections 4-6).
+"""Numba kernels of the steering dynamics model (MODEL.md sections 4-6) and its integrator.
 
-Pure functions over arrays, no ROS and no Python objects: :mod:`trackdyn_odom.model` packs the
-parameters and holds the state. Axes are REP-103 (x forward, y left, yaw counter-clockwise);
-the left track is at ``y = +B/2``, the right at ``y = -B/2``.
+Pure functions over arrays, no ROS and no Python objects: :mod:`trackdyn_odom.model.models`
+packs the parameters and holds the state. Axes are REP-103 (x forward, y left, yaw
+counter-clockwise); the left track is at ``y = +B/2``, the right at ``y = -B/2``.
 
 Where the paper's equations land:
 
@@ -13,18 +13,28 @@ Where the paper's equations land:
 * load transfer and track tension, Eqs. 11-19 (rederived in MODEL.md 5): :func:`_wheel_loads`;
 * rolling resistance Eq. 22, moments Eqs. 23-24 and motion Eq. 25 (MODEL.md 6): :func:`_derivs`.
 
+Loads. The loads depend on the accelerations and tractive forces they cause (an algebraic
+loop). MODEL.md 5 takes those "from the previous step"; iterating that rule once per step makes
+the trajectory depend on the step size, so :func:`_consistent_derivs` solves the rule's fixed
+point at every force evaluation instead (the map loads -> forces is affine on each piece, so
+one Newton step with its exact Jacobian lands on it).
+
 Integrator. Near u = 0 the shear force is nearly a sign function of the sliding velocity and its
-slope reaches ~1e4 1/s (MODEL.md 7), so every 10 ms outer step is split into adaptive sub-steps of
-the L-stable, second-order Rosenbrock method ROS2 (Verwer et al. 1999, gamma = 1 + 1/sqrt(2)),
-with the analytic Jacobian of the forces in (v_x, v_y, omega) and its embedded first-order
-solution as error estimate. Stiff sticking is then damped in one step, and the sub-steps shrink
-only where the sliding velocity changes sign. Pose (theta, X, Y) is part of the same ROS2 system
-(its Jacobian block is closed-form), so heading follows the stiff yaw transients consistently. Loads (a_x, a_y, F_x per track) are refreshed at the start of each sub-step from the
-forces at that state computed with the previous sub-step's loads ("from the previous step",
-MODEL.md 5) and then held over the sub-step.
+slope reaches ~1e4 1/s (MODEL.md 7), so every outer step (10 ms at 100 Hz) is split into
+adaptive sub-steps of ROS34PW2 (Rang & Angermann 2005), an L-stable third-order Rosenbrock-W
+method, with the analytic Jacobian of the forces in (v_x, v_y, omega) at fixed loads and its
+embedded second-order solution as error estimate (:func:`_ros34pw2_step`). Stiff sticking is
+then damped in one step, and the sub-steps shrink only where the sliding velocity changes sign.
+Pose (theta, X, Y) is part of the same system (its Jacobian block is closed-form), so heading
+follows the stiff yaw transients consistently.
 
 Symmetry. Each track is summed on its own and the two are combined with mirror-exact arithmetic,
 so mirrored inputs give bit-for-bit mirrored forces and u_l == u_r gives exactly zero yaw.
+
+Argument groups. The helpers pass their many arrays as a few tuples (numba unpacks them at no
+cost): ``geo = (prm, xw, xp, wp, tc, xm)`` (constants, layout and this step's contact
+geometry), ``inp = (ul, ur, trl, trr)`` (this step's track speeds and rolling signs),
+``tol = (atol, rtol)`` and ``work``, the preallocated work arrays of :func:`dynamics_run`.
 """
 from __future__ import annotations
 
@@ -46,10 +56,10 @@ def _helper(**options):
     return njit(**options)
 
 
-# Indices into the packed constant vector (see model.pack_constants).
+# Indices into the packed constant vector (see models.pack_constants).
 I_MASS, I_IZ, I_L, I_B, I_CB, I_TANPHI_L, I_INV_K, I_F, I_KAPPA, I_UMIN, I_VEPS = range(11)
 I_SIN_GF, I_SIN_GR, I_ATOL_V, I_ATOL_W, I_RTOL, I_MAXSUB, I_LITERAL, I_G, I_H = range(11, 20)
-I_X1, I_X2, I_XBAR, I_LGAIN = range(20, 24)   # road-wheel layout sums, see model.pack_constants
+I_X1, I_X2, I_XBAR, I_LGAIN = range(20, 24)   # road-wheel layout sums, see models.pack_constants
 N_CONST = 24
 
 # Indices into the state vector.
@@ -116,7 +126,8 @@ def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
     carries dF = -tau*b*dx*(a, kappa*c)/|v_s| with tau = (c0 + p tan phi)(1 - exp(-j/K)); the
     factor (c0 + p tan phi)*b is per wheel and kappa per track, so they are applied by the caller.
 
-    out[side, s, :] = [Fx, Fy, x*Fy] and, if jac, their derivatives [d/da, d/dv_y, d/domega at fixed a]
+    out[side, s, :] = [Fx, Fy, x*Fy] and, if jac, their derivatives
+    [d/da, d/dv_y, d/domega at fixed a]
     for Fx (3:6), Fy (6:9) and x*Fy (9:12).
     """
     nw = out.shape[1]
@@ -550,13 +561,19 @@ def _pose_rate(vx, vy, om, th, fp):
 
 
 @_helper()
-def _ros34pw2_step(prm, xw, xp, wp, nq, tc, xm, ul, ur, trl, trr, y0, f0, fp0, jm, ld, h, sums, pc, nload,
-                   fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, atol, rtol, lw, amat, tens, kv):
-    """One ROS34PW2 step of size h from y0 (6 states); writes y1 and returns the scaled error.
+def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
+    """One ROS34PW2 step of size h [s] from y0 (6 states); writes work's y1, returns the error.
 
-    f0, fp0 and jm are the velocity/pose rates and velocity Jacobian at y0. The error norm is
-    the max over v_x, v_y, omega of |err_i| / (atol_i + rtol*|v_i|); inf if the step failed.
+    geo, inp, tol, work: see the module docstring. f0, fp0 and jm are the velocity/pose rates
+    and the velocity Jacobian at y0, ld its consistent loads (the start of each stage's load
+    solve). The error norm is the max over v_x, v_y, omega of |err_i| / (atol_i + rtol*|v_i|);
+    inf if the step failed.
     """
+    prm, xw, xp, wp, tc, xm = geo
+    ul, ur, trl, trr = inp
+    atol, rtol = tol
+    sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat, tens, kv = work
+    nq = xp.size // xw.size
     inv_hg = 1.0 / (h * GAMMA)
     for i in range(3):
         for j in range(3):
@@ -638,7 +655,7 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
     Parameters
     ----------
     state : float64[N_STATE], updated in place (pose, twist, integrator memory, counters).
-    prm : float64[N_CONST] packed constants (model.pack_constants).
+    prm : float64[N_CONST] packed constants (models.pack_constants).
     xw : float64[n] road-wheel centres x_s [m], front first.
     xp, wp : float64[n*q] Gauss-Legendre points [m] and weights [m] of all patches, wheel-major.
     u_l, u_r : float64[k] track speeds [m/s], held over each step (zero-order hold).
@@ -673,7 +690,9 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
     ld = np.empty(4)
     ld2 = np.empty(4)
     atol = np.array([prm[I_ATOL_V], prm[I_ATOL_V], prm[I_ATOL_W]])
-    rtol = prm[I_RTOL]
+    tol = (atol, prm[I_RTOL])
+    geo = (prm, xw, xp, wp, tc, xm)
+    work = (sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat4, tens, kv)
     maxsub = int(prm[I_MAXSUB])
     half_l = 0.5 * prm[I_L]
     write = out.shape[0] > 0
@@ -708,9 +727,8 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
                 forced = nsub >= maxsub or h <= H_MIN_S
                 if nsub >= maxsub:
                     h = t_rem
-                err = _ros34pw2_step(prm, xw, xp, wp, nq, tc, xm, ul, ur, trl, trr, y0, f0, fp0, jm, ld, h,
-                                     sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp,
-                                     rhs, y1, atol, rtol, lw, amat4, tens, kv)
+                err = _ros34pw2_step(geo, (ul, ur, trl, trr), tol, y0, f0, fp0, jm, ld, h,
+                                     work)
                 if err <= 1.0 or forced:
                     if not math.isfinite(err):
                         # no usable step: hold the twist, advance the pose with it

@@ -1,0 +1,393 @@
+"""The parameter specification: every model and node parameter, defined once.
+
+Each parameter is a field of a frozen dataclass whose metadata is its :class:`Spec` (name,
+type, unit, default, bounds or choices, meaning). Everything else derives from these specs:
+validation (:meth:`Spec.coerce`), the YAML loader and ``--set`` (:mod:`trackdyn_odom.tools`),
+the node's ROS parameter declarations (:mod:`trackdyn_odom.ros`) and the README's parameter
+tables (:func:`markdown_table`; a test compares them).
+
+* Model parameters have dotted names ``section.field``: ``vehicle``, ``terrain`` and ``model``
+  (:class:`Vehicle`, :class:`Terrain`, :class:`ModelOptions`), gathered in :class:`Parameters`.
+  The defaults are the paper's Table 1 (terrain "sand") plus the stated defaults of MODEL.md
+  section 2, so ``Parameters()`` is the paper's vehicle.
+* Node parameters (:class:`NodeSettings`) have plain names (``rate_hz``); they say how the node
+  and the offline replay step and publish, not what the vehicle is.
+
+No files are read here: this module is pure data and checks.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Mapping, Optional
+
+NODE_NAME = "trackdyn_odom"
+#: Keys a ROS parameter file may carry that the package itself does not define.
+ROS_KEYS = frozenset({"use_sim_time"})
+
+
+class ParameterError(ValueError):
+    """A parameter file or value that cannot be used; the message names the key and value."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One parameter: what the loader, the CLI, the ROS declaration and the docs need.
+
+    ``kind`` is ``float``, ``int``, ``bool``, ``str`` or ``tuple`` (a list of floats; bounds
+    then hold for every entry). ``length`` fixes a list's length; ``default_text`` replaces the
+    default in the docs where it is computed (``None`` defaults).
+    """
+
+    name: str
+    kind: type
+    default: Any
+    unit: str
+    text: str
+    gt: Optional[float] = None
+    ge: Optional[float] = None
+    lt: Optional[float] = None
+    le: Optional[float] = None
+    choices: Optional[tuple[str, ...]] = None
+    length: Optional[int] = None
+    not_all_zero: bool = False
+    default_text: Optional[str] = None
+
+    @property
+    def lower(self) -> Optional[float]:
+        return self.gt if self.gt is not None else self.ge
+
+    @property
+    def upper(self) -> Optional[float]:
+        return self.lt if self.lt is not None else self.le
+
+    def bounds_text(self) -> str:
+        """``"> 0, <= 10"`` or ``"one of a, b"``; empty when unbounded."""
+        parts = [f"{op} {getattr(self, k):g}" for k, op in
+                 (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")) if getattr(self, k)
+                 is not None]
+        if self.choices:
+            parts.append("one of " + ", ".join(self.choices))
+        return ", ".join(parts)
+
+    def description(self) -> str:
+        """One line for ``ros2 param describe``: meaning, unit and bounds."""
+        bounds = self.bounds_text()
+        return f"{self.text} [{self.unit}]" + (f" [{bounds}]" if bounds else "")
+
+    def coerce(self, value: Any) -> Any:
+        """``value`` as this parameter's type, checked; raises ParameterError naming both.
+
+        Whole numbers are accepted for floats (YAML writes 13000 for 13000.0), lists for tuples.
+        """
+        name = self.name
+        if self.kind is tuple:
+            if value is None and self.default is None:
+                return None
+            if not isinstance(value, (list, tuple)) or not value:
+                raise ParameterError(f"{name} = {value!r}: expected a non-empty list of numbers")
+            if self.length is not None and len(value) != self.length:
+                raise ParameterError(f"{name} = {value!r}: expected a list of {self.length} "
+                                     "numbers")
+            out = tuple(_number(name, v) for v in value)
+            for v in out:
+                self._check_bounds(v, list(out))
+            if self.not_all_zero and not any(v != 0 for v in out):
+                raise ParameterError(f"{name} = {list(out)}: entries must not all be 0")
+            return out
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                raise ParameterError(f"{name} = {value!r}: expected true or false")
+            return value
+        if self.kind is str:
+            if not isinstance(value, str) or not value:
+                raise ParameterError(f"{name} = {value!r}: expected a non-empty string")
+            if self.choices and value not in self.choices:
+                raise ParameterError(f"{name} = {value!r}: must be one of "
+                                     f"{', '.join(self.choices)}")
+            return value
+        number = _number(name, value)
+        if self.kind is int:
+            if number != int(number):
+                raise ParameterError(f"{name} = {value!r}: expected a whole number")
+            self._check_bounds(number, value)
+            return int(number)
+        self._check_bounds(number, value)
+        return number
+
+    def _check_bounds(self, v: float, shown: Any) -> None:
+        for key, ok, words in (("gt", v > (self.gt or 0), ">"), ("ge", v >= (self.ge or 0), ">="),
+                               ("lt", v < (self.lt or 0), "<"), ("le", v <= (self.le or 0), "<=")):
+            bound = getattr(self, key)
+            if bound is not None and not ok:
+                raise ParameterError(f"{self.name} = {shown!r}: must be {words} {bound:g}")
+
+    def doc_default(self) -> str:
+        if self.default_text is not None:
+            return self.default_text
+        if isinstance(self.default, bool):
+            return str(self.default).lower()
+        if isinstance(self.default, tuple):
+            return "[" + ", ".join(_fmt(v) for v in self.default) + "]"
+        return _fmt(self.default) if isinstance(self.default, float) else str(self.default)
+
+
+def _fmt(v: float) -> str:
+    """13000.0, 0.05, 2e-05, 1e6: as a person writes a default."""
+    text = f"{v:g}"
+    if "e" in text:
+        mantissa, exp = text.split("e")
+        return f"{mantissa}e{int(exp)}" if int(exp) > 0 else text
+    return text if "." in text else text + ".0"
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{name} = {value!r}: expected a number")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ParameterError(f"{name} = {value!r}: must be a finite number")
+    return number
+
+
+def _p(default: Any, unit: str, text: str, **spec: Any) -> Any:
+    """A dataclass field carrying its :class:`Spec` (completed with name and kind below)."""
+    return field(default=default, metadata={"spec": dict(unit=unit, text=text, **spec)})
+
+
+def _kind(f: dataclasses.Field) -> type:
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if "tuple" in t:
+        return tuple
+    return {"float": float, "int": int, "str": str, "bool": bool}[t]
+
+
+def _specs_of(cls: type, prefix: str) -> tuple[Spec, ...]:
+    return tuple(Spec(name=prefix + f.name, kind=_kind(f), default=f.default,
+                      **f.metadata["spec"]) for f in dataclasses.fields(cls))
+
+
+class _Checked:
+    """Validates every field of a frozen dataclass against its spec on construction."""
+
+    _prefix = ""
+
+    def __post_init__(self) -> None:
+        for spec in _specs_of(type(self), self._prefix):
+            value = spec.coerce(getattr(self, spec.name[len(self._prefix):]))
+            object.__setattr__(self, spec.name[len(self._prefix):], value)
+
+
+@dataclass(frozen=True)
+class Vehicle(_Checked):
+    """Vehicle geometry and inertia (paper Table 1, MODEL.md section 2)."""
+
+    _prefix = "vehicle."
+    mass_kg: float = _p(13000.0, "kg", "vehicle mass m", gt=0)
+    yaw_inertia_kgm2: float = _p(4500.0, "kg m²", "yaw moment of inertia I_z", gt=0)
+    contact_length_m: float = _p(2.78, "m", "track ground-contact length L", gt=0)
+    tread_m: float = _p(1.64, "m", "track centre-line spacing B", gt=0)
+    track_width_m: float = _p(0.28, "m", "track width b", gt=0)
+    wheel_contact_length_m: float = _p(0.12, "m", "ground-contact length under one road wheel l",
+                                       gt=0)
+    sprocket_radius_m: float = _p(0.183, "m", "sprocket radius r (rad/s inputs to m/s)", gt=0)
+    cog_height_m: float = _p(1.059, "m", "height of the centre of gravity h", ge=0)
+    road_wheels: int = _p(4, "–", "road wheels per track n (≥ 2)", ge=2)
+    road_wheel_x_m: Optional[tuple[float, ...]] = _p(
+        None, "m", "road-wheel centres x_s, front first; default outer centres at ±(L − l)/2",
+        default_text="evenly spaced")
+    approach_angle_deg: float = _p(0.0, "deg", "front track-run angle γ_f (0: no tension effect)",
+                                   ge=0, lt=90)
+    departure_angle_deg: float = _p(0.0, "deg",
+                                    "rear track-run angle γ_r (0: no tension effect)", ge=0, lt=90)
+
+
+@dataclass(frozen=True)
+class Terrain(_Checked):
+    """Soil shear and rolling parameters (paper Eq. 1 and Eq. 22, MODEL.md section 6)."""
+
+    _prefix = "terrain."
+    cohesion_pa: float = _p(1.3, "Pa", "soil cohesion c", ge=0)
+    friction_angle_deg: float = _p(31.1, "deg", "internal friction angle φ", ge=0, lt=90)
+    shear_modulus_m: float = _p(0.012, "m", "shear deformation modulus K", gt=0)
+    rolling_resistance: float = _p(0.065, "–", "rolling resistance coefficient f", ge=0, lt=1)
+    lateral_shear_ratio: float = _p(1.0, "–", "lateral/longitudinal shear ratio κ (1: "
+                                    "isotropic, the paper)", gt=0, le=10)
+
+
+@dataclass(frozen=True)
+class ModelOptions(_Checked):
+    """Numerical choices of the model (MODEL.md section 2) and of its integrator."""
+
+    _prefix = "model."
+    min_track_speed_mps: float = _p(0.05, "m/s", "floor u_min on abs(u) in the contact time",
+                                    gt=0)
+    rolling_sign_eps_mps: float = _p(0.05, "m/s", "smoothing v_ε of sign(u) in rolling "
+                                     "resistance", gt=0)
+    quadrature_points: int = _p(5, "–", "Gauss–Legendre points per road-wheel patch", ge=1, le=16)
+    shear_displacement: str = _p("resultant", "–", "`resultant` j (MODEL.md) or `longitudinal` "
+                                 "j_x (paper-literal)", choices=("resultant", "longitudinal"))
+    abs_tolerance_mps: float = _p(2e-5, "m/s", "integrator absolute error per sub-step (v_x, "
+                                  "v_y; ω uses it over B/2)", gt=0, le=1)
+    rel_tolerance: float = _p(1e-4, "–", "integrator relative error per sub-step", gt=0, le=1)
+    max_substeps: int = _p(2000, "–", "sub-step cap per outer step (then forced, and counted)",
+                           ge=1)
+
+
+SECTIONS: dict[str, type] = {"vehicle": Vehicle, "terrain": Terrain, "model": ModelOptions}
+
+
+@dataclass(frozen=True)
+class NodeSettings(_Checked):
+    """How the node (and the offline replay, which uses the same stepping) runs.
+
+    Defaults follow diff_drive_controller where it has the same setting; covariances are the
+    diagonals robot_localization reads (x, y, z, roll, pitch, yaw; 1e6 marks an unobserved axis).
+    """
+
+    rate_hz: float = _p(100.0, "Hz", "model step rate (fixed steps of 1/rate_hz)", gt=0.0,
+                        le=2000.0)
+    input: str = _p("sprockets", "–", "`sprockets`: Float64 on the two sprocket topics; "
+                    "`joint_states`: JointState", choices=("sprockets", "joint_states"))
+    input_unit: str = _p("mps", "–", "unit of Float64 inputs: `mps` track speed or `radps` "
+                         "sprocket speed (× `vehicle.sprocket_radius_m`)", choices=("mps", "radps"))
+    left_joint: str = _p("left_sprocket_joint", "–", "JointState name of the left sprocket "
+                         "(velocity in rad/s)")
+    right_joint: str = _p("right_sprocket_joint", "–", "JointState name of the right sprocket "
+                          "(velocity in rad/s)")
+    odom_frame: str = _p("odom", "–", "header.frame_id of both odometry topics")
+    base_frame: str = _p("base_link", "–", "child_frame_id of both odometry topics")
+    pose_covariance_diagonal: tuple[float, ...] = _p(
+        (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "m², rad²",
+        "pose covariance diagonal (x, y, z, roll, pitch, yaw)", ge=0.0, length=6,
+        not_all_zero=True)
+    twist_covariance_diagonal: tuple[float, ...] = _p(
+        (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "(m/s)², (rad/s)²",
+        "twist covariance diagonal (v_x, v_y, v_z, ω_x, ω_y, ω_z)", ge=0.0, length=6,
+        not_all_zero=True)
+    input_timeout_s: float = _p(0.5, "s", "an input older than this is stale: pose held, twist "
+                                "zero, covariance inflated", gt=0.0)
+    stale_covariance_factor: float = _p(1000.0, "–", "covariance multiplier while the inputs "
+                                        "are stale", ge=1.0)
+    max_track_speed_mps: float = _p(30.0, "m/s", "faster inputs (absolute) are dropped as "
+                                    "implausible", gt=0.0)
+    diagnostics_period_s: float = _p(1.0, "s", "period of /diagnostics", gt=0.0)
+    interpolate_sim_time: bool = _p(True, "–", "on simulated time, stamp inputs that arrive "
+                                    "between two /clock ticks with the steady time since the "
+                                    "last tick (at most one tick interval)")
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> "NodeSettings":
+        """Settings from ``{name: value}`` (missing names keep their defaults); raises
+        ParameterError for an unknown name or a bad value."""
+        for name in values:
+            if name not in NODE_SPEC_BY_NAME and name not in ROS_KEYS:
+                raise ParameterError(f"unknown node parameter '{name}'")
+        return cls(**{name: NODE_SPEC_BY_NAME[name].coerce(v) for name, v in values.items()
+                      if name in NODE_SPEC_BY_NAME})
+
+    def as_dict(self) -> dict[str, Any]:
+        return {s.name: getattr(self, s.name) for s in NODE_SPECS}
+
+
+MODEL_SPECS: tuple[Spec, ...] = tuple(s for name, cls in SECTIONS.items()
+                                      for s in _specs_of(cls, name + "."))
+NODE_SPECS: tuple[Spec, ...] = _specs_of(NodeSettings, "")
+MODEL_SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in MODEL_SPECS}
+NODE_SPEC_BY_NAME: dict[str, Spec] = {s.name: s for s in NODE_SPECS}
+NODE_KEYS = frozenset(NODE_SPEC_BY_NAME)
+
+
+def parameter_specs() -> Iterator[Spec]:
+    """Every model parameter, section by section, in declaration order."""
+    return iter(MODEL_SPECS)
+
+
+def model_keys() -> frozenset[str]:
+    """Dotted names of every model parameter."""
+    return frozenset(MODEL_SPEC_BY_NAME)
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """A complete, validated model parameter set. Construct with :meth:`replace` or
+    :func:`trackdyn_odom.tools.paramfile.load`."""
+
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    terrain: Terrain = field(default_factory=Terrain)
+    model: ModelOptions = field(default_factory=ModelOptions)
+
+    def __post_init__(self) -> None:
+        _check_consistency(self)
+
+    def get(self, name: str) -> Any:
+        """Value of a dotted parameter name such as ``terrain.shear_modulus_m``."""
+        section, key = _split(name)
+        return getattr(getattr(self, section), key)
+
+    def replace(self, values: Mapping[str, Any]) -> "Parameters":
+        """A copy with dotted-name overrides (typed values: numbers, strings, lists)."""
+        by_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+        for name, value in values.items():
+            section, key = _split(name)
+            by_section[section][key] = MODEL_SPEC_BY_NAME[name].coerce(value)
+        return Parameters(**{s: dataclasses.replace(getattr(self, s), **kv)
+                             for s, kv in by_section.items()})
+
+    def to_flat(self) -> dict[str, Any]:
+        """All parameters as ``{dotted name: value}`` (lists for tuples, None kept)."""
+        out: dict[str, Any] = {}
+        for spec in MODEL_SPECS:
+            v = self.get(spec.name)
+            out[spec.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def road_wheel_x(self) -> tuple[float, ...]:
+        """Road-wheel centre positions x_s [m], front (s = 1) first, in base_link."""
+        v = self.vehicle
+        if v.road_wheel_x_m is not None:
+            return v.road_wheel_x_m
+        half = (v.contact_length_m - v.wheel_contact_length_m) / 2.0
+        n = v.road_wheels
+        return tuple(half - 2.0 * half * s / (n - 1) for s in range(n))
+
+
+def _split(name: str) -> tuple[str, str]:
+    if name not in MODEL_SPEC_BY_NAME:
+        raise ParameterError(f"unknown parameter '{name}' (known: "
+                             f"{', '.join(s.name for s in MODEL_SPECS)})")
+    section, _, key = name.partition(".")
+    return section, key
+
+
+def _check_consistency(p: Parameters) -> None:
+    v = p.vehicle
+    n, lw, half_L = v.road_wheels, v.wheel_contact_length_m, v.contact_length_m / 2.0
+    if v.road_wheel_x_m is None:
+        if n * lw > v.contact_length_m + 1e-12:
+            raise ParameterError(
+                f"vehicle.road_wheels = {n} with vehicle.wheel_contact_length_m = {lw:g}: "
+                f"{n} patches do not fit in vehicle.contact_length_m = {v.contact_length_m:g}")
+        return
+    xs = v.road_wheel_x_m
+    if len(xs) != n:
+        raise ParameterError(f"vehicle.road_wheel_x_m = {list(xs)}: has {len(xs)} entries, "
+                             f"vehicle.road_wheels = {n}")
+    if any(b >= a for a, b in zip(xs, xs[1:])):
+        raise ParameterError(f"vehicle.road_wheel_x_m = {list(xs)}: must be strictly "
+                             "decreasing (front wheel first)")
+    if xs[0] + lw / 2 > half_L + 1e-9 or xs[-1] - lw / 2 < -half_L - 1e-9:
+        raise ParameterError(f"vehicle.road_wheel_x_m = {list(xs)}: patches of length {lw:g} "
+                             f"must lie within +-L/2 = +-{half_L:g}")
+    if any(a - b < lw - 1e-9 for a, b in zip(xs, xs[1:])):
+        raise ParameterError(f"vehicle.road_wheel_x_m = {list(xs)}: patches of length {lw:g} "
+                             "overlap")
+
+
+def markdown_table(specs: tuple[Spec, ...]) -> str:
+    """The README's table of ``specs``: name, unit, default, meaning (generated, tested)."""
+    rows = ["| name | unit | default | meaning |", "|---|---|---|---|"]
+    for s in specs:
+        rows.append(f"| `{s.name}` | {s.unit} | {s.doc_default()} | {s.text} |")
+    return "\n".join(rows)
