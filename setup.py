@@ -28,7 +28,10 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
-    ],
+        # the bundled driving bags (demo, evaluate) with their license notices
+        (f"share/{PACKAGE}/bags", ["test/data/README.md"]),
+    ] + [(f"share/{PACKAGE}/bags/{d[len('test/data/'):]}", sorted(glob(f"{d}/*")))
+         for d in sorted(glob("test/data/*/*")) if glob(f"{d}/metadata.yaml")],
     python_requires=">=3.10",
     install_requires=[
         "numpy>=1.24",

@@ -202,7 +202,13 @@ def test_demo_runs_the_node_and_reports(cli_cmd, tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     assert "kinematic" in res.stdout and "dynamics" in res.stdout
     rep = json.loads((tmp_path / "demo" / "report.json").read_text())
-    d, k = rep["models"]["dynamics"], rep["models"]["kinematic"]
-    assert d["mean_position_error_m"] < 0.2 * k["mean_position_error_m"]
+    # calibrated on one bundled simulator bag, run on another (held out): the README's figures
+    assert Path(rep["train"]).name == "general" and Path(rep["test"]).name == "turn_v1.5_R4"
+    m = rep["models"]
+    d, k, u = m["dynamics"], m["kinematic"], m["kinematic_uncalibrated"]
+    assert k["mean_position_error_pct"] < u["mean_position_error_pct"]
+    assert d["mean_position_error_pct"] < k["mean_position_error_pct"] / 3.0
+    assert d["mean_position_error_pct"] == pytest.approx(0.40, abs=0.1)
+    assert k["mean_position_error_pct"] == pytest.approx(3.66, abs=0.3)
     assert (tmp_path / "demo" / "plots" / "trajectory.png").stat().st_size > 10_000
     print(f"demo took {time.monotonic() - t0:.1f} s")

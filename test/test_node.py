@@ -380,3 +380,24 @@ def test_parameters_are_declared_from_the_spec_with_real_types(context):
         assert plain.params.road_wheel_x() == pytest.approx((1.33, 1.33 / 3, -1.33 / 3, -1.33))
     finally:
         plain.destroy_node()
+
+
+@pytest.mark.parametrize("overrides", [
+    {"kinematic.tread_multiplier": 1.875},
+    {"kinematic.model": "icr", "kinematic.icr_left_m": 1.4, "kinematic.icr_right_m": -1.0,
+     "kinematic.icr_longitudinal_m": 0.2},
+])
+def test_odom_kinematic_is_the_configured_baseline(harness, sand, overrides):
+    """odom_kinematic publishes the baseline the parameters configure, as simulate runs it."""
+    t, ul, ur = smooth_circle(6.0)
+    h = harness(**overrides)
+    h.drive(t, ul, ur, clock_hz=100.0, until_s=t[-1] + 0.02)
+    h.settle()
+    params = sand.replace(overrides)
+    stamp = h.got.odom_kinematic[-1].header.stamp
+    end = stamp.sec + stamp.nanosec * 1e-9
+    traj = simulate(params, np.r_[t, end], np.r_[ul, ul[-1]], np.r_[ur, ur[-1]])
+    node_kin = np.array(pose_of(h.got.odom_kinematic[-1]))
+    assert np.hypot(*(node_kin[:2] - traj.kinematic[-1, :2])) < 0.01 * traj.distance_m()
+    plain = simulate(sand, np.r_[t, end], np.r_[ul, ul[-1]], np.r_[ur, ur[-1]])
+    assert abs(node_kin[2] - plain.kinematic[-1, 2]) > 0.05     # it is not the plain baseline

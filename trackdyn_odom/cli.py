@@ -105,34 +105,59 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .tools.evaluation import replay, report, write_plots
 
     params, node_cfg = load_params(args)
-    data = _read_bag(args, args.bag, params, node_cfg, progress=True)
+    data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
     result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
                     node_cfg.max_track_speed_mps)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
+    rep.update(delay)
     if args.plots:
         rep["plots"] = [str(p) for p in write_plots(data, result, args.plots)]
     text = json.dumps(rep, indent=2)
     if args.output:
-        try:
-            Path(args.output).write_text(text + "\n")
-        except OSError as exc:
-            raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
+        _write(args.output, text + "\n")
     print(text if not args.output else _table(rep))
     return 0
 
 
-def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bool = False):
-    """A bag's sprocket speeds and truth as the node would read them (--input-topics,
-    --truth-topic, the node's joint names and input unit); bag errors become CliError."""
-    from .tools.bagio import BagError, read_bag
+def _write(path: str, text: str) -> None:
+    from .tools.files import write_text_atomic
 
     try:
-        return read_bag(bag, tuple(args.input_topics), args.truth_topic,
-                        (node_cfg.left_joint, node_cfg.right_joint),
-                        params.vehicle.sprocket_radius_m, node_cfg.input_unit, progress)
+        write_text_atomic(path, text)
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror}") from None
+
+
+def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
+    """read_bag's arguments as the node would read the bag (--input-topics, --truth-topic, the
+    node's joint names and input unit)."""
+    return {"input_topics": tuple(args.input_topics), "truth_topic": args.truth_topic,
+            "joints": (node_cfg.left_joint, node_cfg.right_joint),
+            "sprocket_radius_m": params.vehicle.sprocket_radius_m,
+            "input_unit": node_cfg.input_unit}
+
+
+def _truth_delay(args: argparse.Namespace):
+    from .tools.latency import parse_truth_delay
+
+    try:
+        return parse_truth_delay(args.truth_delay)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bool = False):
+    """A bag read as the node would read it, its truth shifted by --truth-delay; returns
+    (BagData, {truth_delay_s, truth_delay_source}). Bag errors become CliError."""
+    from .tools.bagio import BagError, read_bag
+    from .tools.latency import resolve_truth_delay
+
+    try:
+        data = read_bag(bag, progress=progress, **_read_args(args, params, node_cfg))
     except BagError as exc:
         raise CliError(str(exc)) from None
+    return resolve_truth_delay(data, _truth_delay(args))
 
 
 def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
@@ -142,6 +167,11 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
                    default=("left_sprocket_speed", "right_sprocket_speed"),
                    help="Float64 topics, or the same JointState topic twice")
+    p.add_argument("--truth-delay", default="0", metavar="S|auto",
+                   help="the truth's lag behind the sprocket speeds [s], removed before "
+                        "residuals and metrics; 'auto' estimates it per bag by aligning the "
+                        "truth yaw rate with the kinematic one (for lidar/ICP or GNSS/INS "
+                        "truth; default 0)")
 
 
 def _table(rep: dict) -> str:
@@ -155,6 +185,39 @@ def _table(rep: dict) -> str:
                 f"kinematic {models['kinematic']['distance_m']} m")
     return "\n".join([f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground "
                       "truth"] + comparison_table(models))
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from .tools.bagio import BagError
+    from .tools.calibration import DEFAULT_FIT
+    from .tools.evaluate import EvalOptions, evaluate, public, stderr_progress, table, write_plots
+
+    params, node_cfg = load_params(args)
+    fit = DEFAULT_FIT
+    if args.fit is not None:
+        fit = tuple(n.strip() for n in args.fit.split(",") if n.strip())
+        if not fit or any(n.startswith("kinematic.") for n in fit):
+            raise CliError(f"--fit {args.fit!r}: give dynamics parameter names (the kinematic "
+                           "baselines always fit their own)")
+    if args.jobs is not None and args.jobs < 1:
+        raise CliError(f"--jobs {args.jobs}: must be at least 1")
+    opts = EvalOptions(rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
+                       truth_delay_s=_truth_delay(args), dynamics_fit=fit,
+                       read_args=_read_args(args, params, node_cfg))
+    try:
+        rep = evaluate(args.train, args.test, params, opts, args.jobs or 0, stderr_progress)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    if args.plots:
+        rep["plots"] = [str(p) for p in write_plots(rep, args.plots)]
+    out = public(rep)
+    print(table(rep))
+    if args.output:
+        _write(args.output, json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.output}")
+    return 0
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -201,28 +264,36 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from .ros.demo import run_demo
 
-    return run_demo(args.output, args.scenario, args.rate)
+    if not (args.rate > 0 and args.rate <= 100):
+        raise CliError(f"--rate {args.rate:g}: must be in (0, 100]")
+    return run_demo(args.output, args.rate, args.train, args.test, args.params)
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
     from .tools.bagio import BagError
-    from .tools.calibration import DEFAULT_FIT, calibrate, fit_report, prepare
+    from .tools.calibration import calibrate_models, models_report, prepare
     from .tools.paramfile import write_parameter_file
 
     t0 = time.monotonic()
     params, node_cfg = load_params(args)
-    fit = [n.strip() for n in args.fit.split(",") if n.strip()] if args.fit else DEFAULT_FIT
-    runs = []
+    fit = None
+    if args.fit is not None:
+        fit = [n.strip() for n in args.fit.split(",") if n.strip()]
+        if not fit:
+            raise CliError(f"--fit {args.fit!r}: no parameter names")
+    runs, delays = [], []
     for bag in args.bags:
-        data = _read_bag(args, bag, params, node_cfg)
+        data, delay = _read_bag(args, bag, params, node_cfg)
+        delays.append(f"  {bag}: truth delay {delay['truth_delay_s']} s "
+                      f"({delay['truth_delay_source']})")
         try:
             runs.append(prepare(data, node_cfg.rate_hz, args.settle_s))
         except BagError as exc:
             raise CliError(str(exc)) from None
-    result = calibrate(runs, params, fit, node_cfg.rate_hz)
-    report = fit_report(result)
+    fitted, fits = calibrate_models(runs, params, fit, node_cfg.rate_hz)
+    report = "\n".join(delays + [models_report(fits)])
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)
@@ -230,7 +301,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     extras = {k: v for k, v in node_cfg.as_dict().items() if k not in ("input",)} \
         if args.keep_node else None
     try:
-        write_parameter_file(args.output, result.params, header, extras)
+        write_parameter_file(args.output, fitted, header, extras)
     except OSError as exc:
         raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
     print(f"wrote {args.output} ({time.monotonic() - t0:.1f} s)")
@@ -298,22 +369,45 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("calibrate", help="fit terrain parameters to drives with ground truth",
-                       description="Bounded least squares of the chosen parameters against the "
-                       "bags' ground truth (yaw rate, body speed, 5 s position drift); prints a "
-                       "fit report and writes a complete parameter file.")
+    p = sub.add_parser("calibrate", help="fit both models to drives with ground truth",
+                       description="Bounded least squares of the dynamics model's and the "
+                       "kinematic baseline's parameters against the bags' ground truth (yaw "
+                       "rate, body speed, 5 s position drift), the same residuals for both; "
+                       "prints both models' residuals side by side and writes a complete "
+                       "parameter file with both fitted sets.")
     p.add_argument("bags", nargs="+", metavar="BAG")
     _add_params_args(p)
     p.add_argument("--output", required=True, metavar="YAML")
-    p.add_argument("--fit", metavar="NAMES", help="comma-separated dotted names (default "
+    p.add_argument("--fit", metavar="NAMES", help="comma-separated dotted names; kinematic.* "
+                   "names fit the kinematic baseline, others the dynamics model (default: "
                    "terrain.shear_modulus_m,terrain.lateral_shear_ratio,"
-                   "terrain.rolling_resistance,terrain.friction_angle_deg)")
+                   "terrain.rolling_resistance,terrain.friction_angle_deg and the baseline's "
+                   "multipliers, or its ICR positions with kinematic.model: icr)")
     _add_bag_input_args(p)
     p.add_argument("--settle-s", type=float, default=5.0,
                    help="ignore the first seconds of each bag (the model starts at rest)")
     p.add_argument("--keep-node", action="store_true",
                    help="also write the node parameters of --params into the output")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("evaluate", help="calibrate every model on train bags, compare them on "
+                       "test bags", description="Fits the dynamics model, diff_drive_controller's "
+                       "kinematic model (tread and left/right multipliers) and ICR kinematics on "
+                       "the train bags with the same residuals, replays each test bag through "
+                       "them and the uncalibrated kinematic model, and prints one table of "
+                       "held-out errors.")
+    p.add_argument("--train", nargs="+", required=True, metavar="BAG")
+    p.add_argument("--test", nargs="+", required=True, metavar="BAG")
+    _add_params_args(p)
+    p.add_argument("--output", metavar="JSON", help="write the full report here")
+    p.add_argument("--plots", metavar="DIR", help="a trajectory figure per test bag")
+    p.add_argument("--jobs", type=int, help="processes (default: the machine's cores)")
+    p.add_argument("--fit", metavar="NAMES", help="the dynamics model's fitted parameters "
+                   "(default as calibrate)")
+    p.add_argument("--settle-s", type=float, default=5.0,
+                   help="ignore the first seconds of each train bag in the fit")
+    _add_bag_input_args(p)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("play", help="publish a bag with rclpy, with /clock (no ros2 bag here)",
                        description="Publish a bag's messages at their times (scaled by --rate) "
@@ -337,14 +431,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log time from the wall clock instead of /clock")
     p.set_defaults(func=cmd_record)
 
-    p = sub.add_parser("demo", help="the bundled demo: a scenario bag through the real node",
-                       description="Writes a scenario bag, plays it through the real node on "
-                       "simulated time, records the node's odometry, and compares both models "
-                       "with the bag's ground truth (made by the model itself).")
+    p = sub.add_parser("demo", help="calibrate on a bundled bag, run the real node on another",
+                       description="Calibrates both models on a train bag (default: the "
+                       "bundled tracked-simulator run 'general'), plays a held-out test bag "
+                       "(default: 'turn_v1.5_R4') through the real node on simulated time, "
+                       "records its odometry and compares the uncalibrated and calibrated "
+                       "kinematic models and the dynamics model with the test bag's truth.")
     p.add_argument("--output", default="trackdyn_demo", metavar="DIR",
-                   help="where the bag, recording, report and plots go (default ./trackdyn_demo)")
-    p.add_argument("--scenario", default="general", choices=sorted(DRIVES))
-    p.add_argument("--rate", type=float, default=4.0, help="playback speed (default 4)")
+                   help="where the parameters, recording, report and plots go (default "
+                        "./trackdyn_demo)")
+    p.add_argument("--train", metavar="BAG", help="train bag (default: bundled)")
+    p.add_argument("--test", metavar="BAG", help="held-out test bag (default: bundled)")
+    p.add_argument("--params", metavar="YAML", help="starting parameters (default: the "
+                   "bundled config/peer_tracked.yaml)")
+    p.add_argument("--rate", type=float, default=2.0, help="playback speed (default 2)")
     p.set_defaults(func=cmd_demo)
 
     sub.add_parser("node", help="run the ROS 2 odometry node (what `ros2 run trackdyn_odom node` "

@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from . import dynamics as dyn
-from .kinematics import N_KSTATE, kinematic_run
+from . import kinematics as kin
 from .parameters import Parameters
 
 G_MPS2 = 9.81
@@ -71,6 +71,22 @@ def pack_constants(p: Parameters) -> np.ndarray:
     c[dyn.I_XBAR] = xw.mean()
     # longitudinal transfer per unit a_x and unit (x_s - xbar): -m*h / (2 sum (x - xbar)^2)
     c[dyn.I_LGAIN] = -v.mass_kg * v.cog_height_m / (2.0 * ((xw - xw.mean()) ** 2).sum())
+    return c
+
+
+def pack_kinematic(p: Parameters) -> np.ndarray:
+    """The float64[N_KCOEF] coefficients of the kinematic baseline (kinematics.kinematic_run)."""
+    k = p.kinematic
+    c = np.zeros(kin.N_KCOEF)
+    c[kin.C_ML] = k.left_speed_multiplier
+    c[kin.C_MR] = k.right_speed_multiplier
+    if k.model == "icr":
+        c[kin.C_YL], c[kin.C_YR] = p.icr_lateral_m()
+        c[kin.C_XV] = k.icr_longitudinal_m
+        c[kin.C_ICR] = 1.0
+    else:
+        half = 0.5 * (p.vehicle.tread_m * k.tread_multiplier)
+        c[kin.C_YL], c[kin.C_YR] = half, -half
     return c
 
 
@@ -203,15 +219,16 @@ class DynamicsModel(_FixedRateModel):
 
 
 class KinematicModel(_FixedRateModel):
-    """The kinematic baseline (MODEL.md section 3) with the same interface."""
+    """The kinematic baseline (MODEL.md section 3, configured by the ``kinematic.*``
+    parameters: differential drive with multipliers or ICR) with the same interface."""
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
         self.params = params
         self.dt_s = 1.0 / rate_hz
-        self._tread_m = params.vehicle.tread_m
-        self._state = np.zeros(N_KSTATE)
+        self._coef = pack_kinematic(params)
+        self._state = np.zeros(kin.N_KSTATE)
         self._empty = np.empty((0, 6))
 
     def reset(self) -> None:
@@ -222,7 +239,7 @@ class KinematicModel(_FixedRateModel):
         self._state[3:] = 0.0
 
     def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
-        kinematic_run(self._state, self._tread_m, ul, ur, self.dt_s, out)
+        kin.kinematic_run(self._state, self._coef, ul, ur, self.dt_s, out)
 
     @property
     def pose(self) -> tuple[float, float, float]:

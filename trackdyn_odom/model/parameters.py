@@ -82,9 +82,9 @@ class Spec:
         Whole numbers are accepted for floats (YAML writes 13000 for 13000.0), lists for tuples.
         """
         name = self.name
+        if value is None and self.default is None:
+            return None              # "computed default" (e.g. evenly spaced road wheels)
         if self.kind is tuple:
-            if value is None and self.default is None:
-                return None
             if not isinstance(value, (list, tuple)) or not value:
                 raise ParameterError(f"{name} = {value!r}: expected a non-empty list of numbers")
             if self.length is not None and len(value) != self.length:
@@ -160,6 +160,8 @@ def _kind(f: dataclasses.Field) -> type:
     t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
     if "tuple" in t:
         return tuple
+    if t.startswith("Optional["):
+        t = t[len("Optional["):-1]
     return {"float": float, "int": int, "str": str, "bool": bool}[t]
 
 
@@ -235,7 +237,42 @@ class ModelOptions(_Checked):
                            ge=1)
 
 
-SECTIONS: dict[str, type] = {"vehicle": Vehicle, "terrain": Terrain, "model": ModelOptions}
+@dataclass(frozen=True)
+class KinematicOptions(_Checked):
+    """The kinematic baseline published on ``odom_kinematic`` (MODEL.md 3), with the parameters
+    users of other odometry packages already tune.
+
+    ``differential`` is diff_drive_controller's odometry: track speeds scaled by the left/right
+    multipliers (its wheel-radius multipliers), tread ``B × tread_multiplier`` (its
+    ``wheel_separation_multiplier``). ``icr`` is ICR kinematics (Martínez et al. 2005, IJRR
+    24(8)): the ground-contact points of the tracks at lateral positions y_l, y_r do not slip,
+    so ω = (u_r − u_l)/(y_l − y_r), v_x = (u_r y_l − u_l y_r)/(y_l − y_r), and the vehicle's ICR
+    at x_v along base_link gives v_y = −x_v ω (REP-103 signs; the speed multipliers apply too).
+    """
+
+    _prefix = "kinematic."
+    model: str = _p("differential", "–", "`differential` (diff_drive_controller's model with the "
+                    "multipliers) or `icr` (ICR kinematics with the ICR positions)",
+                    choices=("differential", "icr"))
+    tread_multiplier: float = _p(1.0, "–", "effective tread = multiplier × `vehicle.tread_m` "
+                                 "(diff_drive_controller's `wheel_separation_multiplier`; "
+                                 "`differential`)", ge=0.1, le=10)
+    left_speed_multiplier: float = _p(1.0, "–", "left track speed × multiplier "
+                                      "(diff_drive_controller's `left_wheel_radius_multiplier`)",
+                                      ge=0.1, le=10)
+    right_speed_multiplier: float = _p(1.0, "–", "right track speed × multiplier "
+                                       "(diff_drive_controller's "
+                                       "`right_wheel_radius_multiplier`)", ge=0.1, le=10)
+    icr_left_m: Optional[float] = _p(None, "m", "lateral position y_l of the left track's ICR "
+                                     "(`icr`)", default_text="+B/2")
+    icr_right_m: Optional[float] = _p(None, "m", "lateral position y_r of the right track's ICR "
+                                      "(`icr`)", default_text="−B/2")
+    icr_longitudinal_m: float = _p(0.0, "m", "longitudinal position x_v of the vehicle's ICR "
+                                   "(`icr`): v_y = −x_v ω")
+
+
+SECTIONS: dict[str, type] = {"vehicle": Vehicle, "terrain": Terrain, "model": ModelOptions,
+                             "kinematic": KinematicOptions}
 
 
 @dataclass(frozen=True)
@@ -317,6 +354,7 @@ class Parameters:
     vehicle: Vehicle = field(default_factory=Vehicle)
     terrain: Terrain = field(default_factory=Terrain)
     model: ModelOptions = field(default_factory=ModelOptions)
+    kinematic: KinematicOptions = field(default_factory=KinematicOptions)
 
     def __post_init__(self) -> None:
         _check_consistency(self)
@@ -343,6 +381,12 @@ class Parameters:
             out[spec.name] = list(v) if isinstance(v, tuple) else v
         return out
 
+    def icr_lateral_m(self) -> tuple[float, float]:
+        """(y_l, y_r) [m] of the ``icr`` baseline: the given values, else ±B/2."""
+        k, half = self.kinematic, 0.5 * self.vehicle.tread_m
+        return (k.icr_left_m if k.icr_left_m is not None else half,
+                k.icr_right_m if k.icr_right_m is not None else -half)
+
     def road_wheel_x(self) -> tuple[float, ...]:
         """Road-wheel centre positions x_s [m], front (s = 1) first, in base_link."""
         v = self.vehicle
@@ -362,6 +406,10 @@ def _split(name: str) -> tuple[str, str]:
 
 
 def _check_consistency(p: Parameters) -> None:
+    y_l, y_r = p.icr_lateral_m()
+    if not y_l - y_r > 1e-3:
+        raise ParameterError(f"kinematic.icr_left_m = {y_l:g}, kinematic.icr_right_m = {y_r:g}: "
+                             "the left ICR must lie left of the right one (y_l - y_r > 1 mm)")
     v = p.vehicle
     n, lw, half_L = v.road_wheels, v.wheel_contact_length_m, v.contact_length_m / 2.0
     if v.road_wheel_x_m is None:

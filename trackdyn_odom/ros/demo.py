@@ -1,8 +1,16 @@
-"""``trackdyn-odom demo``: a scenario bag played through the real node, against ground truth.
+"""``trackdyn-odom demo``: calibrate on one bundled bag, run the real node on another.
 
-Writes ``<out>/scenario`` (bag), starts the node as a process on simulated time, plays the bag
-with /clock at 40 Hz, records ``odom`` and ``odom_kinematic`` to ``<out>/recorded`` (mcap),
-then prints a side-by-side table and writes ``<out>/report.json`` and the plots.
+The bundled bags come from an independent tracked-vehicle simulator (test/data/README.md), so
+the ground truth is not made by this project's model. The demo
+
+1. calibrates both models on the train bag (``calibrate``: the dynamics model's terrain, the
+   kinematic baseline's diff_drive_controller multipliers) and writes the parameter file;
+2. plays the held-out test bag through the node process on simulated time (/clock at 40 Hz, as
+   ``ros2 bag play``), records ``odom`` (dynamics) and ``odom_kinematic`` (the calibrated
+   baseline) to ``<out>/recorded`` (mcap);
+3. prints the three models against the test bag's truth: the uncalibrated kinematic model
+   (offline replay), the calibrated kinematic baseline and the dynamics model (both from the
+   node), and writes ``<out>/report.json`` and the plots.
 """
 from __future__ import annotations
 
@@ -15,14 +23,29 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from ..tools.bagio import NS, iter_raw, read_bag, typestore
-from ..tools.evaluation import ReplayResult, comparison_table, metrics, write_plots
-from ..tools.paramfile import load
-from ..tools.resources import config_path
-from ..tools.scenario_bags import Noise, write_scenario_bag
+from ..tools.calibration import calibrate_models, models_report, prepare
+from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_metrics,
+                                write_plots)
+from ..tools.evaluate import model_parameters
+from ..tools.files import write_text_atomic
+from ..tools.paramfile import load, write_parameter_file
+from ..tools.resources import bag_path, config_path
+
+DEFAULT_TRAIN = "peer_tracked/general"
+DEFAULT_TEST = "peer_tracked/turn_v1.5_R4"
+DEFAULT_PARAMS = "peer_tracked.yaml"
+TABLE = (("mean position error [m]", "mean_position_error_m"),
+         ("mean position error [% of distance]", "mean_position_error_pct"),
+         ("final position error [m]", "final_position_error_m"),
+         ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
+         ("max heading error [deg]", "max_heading_error_deg"))
+COLUMNS = (("kinematic", "uncalibrated"), ("kinematic", "calibrated"),
+           ("dynamics", "calibrated"))
 
 
 def recorded_trajectories(bag: Path, query_ns: np.ndarray) -> ReplayResult:
@@ -96,35 +119,58 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
     return info
 
 
-def run_demo(out_dir: str, scenario: str = "general", rate: float = 4.0) -> int:
+def demo_table(models: dict[str, dict]) -> list[str]:
+    """The three models side by side: uncalibrated and calibrated kinematic, dynamics."""
+    keys = ("kinematic_uncalibrated", "kinematic", "dynamics")
+    lines = ["  " + " " * 38 + "".join(f"{a:>14s}" for a, _ in COLUMNS),
+             "  " + " " * 38 + "".join(f"{b:>14s}" for _, b in COLUMNS)]
+    for label, key in TABLE:
+        lines.append(f"  {label:38s}" + "".join(f"{models[k][key]:>14}" for k in keys))
+    return lines
+
+
+def run_demo(out_dir: str, rate: float = 2.0, train: Optional[str] = None,
+             test: Optional[str] = None, params_file: Optional[str] = None) -> int:
     t_start = time.monotonic()
     out = Path(out_dir)
-    for sub in ("scenario", "recorded", "plots"):
+    for sub in ("recorded", "plots"):
         if (out / sub).exists():
             shutil.rmtree(out / sub)
     out.mkdir(parents=True, exist_ok=True)
-    params_file = config_path("sand.yaml")
-    params, _ = load(params_file)
-    bag = out / "scenario"
-    info = write_scenario_bag(scenario, bag, params, "mcap",
-                              Noise(sigma_mps=0.01, dropout=0.005, seed=1))
-    print(f"1/3 wrote the {scenario} scenario: {info['duration_s']} s, "
-          f"{info['truth_distance_m']} m ({bag})")
-    print(f"2/3 playing it at {rate:g}x through the node (simulated time, /clock at 40 Hz)...")
-    run = run_through_node(bag, out / "recorded", params_file, rate,
+    train_bag = Path(train) if train else bag_path(DEFAULT_TRAIN)
+    test_bag = Path(test) if test else bag_path(DEFAULT_TEST)
+    base_file = Path(params_file) if params_file else config_path(DEFAULT_PARAMS)
+    base, _ = load(base_file)
+    print(f"1/3 calibrating both models on {train_bag.name} ({base_file.name} as the start)...")
+    fitted, fits = calibrate_models([prepare(read_bag(train_bag))], base)
+    calibrated = out / "calibrated.yaml"
+    report = models_report(fits)
+    write_parameter_file(calibrated, fitted, f"trackdyn-odom demo: calibrated on {train_bag}\n"
+                         + report)
+    print("\n".join("    " + line for line in report.splitlines()[:5]))
+    print(f"2/3 playing the held-out {test_bag.name} at {rate:g}x through the node "
+          "(simulated time, /clock at 40 Hz)...")
+    run = run_through_node(test_bag, out / "recorded", calibrated, rate,
                            150 + os.getpid() % 80)
-    data = read_bag(bag)
-    result = recorded_trajectories(out / "recorded", data.truth.t_ns)
-    rep = {"bag": str(bag), "recorded": str(out / "recorded"),
-           "duration_s": info["duration_s"], **metrics(data, result),
-           "note": "ground truth made by the dynamics model with the same parameters on clean "
-                   "speeds; the bag's speeds carry noise (0.01 m/s) and dropouts (0.5 %): this "
-                   "shows the node's plumbing and the kinematic model's drift, not the model's "
-                   "accuracy on a real vehicle",
-           "plots": [str(p) for p in write_plots(data, result, out / "plots")]}
-    (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
-    print(f"3/3 the node's odometry against ground truth ({rep['distance_m']} m):")
-    print("\n".join(comparison_table(rep["models"], indent="  ")))
+    data = read_bag(test_bag)
+    node = recorded_trajectories(out / "recorded", data.truth.t_ns)
+    plain = replay(data, model_parameters(fitted)["kinematic_uncalibrated"])
+    tr = data.truth
+    truth = TruthTrack.of(tr.x_m, tr.y_m, tr.yaw_rad, tr.yaw_rate_radps())
+    models = {"kinematic_uncalibrated": trajectory_metrics(truth, plain.kinematic),
+              "kinematic": trajectory_metrics(truth, node.kinematic),
+              "dynamics": trajectory_metrics(truth, node.dynamics)}
+    rep = {"train": str(train_bag), "test": str(test_bag), "params": str(calibrated),
+           "recorded": str(out / "recorded"), "distance_m": round(truth.distance_m, 2),
+           "models": models,
+           "note": "calibrated on the train bag, run on the held-out test bag; both bags come "
+                   "from an independent tracked-vehicle simulator (not this project's model)",
+           "plots": [str(p) for p in write_plots(data, node, out / "plots",
+                                                 "kinematic (calibrated)")]}
+    write_text_atomic(out / "report.json", json.dumps(rep, indent=2) + "\n")
+    print(f"3/3 the node's odometry against {test_bag.name}'s ground truth "
+          f"({rep['distance_m']} m, held out):")
+    print("\n".join(demo_table(models)))
     print(f"report {out / 'report.json'}, plots in {out / 'plots'} "
           f"({time.monotonic() - t_start:.0f} s)")
     return 0 if run["node_exit"] == 0 else 1

@@ -244,6 +244,7 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     done = 0
     show = progress and sys.stderr.isatty()
     unpack = struct.Struct("<d").unpack_from
+    truth_t: list[int] = []     # kept apart: epoch stamps (~1.7e18 ns) do not fit a float64
     for conn, t_ns, raw in reader.messages(connections=conns):
         done += 1
         if show and done % 5000 == 0:
@@ -252,11 +253,12 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             if conn.msgtype == "nav_msgs/msg/Odometry":
                 p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                truth_rows.append((t_ns, p.x, p.y, _yaw(q.z, q.w, q.x, q.y),
+                truth_rows.append((p.x, p.y, _yaw(q.z, q.w, q.x, q.y),
                                    msg.twist.twist.angular.z))
             else:
                 p, q = msg.pose.position, msg.pose.orientation
-                truth_rows.append((t_ns, p.x, p.y, _yaw(q.z, q.w, q.x, q.y), math.nan))
+                truth_rows.append((p.x, p.y, _yaw(q.z, q.w, q.x, q.y), math.nan))
+            truth_t.append(t_ns)
             continue
         if conn.msgtype == "std_msgs/msg/Float64":
             side = 0 if conn.topic == lt else 1
@@ -281,8 +283,8 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     truth = None
     if truth_rows:
         a = np.array(truth_rows, dtype=float)
-        omega = a[:, 4] if np.all(np.isfinite(a[:, 4])) else None
-        truth = Truth(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3], omega)
+        omega = a[:, 3] if np.all(np.isfinite(a[:, 3])) else None
+        truth = Truth(np.array(truth_t, dtype=np.int64), a[:, 0], a[:, 1], a[:, 2], omega)
     left = Samples(np.array(side_t[0], dtype=np.int64), np.array(side_u[0]))
     right = Samples(np.array(side_t[1], dtype=np.int64), np.array(side_u[1]))
     return BagData(path, left, right, truth, topics, int(reader.start_time),

@@ -1,4 +1,8 @@
-"""Terrain calibration from drives with ground truth (bounded least squares, scipy).
+"""Calibration of both models from drives with ground truth (bounded least squares, scipy).
+
+The dynamics model (terrain, and where unknown some geometry) and the kinematic baseline
+(diff_drive_controller's multipliers, or the ICR positions) are fitted to the same bags with
+the same residuals, so that their after-fit figures compare like for like.
 
 Residuals, after a settling time at the start of each bag (the model starts at rest):
 
@@ -9,26 +13,38 @@ Residuals, after a settling time at the start of each bag (the model starts at r
   truth, in units of 1 m (it integrates the two others, so it counts less).
 
 The step inputs are built once per bag with the node's stepping rules
-(:meth:`FixedRateStepper.schedule`); each evaluation only reruns the dynamics kernel.
+(:meth:`FixedRateStepper.schedule`); each evaluation only reruns the model's kernel.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
-from ..model.models import DynamicsModel
+
+from ..model.models import DynamicsModel, KinematicModel
 from ..model.parameters import ParameterError, Parameters, model_keys
 from ..model.stepping import FixedRateStepper
 from .bagio import NS, BagData, BagError
 
 DEFAULT_FIT = ("terrain.shear_modulus_m", "terrain.lateral_shear_ratio",
                "terrain.rolling_resistance", "terrain.friction_angle_deg")
-BOUNDS = {"terrain.shear_modulus_m": (0.001, 0.2), "terrain.lateral_shear_ratio": (0.05, 2.0),
+#: what the kinematic baseline fits by default, per ``kinematic.model``
+KINEMATIC_FIT = {"differential": ("kinematic.tread_multiplier", "kinematic.left_speed_multiplier",
+                                  "kinematic.right_speed_multiplier"),
+                 "icr": ("kinematic.icr_left_m", "kinematic.icr_right_m",
+                         "kinematic.icr_longitudinal_m")}
+#: fit ranges: physical limits for the model, not the parameters' validity bounds
+BOUNDS = {"terrain.shear_modulus_m": (0.0001, 0.2), "terrain.lateral_shear_ratio": (0.05, 2.0),
           "terrain.rolling_resistance": (0.0, 0.3), "terrain.friction_angle_deg": (5.0, 45.0),
-          "terrain.cohesion_pa": (0.0, 50000.0), "vehicle.yaw_inertia_kgm2": (100.0, 1e6),
-          "vehicle.cog_height_m": (0.0, 3.0)}
+          "terrain.cohesion_pa": (0.0, 50000.0), "vehicle.yaw_inertia_kgm2": (0.1, 1e6),
+          "vehicle.cog_height_m": (0.0, 3.0), "vehicle.contact_length_m": (0.1, 10.0),
+          "vehicle.tread_m": (0.1, 10.0),
+          "kinematic.tread_multiplier": (0.2, 5.0), "kinematic.left_speed_multiplier": (0.5, 1.5),
+          "kinematic.right_speed_multiplier": (0.5, 1.5), "kinematic.icr_left_m": (0.01, 10.0),
+          "kinematic.icr_right_m": (-10.0, -0.01), "kinematic.icr_longitudinal_m": (-5.0, 5.0)}
+MODELS = ("dynamics", "kinematic")
 SCALE = {"yaw_rate_deg_s": 0.2, "speed_mps": 0.1, "drift_m": 1.0}
 WINDOW_S = 5.0
 
@@ -79,9 +95,16 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run
                float(np.mean(np.abs(omega[keep]))))
 
 
-def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0) -> np.ndarray:
-    """Dynamics-model rows (x, y, theta, vx, vy, omega) at the run's truth samples."""
-    return DynamicsModel(params, rate_hz).run(run.ul, run.ur)[run.idx]
+def model_of(name: str) -> str:
+    """Which model a parameter belongs to: 'kinematic' for ``kinematic.*``, else 'dynamics'."""
+    return "kinematic" if name.startswith("kinematic.") else "dynamics"
+
+
+def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0,
+                   model: str = "dynamics") -> np.ndarray:
+    """Model rows (x, y, theta, vx, vy, omega) at the run's truth samples."""
+    cls = KinematicModel if model == "kinematic" else DynamicsModel
+    return cls(params, rate_hz).run(run.ul, run.ur)[run.idx]
 
 
 def _windows(t: np.ndarray) -> list[tuple[int, int]]:
@@ -95,12 +118,12 @@ def _windows(t: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
-def residual_groups(params: Parameters, runs: Sequence[Run],
-                    rate_hz: float = 100.0) -> dict[str, np.ndarray]:
+def residual_groups(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                    model: str = "dynamics") -> dict[str, np.ndarray]:
     """Unscaled residuals by group: yaw rate [deg/s], speed [m/s], window drift [m]."""
     yaw, spd, drift = [], [], []
     for run in runs:
-        m = model_at_truth(params, run, rate_hz)
+        m = model_at_truth(params, run, rate_hz, model)
         yaw.append(np.degrees(m[:, 5] - run.omega))
         spd.append(np.hypot(m[:, 3], m[:, 4]) - run.speed)
         for i, j in _windows(run.t_s):
@@ -117,14 +140,18 @@ def residual_groups(params: Parameters, runs: Sequence[Run],
             "drift_m": np.asarray(drift)}
 
 
-def mean_yaw_rate_error_deg_s(params: Parameters, runs: Sequence[Run]) -> float:
+def mean_yaw_rate_error_deg_s(params: Parameters, runs: Sequence[Run],
+                              model: str = "dynamics") -> float:
     """Mean over runs of the mean |yaw-rate error| [deg/s] after settling (Table 2's metric)."""
-    return float(np.mean([np.mean(np.abs(residual_groups(params, [r])["yaw_rate_deg_s"]))
-                          for r in runs]))
+    return float(np.mean([np.mean(np.abs(residual_groups(params, [r], model=model)
+                                         ["yaw_rate_deg_s"])) for r in runs]))
 
 
 @dataclass
 class FitResult:
+    """One model's fit: values with 1-sigma and correlations, residuals before and after."""
+
+    model: str
     names: list[str]
     values: np.ndarray
     initial: np.ndarray
@@ -143,12 +170,9 @@ def _rms(groups: dict[str, np.ndarray]) -> dict[str, float]:
     return out
 
 
-def calibrate(runs: Sequence[Run], base: Parameters,
-              fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0) -> FitResult:
-    """Bounded least squares of the chosen parameters; warnings for weak fits."""
-    from scipy.optimize import least_squares
-
-    names = list(fit)
+def _check_fit_names(names: Sequence[str]) -> None:
+    if not names:
+        raise ParameterError("--fit: no parameter names given")
     known = model_keys()
     for n in names:
         if n not in known:
@@ -156,26 +180,52 @@ def calibrate(runs: Sequence[Run], base: Parameters,
         if n not in BOUNDS:
             raise ParameterError(f"--fit {n}: not a fittable parameter (fittable: "
                                  f"{', '.join(BOUNDS)})")
+
+
+def _start_value(base: Parameters, name: str) -> float:
+    """The starting value of a fit; the ICR positions default to the tread's ±B/2."""
+    value = base.get(name)
+    if value is None and name in ("kinematic.icr_left_m", "kinematic.icr_right_m"):
+        value = base.icr_lateral_m()[0 if name.endswith("left_m") else 1]
+    return float(value)
+
+
+def calibrate(runs: Sequence[Run], base: Parameters,
+              fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0) -> FitResult:
+    """Bounded least squares of the chosen parameters of one model; warnings for weak fits.
+
+    The names decide the model: ``kinematic.*`` names fit the kinematic baseline (as
+    configured by ``kinematic.model`` in ``base``), any others the dynamics model.
+    """
+    from scipy.optimize import least_squares
+
+    names = list(fit)
+    _check_fit_names(names)
+    models = {model_of(n) for n in names}
+    if len(models) > 1:
+        raise ParameterError("--fit: kinematic.* and dynamics parameters are fitted one model "
+                             "at a time (calibrate_models fits both)")
+    model = models.pop()
     lb = np.array([BOUNDS[n][0] for n in names])
     ub = np.array([BOUNDS[n][1] for n in names])
-    x0 = np.clip(np.array([float(base.get(n)) for n in names]), lb, ub)
+    x0 = np.clip(np.array([_start_value(base, n) for n in names]), lb, ub)
     weights = {k: 1.0 / v for k, v in SCALE.items()}
     count = [0]
 
     def fun(x: np.ndarray) -> np.ndarray:
         count[0] += 1
         p = base.replace(dict(zip(names, x)))
-        groups = residual_groups(p, runs, rate_hz)
+        groups = residual_groups(p, runs, rate_hz, model)
         # each group weighted per sample and by its scale; groups of different sizes count
         # by their own number of samples
         return np.concatenate([groups[k] * weights[k] / math.sqrt(max(1, groups[k].size))
                                for k in SCALE])
 
-    before = _rms(residual_groups(base.replace(dict(zip(names, x0))), runs, rate_hz))
+    before = _rms(residual_groups(base, runs, rate_hz, model))
     res = least_squares(fun, x0, bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
                         diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=200)
     fitted = base.replace(dict(zip(names, res.x)))
-    after = _rms(residual_groups(fitted, runs, rate_hz))
+    after = _rms(residual_groups(fitted, runs, rate_hz, model))
     jac = res.jac
     dof = max(1, res.fun.size - len(names))
     s2 = 2.0 * res.cost / dof
@@ -206,15 +256,63 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     if max(r.turning for r in runs) < 0.02 and not any("excite" in w for w in warnings):
         warnings.append("the drives hardly turn (mean |yaw rate| < 1 deg/s): lateral terrain "
                         "parameters are weakly determined")
-    return FitResult(names, res.x, x0, sigma, corr, before, after, fitted, warnings, count[0])
+    return FitResult(model, names, res.x, x0, sigma, corr, before, after, fitted, warnings,
+                     count[0])
 
 
-def fit_report(fit: FitResult) -> str:
-    lines = ["residuals (RMS)               before       after"]
-    for key, label in (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),
-                       ("drift_m", "5 s window drift [m]"),
-                       ("mean_abs_yaw_rate_deg_s", "mean |yaw-rate error| [deg/s]")):
-        lines.append(f"  {label:28s}{fit.before[key]:>9.4f}{fit.after[key]:>12.4f}")
+def default_fit(base: Parameters) -> tuple[str, ...]:
+    """Both models' default fit: DEFAULT_FIT and the configured baseline's parameters."""
+    return DEFAULT_FIT + KINEMATIC_FIT[base.kinematic.model]
+
+
+def calibrate_models(runs: Sequence[Run], base: Parameters, fit: Optional[Sequence[str]] = None,
+                     rate_hz: float = 100.0) -> tuple[Parameters, dict[str, FitResult]]:
+    """Fit each model named by ``fit`` (default: both, :func:`default_fit`) on the same runs.
+
+    Returns the parameters with every fitted value applied, and the fit of each model.
+    """
+    names = list(default_fit(base) if fit is None else fit)
+    _check_fit_names(names)
+    fits: dict[str, FitResult] = {}
+    merged: dict[str, float] = {}
+    for model in MODELS:
+        mine = [n for n in names if model_of(n) == model]
+        if mine:
+            fits[model] = calibrate(runs, base, mine, rate_hz)
+            merged.update(zip(mine, fits[model].values))
+    return base.replace(merged), fits
+
+
+RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),
+                 ("drift_m", "5 s window drift [m]"),
+                 ("mean_abs_yaw_rate_deg_s", "mean |yaw-rate error| [deg/s]"))
+
+
+def residual_table(fits: dict[str, FitResult]) -> str:
+    """Both models' residuals before and after, side by side (RMS, same residuals)."""
+    head = "residuals (RMS)               " + "".join(f"{m + ' before':>18s}{'after':>9s}"
+                                                   for m in fits)
+    lines = [head]
+    for key, label in RESIDUAL_ROWS:
+        lines.append(f"  {label:28s}" + "".join(f"{f.before[key]:>18.4f}{f.after[key]:>9.4f}"
+                                                for f in fits.values()))
+    return "\n".join(lines)
+
+
+def models_report(fits: dict[str, FitResult]) -> str:
+    """The report of ``calibrate``: residuals side by side, then each model's parameters."""
+    parts = [residual_table(fits)]
+    for fit in fits.values():
+        parts.append(f"{fit.model} model:\n" + fit_report(fit, residuals=False))
+    return "\n".join(parts)
+
+
+def fit_report(fit: FitResult, residuals: bool = True) -> str:
+    lines = []
+    if residuals:
+        lines.append("residuals (RMS)               before       after")
+        for key, label in RESIDUAL_ROWS:
+            lines.append(f"  {label:28s}{fit.before[key]:>9.4f}{fit.after[key]:>12.4f}")
     lines.append("parameters                     initial      fitted   +- 1 sigma")
     for n, x0, x, s in zip(fit.names, fit.initial, fit.values, fit.sigma):
         lines.append(f"  {n:28s}{x0:>10.5g}{x:>12.5g}{s:>12.3g}")

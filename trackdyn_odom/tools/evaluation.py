@@ -69,29 +69,52 @@ def path_length(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.hypot(np.diff(x), np.diff(y)).sum())
 
 
+@dataclass
+class TruthTrack:
+    """Ground truth at the compared samples, relative to its first pose: x, y [m], heading
+    [rad] (unwrapped), yaw rate [rad/s], and its path length [m]."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    theta_rad: np.ndarray
+    omega_radps: np.ndarray
+    distance_m: float
+
+    @classmethod
+    def of(cls, x_m: np.ndarray, y_m: np.ndarray, yaw_rad: np.ndarray,
+           omega_radps: np.ndarray) -> "TruthTrack":
+        tx, ty, tth = _relative(x_m, y_m, np.unwrap(yaw_rad))
+        return cls(tx, ty, tth, omega_radps, path_length(tx, ty))
+
+
+def trajectory_metrics(truth: TruthTrack, rows: np.ndarray) -> dict[str, Any]:
+    """The paper's metrics of one model's rows (k, 6) at the truth samples, both trajectories
+    aligned at the first sample."""
+    x, y, th = _relative(rows[:, 0], rows[:, 1], rows[:, 2])
+    err = np.hypot(x - truth.x_m, y - truth.y_m)
+    herr = np.degrees(np.abs(np.angle(np.exp(1j * (th - truth.theta_rad)))))
+    werr = np.degrees(np.abs(rows[:, 5] - truth.omega_radps))
+    dist = truth.distance_m
+    return {
+        "mean_position_error_m": round(float(err.mean()), 4),
+        "max_position_error_m": round(float(err.max()), 4),
+        "final_position_error_m": round(float(err[-1]), 4),
+        "mean_position_error_pct": round(100.0 * float(err.mean()) / dist, 3) if dist > 0
+        else None,
+        "mean_yaw_rate_error_deg_s": round(float(werr.mean()), 4),
+        "mean_heading_error_deg": round(float(herr.mean()), 3),
+        "max_heading_error_deg": round(float(herr.max()), 3),
+    }
+
+
 def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
     """The paper's metrics for both models against the bag's ground truth."""
     tr = data.truth
     assert tr is not None
-    tx, ty, tth = _relative(tr.x_m, tr.y_m, np.unwrap(tr.yaw_rad))
-    tw = tr.yaw_rate_radps()
-    dist = path_length(tx, ty)
-    out: dict[str, Any] = {}
-    for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic)):
-        x, y, th = _relative(arr[:, 0], arr[:, 1], arr[:, 2])
-        err = np.hypot(x - tx, y - ty)
-        herr = np.degrees(np.abs(np.angle(np.exp(1j * (th - tth)))))
-        werr = np.degrees(np.abs(arr[:, 5] - tw))
-        out[name] = {
-            "mean_position_error_m": round(float(err.mean()), 4),
-            "max_position_error_m": round(float(err.max()), 4),
-            "final_position_error_m": round(float(err[-1]), 4),
-            "mean_position_error_pct": round(100.0 * float(err.mean()) / dist, 3) if dist > 0
-            else None,
-            "mean_yaw_rate_error_deg_s": round(float(werr.mean()), 4),
-            "max_heading_error_deg": round(float(herr.max()), 3),
-        }
-    return {"distance_m": round(dist, 2), "models": out}
+    truth = TruthTrack.of(tr.x_m, tr.y_m, tr.yaw_rad, tr.yaw_rate_radps())
+    out = {name: trajectory_metrics(truth, arr)
+           for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic))}
+    return {"distance_m": round(truth.distance_m, 2), "models": out}
 
 
 def summary(result: ReplayResult) -> dict[str, Any]:
@@ -141,8 +164,10 @@ def report(data: BagData, result: ReplayResult, params_path: Optional[str] = Non
     return rep
 
 
-def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> list[Path]:
-    """PNG figures like the paper's Figures 7-12; returns their paths."""
+def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
+                kinematic_label: str = "kinematic") -> list[Path]:
+    """PNG figures like the paper's Figures 7-12; returns their paths. ``kinematic_label``
+    names the baseline in the legends (e.g. 'kinematic (calibrated)')."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -180,7 +205,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> lis
     if truth is not None:
         ax.plot(tx, ty, "k", lw=1.6, label="ground truth")
     ax.plot(dx, dy, lw=1.2, label="dynamics model")
-    ax.plot(kx, ky, lw=1.2, ls="--", label="kinematic model")
+    ax.plot(kx, ky, lw=1.2, ls="--", label=f"{kinematic_label} model")
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory")
     ax.axis("equal")
     ax.legend()
@@ -190,7 +215,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> lis
     if truth is not None:
         ax.plot(t, np.degrees(tth), "k", lw=1.4, label="ground truth")
     ax.plot(t, np.degrees(dth), label="dynamics")
-    ax.plot(t, np.degrees(kth), ls="--", label="kinematic")
+    ax.plot(t, np.degrees(kth), ls="--", label=kinematic_label)
     ax.set(xlabel="time [s]", ylabel="heading [deg]", title="Heading")
     ax.legend()
     save(fig, "heading.png")
@@ -199,7 +224,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> lis
     if truth is not None:
         ax.plot(t, np.degrees(tw), "k", lw=1.4, label="ground truth")
     ax.plot(t, np.degrees(dyn[:, 5]), label="dynamics")
-    ax.plot(t, np.degrees(kin[:, 5]), ls="--", label="kinematic")
+    ax.plot(t, np.degrees(kin[:, 5]), ls="--", label=kinematic_label)
     ax.set(xlabel="time [s]", ylabel="yaw rate [deg/s]", title="Yaw rate")
     ax.legend()
     save(fig, "yaw_rate.png")
@@ -207,11 +232,11 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path) -> lis
     if truth is not None:
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
         a1.plot(t, np.hypot(dx - tx, dy - ty), label="dynamics")
-        a1.plot(t, np.hypot(kx - tx, ky - ty), ls="--", label="kinematic")
+        a1.plot(t, np.hypot(kx - tx, ky - ty), ls="--", label=kinematic_label)
         a1.set(ylabel="position error [m]", title="Errors against ground truth")
         a1.legend()
         a2.plot(t, np.degrees(np.abs(dyn[:, 5] - tw)), label="dynamics")
-        a2.plot(t, np.degrees(np.abs(kin[:, 5] - tw)), ls="--", label="kinematic")
+        a2.plot(t, np.degrees(np.abs(kin[:, 5] - tw)), ls="--", label=kinematic_label)
         a2.set(xlabel="time [s]", ylabel="yaw-rate error [deg/s]")
         save(fig, "errors.png")
     return files

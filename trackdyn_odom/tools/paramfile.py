@@ -19,6 +19,7 @@ from typing import Any, Iterable, Mapping, Optional
 
 import yaml
 
+from .files import write_text_atomic
 from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_NAME, NODE_SPEC_BY_NAME, ROS_KEYS,
                                 ParameterError, Parameters, model_keys)
 
@@ -142,4 +143,4 @@ def write_parameter_file(path: str | Path, params: Parameters, header: str,
         tree[k] = list(v) if isinstance(v, tuple) else v
     body = yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}, sort_keys=False)
     comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
-    Path(path).write_text(comment + body)
+    write_text_atomic(path, comment + body)

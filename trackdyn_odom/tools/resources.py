@@ -1,7 +1,8 @@
-"""Locate the files the package ships: parameter YAMLs (config/) and example data.
+"""Locate the files the package ships: parameter YAMLs (config/), example data and bags.
 
-Parameter files are installed as ROS data files into ``<prefix>/share/trackdyn_odom/config``
-(colcon and plain pip alike); in a source checkout they are in ``config/`` beside the package.
+Parameter files and the bundled driving bags are installed as ROS data files into
+``<prefix>/share/trackdyn_odom/{config,bags}`` (colcon and plain pip alike); in a source
+checkout they are in ``config/`` and ``test/data/`` beside the package.
 """
 from __future__ import annotations
 
@@ -31,12 +32,24 @@ def _share_dirs() -> list[Path]:
 
 def config_path(name: str = "sand.yaml") -> Path:
     """Path of a bundled parameter file, e.g. ``config_path("sand.yaml")``."""
-    candidates = [d / "config" / name for d in _share_dirs()] + [_HERE.parents[1] / "config" / name]
+    candidates = [d / "config" / name for d in _share_dirs()] + \
+        [_HERE.parents[1] / "config" / name]
     for c in candidates:
         if c.is_file():
             return c
     raise FileNotFoundError(f"bundled parameter file {name!r} not found (looked in "
                             f"{', '.join(str(c.parent) for c in candidates)})")
+
+
+def bag_path(name: str) -> Path:
+    """Directory of a bundled bag, e.g. ``bag_path("peer_tracked/general")``."""
+    candidates = [d / "bags" / name for d in _share_dirs()] + \
+        [_HERE.parents[1] / "test" / "data" / name]
+    for c in candidates:
+        if (c / "metadata.yaml").is_file():
+            return c
+    raise FileNotFoundError(f"bundled bag {name!r} not found (looked in "
+                            f"{', '.join(str(c) for c in candidates)})")
 
 
 def data_path(name: str) -> Path:

@@ -1,0 +1,137 @@
+"""Calibrated baselines on data this project did not make: calibrate, truth delay, evaluate.
+
+The bundled bags (test/data/README.md) are real Warthog drives (DRIVE, BSD-3-Clause) and runs
+of an independent tracked-vehicle simulator. The figures asserted here are the README's.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.tools.bagio import NS, read_bag
+from trackdyn_odom.tools.latency import estimate_truth_delay_s, shift_truth
+from trackdyn_odom.tools.paramfile import load
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "test" / "data"
+PEER = DATA / "peer_tracked"
+WARTHOG = DATA / "warthog_drive"
+DAY_A = sorted(str(p) for p in WARTHOG.glob("grass_2024_7_18*"))
+DAY_B = sorted(str(p) for p in WARTHOG.glob("grass_2024_7_29*"))
+MODELS = ("dynamics", "kinematic_uncalibrated", "kinematic", "icr")
+KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error_deg_s",
+        "final_position_error_m")
+
+
+def run(cli_cmd, *args, timeout=600):
+    return subprocess.run([*cli_cmd, *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_bundled_bags_are_small_and_keep_their_license_notice():
+    sizes = [p.stat().st_size for p in DATA.rglob("*") if p.is_file()]
+    assert sum(sizes) < 4_000_000 and max(sizes) < 2_000_000
+    notice = (DATA / "README.md").read_text()
+    assert "BSD" in notice and "Copyright 2020-2023 the norlab_icp_mapper authors" in notice
+    assert len(DAY_A) == 4 and len(DAY_B) == 6
+
+
+def test_calibrate_fits_both_models_side_by_side(cli_cmd, tmp_path):
+    out = tmp_path / "fitted.yaml"
+    res = run(cli_cmd, "calibrate", PEER / "general", "--params",
+              REPO / "config" / "peer_tracked.yaml", "--output", out)
+    assert res.returncode == 0, res.stderr
+    assert "dynamics before" in res.stdout and "kinematic before" in res.stdout
+    assert "dynamics model:" in res.stdout and "kinematic model:" in res.stdout
+    fitted, _ = load(out)
+    base, _ = load(REPO / "config" / "peer_tracked.yaml")
+    assert fitted.kinematic.tread_multiplier != base.kinematic.tread_multiplier
+    assert fitted.terrain.lateral_shear_ratio != base.terrain.lateral_shear_ratio
+    text = out.read_text()
+    assert "tread_multiplier" in text and "kinematic before" in text
+
+
+def test_calibrate_kinematic_only_and_bad_fit_lists(cli_cmd, tmp_path):
+    out = tmp_path / "k.yaml"
+    res = run(cli_cmd, "calibrate", PEER / "general", "--params",
+              REPO / "config" / "peer_tracked.yaml", "--output", out, "--fit",
+              "kinematic.tread_multiplier")
+    assert res.returncode == 0, res.stderr
+    assert "dynamics before" not in res.stdout and "kinematic before" in res.stdout
+    assert load(out)[0].kinematic.tread_multiplier > 1.05
+    for bad in (",", "kinematic.nope", "vehicle.mass_kg"):
+        res = run(cli_cmd, "calibrate", PEER / "general", "--output", tmp_path / "x.yaml",
+                  "--fit", bad)
+        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.yaml").exists()
+
+
+def test_truth_delay_estimate_recovers_a_known_lag():
+    """Delaying a bag's truth by 0.3 s moves the estimate by 0.3 s (it also holds the
+    vehicle's own yaw lag, which is why 'auto' is opt-in)."""
+    data = read_bag(PEER / "general")
+    base = estimate_truth_delay_s(data)
+    lagged = shift_truth(data, -0.3)
+    assert lagged.truth.t_ns.dtype == np.int64
+    assert np.all(lagged.truth.t_ns - data.truth.t_ns == int(0.3 * NS))
+    assert estimate_truth_delay_s(lagged) - base == pytest.approx(0.3, abs=0.02)
+    straight = read_bag(PEER / "stop_and_go")
+    assert estimate_truth_delay_s(straight) is None       # no turning: not determined
+
+
+def test_real_epoch_truth_stamps_stay_exact_integers():
+    """Epoch stamps (~1.7e18 ns) are above 2**53: a float64 round trip would move them."""
+    from trackdyn_odom.tools.bagio import iter_raw
+
+    data = read_bag(Path(DAY_A[0]))
+    logged = [t for _, _, t, _ in iter_raw(DAY_A[0], ["/ground_truth/odom"])]
+    assert data.truth.t_ns.dtype == np.int64 and data.truth.t_ns[0] > 2 ** 53
+    assert data.truth.t_ns.tolist() == logged
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--truth-delay", "soon"], "--truth-delay"),
+    (["--truth-delay", "-1"], "--truth-delay"),
+    (["--jobs", "0"], "--jobs"),
+    (["--fit", "kinematic.tread_multiplier"], "--fit"),
+])
+def test_evaluate_refuses_bad_options_with_one_line(cli_cmd, args, words):
+    res = run(cli_cmd, "evaluate", "--train", PEER / "general", "--test", PEER / "pivot", *args)
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert words in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def _evaluate(cli_cmd, tmp_path, name, params, train, test, *extra):
+    out = tmp_path / f"{name}.json"
+    res = run(cli_cmd, "evaluate", "--params", REPO / "config" / params, "--train", *train,
+              "--test", *test, "--output", out, "--jobs", "2", *extra)
+    assert res.returncode == 0, res.stderr
+    print(res.stdout)
+    rep = json.loads(out.read_text())
+    assert [Path(t["bag"]).name for t in rep["tests"]] == [Path(b).name for b in test]
+    for t in rep["tests"] + [{"models": rep["summary"]}]:
+        for m in MODELS:
+            for k in KEYS:
+                assert np.isfinite(t["models"][m][k]), (m, k)
+    assert set(rep["fitted"]) == {"dynamics", "kinematic", "icr"}
+    return rep, res.stdout
+
+
+def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
+    """Train on `general`, test on the turns and the pivot: the README's figures."""
+    rep, table = _evaluate(cli_cmd, tmp_path, "peer", "peer_tracked.yaml", [PEER / "general"],
+                           [PEER / "turn_v0.5_R2", PEER / "turn_v1.5_R4", PEER / "pivot"])
+    s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
+    assert "mean" in table and "icr" in table
+    assert s["dynamics"] == pytest.approx(0.33, abs=0.08)
+    assert s["kinematic"] == pytest.approx(3.91, abs=0.3)
+    assert s["icr"] == pytest.approx(4.94, abs=0.4)
+    assert s["kinematic_uncalibrated"] == pytest.approx(8.24, abs=0.3)
+    assert s["dynamics"] * 3.0 <= s["kinematic"]          # the target: at least 3x better
+    assert s["kinematic"] <= s["kinematic_uncalibrated"]
+    assert s["icr"] <= s["kinematic_uncalibrated"]

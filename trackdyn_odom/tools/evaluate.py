@@ -1,0 +1,209 @@
+"""``trackdyn-odom evaluate``: calibrate every model on train bags, report them on test bags.
+
+The comparison a user needs before replacing diff_drive_controller: on bags the fit never saw,
+
+* ``dynamics`` — the steering dynamics model, calibrated (:data:`calibration.DEFAULT_FIT` or
+  ``--fit``);
+* ``kinematic_uncalibrated`` — the plain kinematic model (multipliers 1, tread B);
+* ``kinematic`` — diff_drive_controller's model with its tread and left/right multipliers
+  calibrated;
+* ``icr`` — ICR kinematics (Martínez et al. 2005) with y_l, y_r, x_v calibrated.
+
+All fits use the same residuals (:mod:`.calibration`) on the same train bags; the test bags are
+replayed with the node's stepping and compared with the paper's metrics, each trajectory
+aligned at the first truth sample (:func:`.evaluation.trajectory_metrics`). Bags are read,
+shifted by their truth delay and replayed in a process pool (``jobs``).
+"""
+from __future__ import annotations
+
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+
+from ..model.parameters import KinematicOptions, Parameters
+from .bagio import BagData, read_bag
+from .calibration import (DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
+                          model_at_truth, prepare)
+from .evaluation import TruthTrack, trajectory_metrics
+from .latency import resolve_truth_delay
+
+__all__ = ["MODELS", "EvalOptions", "evaluate", "table"]
+
+#: the compared models, in table order, and which kernel each one runs
+MODELS = {"dynamics": "dynamics", "kinematic_uncalibrated": "kinematic", "kinematic": "kinematic",
+          "icr": "kinematic"}
+SUMMARY_KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error_deg_s",
+                "mean_heading_error_deg", "final_position_error_m")
+
+
+@dataclass
+class EvalOptions:
+    """How bags are read and models fitted (the CLI's options, picklable for the pool)."""
+
+    rate_hz: float = 100.0
+    settle_s: float = 5.0
+    truth_delay_s: Optional[float] = 0.0          # None: estimate per bag ('auto')
+    dynamics_fit: Sequence[str] = DEFAULT_FIT
+    read_args: dict[str, Any] = field(default_factory=dict)   # read_bag keyword arguments
+
+
+def _load(path: str, opts: EvalOptions) -> tuple[BagData, dict[str, Any]]:
+    data = read_bag(path, **opts.read_args)
+    return resolve_truth_delay(data, opts.truth_delay_s)
+
+
+def _prepare(path: str, opts: EvalOptions, settle_s: float) -> tuple[Run, dict[str, Any]]:
+    data, delay = _load(path, opts)
+    return prepare(data, opts.rate_hz, settle_s), delay
+
+
+def model_parameters(base: Parameters) -> dict[str, Parameters]:
+    """The starting parameters of each compared model (kinematic section per model)."""
+    plain = base.replace({f"kinematic.{k}": v for k, v in vars(KinematicOptions()).items()})
+    return {"dynamics": base, "kinematic_uncalibrated": plain,
+            "kinematic": plain.replace({"kinematic.model": "differential"}),
+            "icr": plain.replace({"kinematic.model": "icr"})}
+
+
+def _fit(model: str, runs: list[Run], start: Parameters, opts: EvalOptions) -> FitResult:
+    names = opts.dynamics_fit if model == "dynamics" else KINEMATIC_FIT[start.kinematic.model]
+    return calibrate(runs, start, list(names), opts.rate_hz)
+
+
+def _test(path: str, params: dict[str, Parameters], opts: EvalOptions) -> dict[str, Any]:
+    run, delay = _prepare(path, opts, settle_s=0.0)
+    truth = TruthTrack.of(run.x, run.y, run.yaw, run.omega)
+    rows = {m: model_at_truth(params[m], run, opts.rate_hz, kind) for m, kind in MODELS.items()}
+    return {"bag": path, "distance_m": round(truth.distance_m, 2),
+            "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
+            "models": {m: trajectory_metrics(truth, r) for m, r in rows.items()},
+            "_rows": {m: r.tolist() for m, r in rows.items()},
+            "_truth": [truth.x_m.tolist(), truth.y_m.tolist()]}
+
+
+def _mean(values: list[Optional[float]]) -> Optional[float]:
+    vals = [v for v in values if v is not None]
+    return round(float(np.mean(vals)), 4) if vals else None
+
+
+def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: EvalOptions,
+             jobs: int = 0, progress: Callable[[str], None] = lambda s: None
+             ) -> dict[str, Any]:
+    """Fit the models on ``train``, replay ``test``; the report of ``trackdyn-odom evaluate``.
+
+    Raises BagError or ParameterError (one line) for unusable bags or fits.
+    """
+    jobs = jobs or os.cpu_count() or 1
+    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+
+    def run_all(fn, *iterables):
+        return list(pool.map(fn, *iterables)) if pool else list(map(fn, *iterables))
+
+    try:
+        progress(f"reading {len(train)} train bag(s)")
+        prepared = run_all(_prepare, train, [opts] * len(train), [opts.settle_s] * len(train))
+        runs = [r for r, _ in prepared]
+        starts = model_parameters(base)
+        fitted_models = [m for m in MODELS if m != "kinematic_uncalibrated"]
+        progress(f"calibrating {', '.join(fitted_models)} on {len(runs)} bag(s)")
+        fits = dict(zip(fitted_models, run_all(_fit, fitted_models, [runs] * 3,
+                                               [starts[m] for m in fitted_models],
+                                               [opts] * 3)))
+        params = dict(starts)
+        params.update({m: f.params for m, f in fits.items()})
+        progress(f"replaying {len(test)} test bag(s)")
+        tests = run_all(_test, test, [params] * len(test), [opts] * len(test))
+    finally:
+        if pool:
+            pool.shutdown()
+    summary = {m: {k: _mean([t["models"][m][k] for t in tests]) for k in SUMMARY_KEYS}
+               for m in MODELS}
+    return {
+        "train": [{"bag": b, **d} for b, (_, d) in zip(train, prepared)],
+        "fitted": {m: {n: float(f"{v:.6g}") for n, v in zip(f.names, f.values)}
+                   for m, f in fits.items()},
+        "fit_residuals": {m: {"before": f.before, "after": f.after, "warnings": f.warnings}
+                          for m, f in fits.items()},
+        "tests": tests,
+        "summary": summary,
+        "_params": params,
+    }
+
+
+def public(report: dict[str, Any]) -> dict[str, Any]:
+    """The JSON report without the in-memory extras (trajectories, parameter objects)."""
+    out = {k: v for k, v in report.items() if not k.startswith("_")}
+    out["tests"] = [{k: v for k, v in t.items() if not k.startswith("_")}
+                    for t in report["tests"]]
+    return out
+
+
+COLUMNS = (("pos %", "mean_position_error_pct", 7, 2), ("yaw °/s", "mean_yaw_rate_error_deg_s",
+                                                        8, 2),
+           ("final m", "final_position_error_m", 8, 2))
+
+
+def table(report: dict[str, Any]) -> str:
+    """Rows: test bags and their mean; per model: mean position error [% of distance], mean
+    yaw-rate error [deg/s], final position error [m]."""
+    width = sum(w for _, _, w, _ in COLUMNS)
+    names = [Path(t["bag"]).name or str(t["bag"]) for t in report["tests"]]
+    first = max(12, *(len(n) for n in names)) + 2
+    lines = [" " * first + "".join(f"{m:^{width}s}" for m in MODELS),
+             " " * first + "".join(f"{label:>{w}s}" for _ in MODELS for label, _, w, _ in COLUMNS)]
+
+    def row(label: str, models: dict[str, dict[str, Any]]) -> str:
+        cells = []
+        for m in MODELS:
+            for _, key, w, digits in COLUMNS:
+                v = models[m].get(key)
+                cells.append(f"{v:>{w}.{digits}f}" if v is not None else f"{'-':>{w}s}")
+        return f"{label:<{first}s}" + "".join(cells)
+
+    for name, t in zip(names, report["tests"]):
+        lines.append(row(name, t["models"]))
+    lines.append(row("mean", report["summary"]))
+    return "\n".join(lines)
+
+
+def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
+    """One trajectory figure per test bag: truth and every model (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .evaluation import _relative
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for t in report["tests"]:
+        fig, ax = plt.subplots(figsize=(6.5, 6))
+        tx, ty = t["_truth"]
+        ax.plot(tx, ty, "k", lw=1.8, label="ground truth")
+        for m, rows in t["_rows"].items():
+            r = np.asarray(rows)
+            x, y, _ = _relative(r[:, 0], r[:, 1], r[:, 2])
+            err = t["models"][m]["mean_position_error_pct"]
+            ax.plot(x, y, lw=1.1, ls="--" if m != "dynamics" else "-",
+                    label=f"{m} ({err:.2f} % of distance)" if err is not None else m)
+        name = Path(t["bag"]).name or "bag"
+        ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{name}: held-out trajectory")
+        ax.axis("equal")
+        ax.legend(fontsize=8)
+        path = out / f"{name}_trajectory.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+def stderr_progress(text: str) -> None:
+    print(f"evaluate: {text}", file=sys.stderr, flush=True)
