@@ -13,7 +13,10 @@ Time is an integer count of nanoseconds on one clock (the node clock, wall or si
   result is continuous in the sample times (1 ms of delivery jitter moves it by 1 ms, not by a
   whole step).
 * A track whose last sample is older than ``input_timeout_s`` (or that has none yet) makes the
-  inputs stale: the pose is held and the twist is zero until fresh samples arrive.
+  inputs stale: the pose is held and the twist is zero until fresh samples arrive. A silent
+  interval (a time gap in a bag, a clock stepped forward by months) is one stale run whatever
+  its length: constant time and memory, no step materialised. The first step after an outage
+  takes a side's new speed from its first new sample on, not the speed held from before.
 * A clock that goes backwards resets both models to the origin.
 """
 from __future__ import annotations
@@ -102,36 +105,67 @@ class FixedRateStepper:
                                     for t in self._last_sample_ns]
             self._t_ns = now_ns - now_ns % self.dt_ns
         res = AdvanceResult(0, 0, jumped, False, False)
-        ul, ur, fresh = self.schedule(now_ns)
+        ul, ur, fresh, count = self.schedule(now_ns)
         if ul:
-            self._run(ul, ur, fresh, res)
+            self._run(ul, ur, fresh, count, res)
         return res
 
-    def schedule(self, now_ns: int) -> tuple[list[float], list[float], list[bool]]:
-        """The inputs (u_l, u_r) [m/s] and freshness of every whole step up to ``now_ns``,
-        consuming the samples and advancing time, without running the models (advance_to
-        runs them; calibration runs them many times over one schedule)."""
+    def _is_stale(self, side: int, t_ns: int) -> bool:
+        last = self._last_sample_ns[side]
+        return last is None or t_ns - last > self.input_timeout_ns
+
+    def schedule(self, now_ns: int) -> tuple[list[float], list[float], list[bool], list[int]]:
+        """The inputs (u_l, u_r) [m/s], freshness and length of every whole step up to
+        ``now_ns``, consuming the samples and advancing time, without running the models
+        (advance_to runs them; calibration runs them many times over one schedule).
+
+        Fresh entries are one step each; a stale entry stands for ``count`` steps (a silent
+        interval is one entry, whatever its length).
+        """
         if self._t_ns is None:
             start = min([now_ns] + [e[0] for e in self._events[:1]])
             self._t_ns = start - start % self.dt_ns
         n = max(0, (now_ns - self._t_ns) // self.dt_ns)
         if n == 0:
-            return [], [], []
+            return [], [], [], []
         ul: list[float] = []
         ur: list[float] = []
         fresh: list[bool] = []
+        count: list[int] = []
         i = 0
         events = self._events
         held, last = self._held, self._last_sample_ns
         dt, timeout = self.dt_ns, self.input_timeout_ns
         t0 = self._t_ns
-        for _ in range(n):
-            t1 = t0 + dt
+        left = n
+        while left > 0:
             while i < len(events) and events[i][0] <= t0:     # samples up to the step start
                 te, side, u = events[i]
                 held[side] = u
                 last[side] = te
                 i += 1
+            t1 = t0 + dt
+            t_next = events[i][0] if i < len(events) else now_ns
+            if (self._is_stale(0, t1) or self._is_stale(1, t1)) and t_next >= t1 + dt:
+                # silent and stale until the step holding the next sample: one entry
+                k = min(left, max(1, (t_next - t0) // dt))
+                ul.append(held[0])
+                ur.append(held[1])
+                fresh.append(False)
+                count.append(int(k))
+                t0 += k * dt
+                left -= k
+                continue
+            # a side coming back from an outage: its new speed from its first new sample on,
+            # not the speed held from before the outage
+            seen = [False, False]
+            for j in range(i, len(events)):
+                te, side, u = events[j]
+                if te >= t1:
+                    break
+                if not seen[side] and self._is_stale(side, te):
+                    held[side] = u
+                seen[side] = True
             # mean of the held signal over [t0, t1): samples inside the step count from their
             # own time, so the result is continuous in the sample times
             acc_l, acc_r = held[0] * dt, held[1] * dt
@@ -148,12 +182,14 @@ class FixedRateStepper:
             ur.append(acc_r / dt)
             fresh.append(last[0] is not None and last[1] is not None
                          and t1 - last[0] <= timeout and t1 - last[1] <= timeout)
+            count.append(1)
             t0 = t1
+            left -= 1
         del events[:i]
         self._t_ns = t0
-        return ul, ur, fresh
+        return ul, ur, fresh, count
 
-    def _run(self, ul: list[float], ur: list[float], fresh: list[bool],
+    def _run(self, ul: list[float], ur: list[float], fresh: list[bool], count: list[int],
              res: AdvanceResult) -> None:
         a = 0
         while a < len(fresh):                    # contiguous runs of fresh / stale steps
@@ -174,7 +210,7 @@ class FixedRateStepper:
                 # pose held, twist zero (and the dynamics restarts from rest)
                 self.dynamics.stop()
                 self.kinematic.stop()
-                res.stale_steps += b - a
+                res.stale_steps += sum(count[a:b])
             a = b
         self.total_steps += res.steps
 

@@ -76,7 +76,7 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run
         st.add_sample(int(t), int(side), float(u))
     first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
     end = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(data.truth.t_ns[-1]))
-    ul, ur, _ = st.schedule(end)
+    ul, ur, _, _ = st.schedule(end)     # never stale here (timeout 1e9): one entry per step
     t_start = first - first % st.dt_ns
     tr = data.truth
     idx = (tr.t_ns - t_start) // st.dt_ns - 1                    # state after the step ending at t

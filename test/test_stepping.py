@@ -1,0 +1,58 @@
+"""Fixed-rate stepping: silent intervals are one stale run, outages do not leak old speeds."""
+from __future__ import annotations
+
+import math
+import time
+import tracemalloc
+
+import pytest
+
+from trackdyn_odom.model.stepping import NS, FixedRateStepper
+
+YEAR_NS = 365 * 24 * 3600 * NS
+
+
+def feed(st, t0_s, t1_s, ul, ur, hz=50.0):
+    n = int(round((t1_s - t0_s) * hz))
+    for k in range(n):
+        t = int(round((t0_s + k / hz) * NS))
+        st.add_sample(t, 0, ul)
+        st.add_sample(t, 1, ur)
+    return int(round(t1_s * NS))
+
+
+def test_a_year_of_silence_is_one_stale_run_in_constant_time_and_memory(sand):
+    st = FixedRateStepper(sand, 100.0, 0.5)
+    st.warm_up()
+    end = feed(st, 0.0, 2.0, 1.0, 1.2)
+    st.advance_to(end + NS)                       # past the input timeout: stale, pose held
+    held = st.dynamics.pose
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    res = st.advance_to(end + YEAR_NS)
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert elapsed < 0.05 and peak < 1_000_000, (elapsed, peak)
+    assert st.stale and res.steps == 0
+    assert res.stale_steps == (YEAR_NS - NS) // st.dt_ns
+    assert st.dynamics.pose == held                                  # held, not integrated
+    # inputs again after the gap: odometry continues at its rate
+    t = (end + YEAR_NS) / NS
+    res = st.advance_to(feed(st, t, t + 1.0, 1.0, 1.0))
+    assert res.became_fresh and res.steps >= 95
+
+
+def test_first_step_after_an_outage_does_not_average_in_old_speeds(sand):
+    """A pivot, 2 s of silence, then u_l == u_r: no heading change after the silence."""
+    st = FixedRateStepper(sand, 100.0, 0.5)
+    st.warm_up()
+    end = feed(st, 0.0, 2.0, -1.0, 1.0)           # pivot
+    st.advance_to(end)
+    # 2 s of silence, then straight samples that do not fall on the step grid
+    st.advance_to(end + 2 * NS)
+    x, y, heading = st.dynamics.pose
+    restart = end / NS + 2.0037
+    st.advance_to(feed(st, restart, restart + 3.0, 1.0, 1.0))
+    assert st.dynamics.pose[2] == pytest.approx(heading, abs=1e-9)
+    assert math.hypot(st.dynamics.pose[0] - x, st.dynamics.pose[1] - y) > 2.0   # drove on
