@@ -124,8 +124,9 @@ def _evaluate(cli_cmd, tmp_path, name, params, train, test, *extra):
 
 def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
     """Train on `general`, test on the turns and the pivot: the README's figures."""
+    test = [PEER / "turn_v0.5_R2", PEER / "turn_v1.5_R4", PEER / "pivot"]
     rep, table = _evaluate(cli_cmd, tmp_path, "peer", "peer_tracked.yaml", [PEER / "general"],
-                           [PEER / "turn_v0.5_R2", PEER / "turn_v1.5_R4", PEER / "pivot"])
+                           test)
     s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
     assert "mean" in table and "icr" in table
     assert s["dynamics"] == pytest.approx(0.33, abs=0.08)
@@ -135,3 +136,53 @@ def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
     assert s["dynamics"] * 3.0 <= s["kinematic"]          # the target: at least 3x better
     assert s["kinematic"] <= s["kinematic_uncalibrated"]
     assert s["icr"] <= s["kinematic_uncalibrated"]
+    assert s["dynamics"] <= _uncalibrated_dynamics_pct("peer_tracked.yaml", test, 0.0)
+
+
+def _uncalibrated_dynamics_pct(params_file, bags, delay_s):
+    """Mean position error [% of distance] of the dynamics model with the base parameters."""
+    from trackdyn_odom.tools.evaluation import metrics, replay
+    from trackdyn_odom.tools.latency import resolve_truth_delay
+
+    base, _ = load(REPO / "config" / params_file)
+    pct = []
+    for b in bags:
+        data, _ = resolve_truth_delay(read_bag(b), delay_s)
+        pct.append(metrics(data, replay(data, base))["models"]["dynamics"]
+                   ["mean_position_error_pct"])
+    return float(np.mean(pct))
+
+
+@pytest.mark.parametrize("train, test, expected", [
+    (DAY_A, DAY_B, {"dynamics": 1.94, "kinematic": 2.47, "icr": 2.52,
+                    "kinematic_uncalibrated": 11.75}),
+    (DAY_B, DAY_A, {"dynamics": 3.01, "kinematic": 1.47, "icr": 2.34,
+                    "kinematic_uncalibrated": 17.03}),
+], ids=["train_0718_test_0729", "train_0729_test_0718"])
+def test_evaluate_real_warthog_drives(cli_cmd, tmp_path, train, test, expected):
+    """Train on one day, test on the other, truth delay 0.2 s (the dataset's median ICP lag):
+    the README's figures, within 10 % of each."""
+    rep, _ = _evaluate(cli_cmd, tmp_path, "warthog", "warthog.yaml", train, test,
+                       "--truth-delay", "0.2")
+    s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
+    for m, value in expected.items():
+        assert s[m] == pytest.approx(value, rel=0.1), (m, s)
+    assert s["kinematic"] <= s["kinematic_uncalibrated"]
+    assert s["icr"] <= s["kinematic_uncalibrated"]
+    assert s["dynamics"] <= _uncalibrated_dynamics_pct("warthog.yaml", test, 0.2)
+    assert all(t["truth_delay_s"] == 0.2 and t["truth_delay_source"] == "given"
+               for t in rep["tests"])
+
+
+def test_trajectory_objective_fits_drift_and_heading(cli_cmd, tmp_path):
+    """--objective trajectory: 20 s window drift and heading change, reported before/after."""
+    out = tmp_path / "t.yaml"
+    res = run(cli_cmd, "calibrate", PEER / "general", "--params",
+              REPO / "config" / "peer_tracked.yaml", "--output", out, "--objective",
+              "trajectory", "--fit", "kinematic.tread_multiplier")
+    assert res.returncode == 0, res.stderr
+    line = next(x for x in res.stdout.splitlines() if "window heading [deg]" in x)
+    before, after = map(float, line.split()[-2:])
+    assert after < 0.95 * before
+    assert run(cli_cmd, "calibrate", PEER / "general", "--output", out, "--objective",
+               "vibes").returncode == 2

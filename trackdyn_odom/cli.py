@@ -160,6 +160,13 @@ def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bo
     return resolve_truth_delay(data, _truth_delay(args))
 
 
+def _add_objective_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--objective", choices=("rates", "trajectory"), default="rates",
+                   help="residuals the fit minimises: 'rates' (yaw rate, speed, 5 s window "
+                        "drift; default) or 'trajectory' (20 s window drift and heading "
+                        "change; for truth with noisy rates, e.g. lidar/ICP)")
+
+
 def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth-topic", default="/ground_truth/odom",
                    help="nav_msgs/Odometry or geometry_msgs/PoseStamped (default "
@@ -205,7 +212,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(f"--jobs {args.jobs}: must be at least 1")
     opts = EvalOptions(rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
-                       read_args=_read_args(args, params, node_cfg))
+                       objective=args.objective, read_args=_read_args(args, params, node_cfg))
     try:
         rep = evaluate(args.train, args.test, params, opts, args.jobs or 0, stderr_progress)
     except BagError as exc:
@@ -292,7 +299,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             runs.append(prepare(data, node_cfg.rate_hz, args.settle_s))
         except BagError as exc:
             raise CliError(str(exc)) from None
-    fitted, fits = calibrate_models(runs, params, fit, node_cfg.rate_hz)
+    fitted, fits = calibrate_models(runs, params, fit, node_cfg.rate_hz, args.objective)
     report = "\n".join(delays + [models_report(fits)])
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
@@ -388,6 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore the first seconds of each bag (the model starts at rest)")
     p.add_argument("--keep-node", action="store_true",
                    help="also write the node parameters of --params into the output")
+    _add_objective_arg(p)
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("evaluate", help="calibrate every model on train bags, compare them on "
@@ -406,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default as calibrate)")
     p.add_argument("--settle-s", type=float, default=5.0,
                    help="ignore the first seconds of each train bag in the fit")
+    _add_objective_arg(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_evaluate)
 

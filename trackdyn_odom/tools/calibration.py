@@ -49,6 +49,24 @@ SCALE = {"yaw_rate_deg_s": 0.2, "speed_mps": 0.1, "drift_m": 1.0}
 WINDOW_S = 5.0
 
 
+@dataclass(frozen=True)
+class Objective:
+    """What a fit minimises: residual groups with their scales (the residual worth one unit of
+    cost, in the group's unit) and the window [s] of the drift and heading-change groups."""
+
+    scales: dict[str, float]
+    window_s: float
+
+
+#: ``rates`` (the default): per-sample yaw rate and speed, and 5 s window drift — right for
+#: truth with clean rates (RTK GNSS/INS, the Table 2 circles). ``trajectory``: 20 s window drift
+#: and heading change only — for truth whose rates are noisy (lidar/ICP at 5-10 Hz: on the
+#: DRIVE Warthog bags the per-sample ICP yaw rate is noise the fit chases, and every model
+#: fitted this way is 20-40 % better held out).
+OBJECTIVES = {"rates": Objective(SCALE, WINDOW_S),
+              "trajectory": Objective({"drift_m": 1.0, "heading_deg": 1.0}, 20.0)}
+
+
 @dataclass
 class Run:
     """One bag prepared for fitting: step inputs and the truth at the compared steps."""
@@ -107,10 +125,10 @@ def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0,
     return cls(params, rate_hz).run(run.ul, run.ur)[run.idx]
 
 
-def _windows(t: np.ndarray) -> list[tuple[int, int]]:
+def _windows(t: np.ndarray, window_s: float = WINDOW_S) -> list[tuple[int, int]]:
     out, i = [], 0
     while i < len(t):
-        j = int(np.searchsorted(t, t[i] + WINDOW_S))
+        j = int(np.searchsorted(t, t[i] + window_s))
         if j >= len(t):
             break
         out.append((i, j))
@@ -119,14 +137,18 @@ def _windows(t: np.ndarray) -> list[tuple[int, int]]:
 
 
 def residual_groups(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
-                    model: str = "dynamics") -> dict[str, np.ndarray]:
-    """Unscaled residuals by group: yaw rate [deg/s], speed [m/s], window drift [m]."""
-    yaw, spd, drift = [], [], []
+                    model: str = "dynamics",
+                    window_s: float = WINDOW_S) -> dict[str, np.ndarray]:
+    """Unscaled residuals by group: yaw rate [deg/s], speed [m/s], and over windows of
+    ``window_s``: drift [m] (in the frame of the window's start heading) and heading change
+    [deg]."""
+    yaw, spd, drift, head = [], [], [], []
     for run in runs:
         m = model_at_truth(params, run, rate_hz, model)
         yaw.append(np.degrees(m[:, 5] - run.omega))
         spd.append(np.hypot(m[:, 3], m[:, 4]) - run.speed)
-        for i, j in _windows(run.t_s):
+        for i, j in _windows(run.t_s, window_s):
+            head.append(math.degrees((m[j, 2] - m[i, 2]) - (run.yaw[j] - run.yaw[i])))
             for src, (x, y, th) in (("m", (m[:, 0], m[:, 1], m[:, 2])),
                                     ("t", (run.x, run.y, run.yaw))):
                 c, s = math.cos(th[i]), math.sin(th[i])
@@ -137,7 +159,7 @@ def residual_groups(params: Parameters, runs: Sequence[Run], rate_hz: float = 10
                     drift.append(mx - (c * dx + s * dy))
                     drift.append(my - (-s * dx + c * dy))
     return {"yaw_rate_deg_s": np.concatenate(yaw), "speed_mps": np.concatenate(spd),
-            "drift_m": np.asarray(drift)}
+            "drift_m": np.asarray(drift), "heading_deg": np.asarray(head)}
 
 
 def mean_yaw_rate_error_deg_s(params: Parameters, runs: Sequence[Run],
@@ -191,11 +213,13 @@ def _start_value(base: Parameters, name: str) -> float:
 
 
 def calibrate(runs: Sequence[Run], base: Parameters,
-              fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0) -> FitResult:
+              fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0,
+              objective: str = "rates") -> FitResult:
     """Bounded least squares of the chosen parameters of one model; warnings for weak fits.
 
     The names decide the model: ``kinematic.*`` names fit the kinematic baseline (as
     configured by ``kinematic.model`` in ``base``), any others the dynamics model.
+    ``objective`` names the residuals minimised (:data:`OBJECTIVES`).
     """
     from scipy.optimize import least_squares
 
@@ -209,23 +233,29 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     lb = np.array([BOUNDS[n][0] for n in names])
     ub = np.array([BOUNDS[n][1] for n in names])
     x0 = np.clip(np.array([_start_value(base, n) for n in names]), lb, ub)
-    weights = {k: 1.0 / v for k, v in SCALE.items()}
+    if objective not in OBJECTIVES:
+        raise ParameterError(f"--objective {objective!r}: must be one of "
+                             f"{', '.join(OBJECTIVES)}")
+    goal = OBJECTIVES[objective]
+    weights = {k: 1.0 / v for k, v in goal.scales.items()}
     count = [0]
+
+    def groups_of(p: Parameters) -> dict[str, np.ndarray]:
+        return residual_groups(p, runs, rate_hz, model, goal.window_s)
 
     def fun(x: np.ndarray) -> np.ndarray:
         count[0] += 1
-        p = base.replace(dict(zip(names, x)))
-        groups = residual_groups(p, runs, rate_hz, model)
+        groups = groups_of(base.replace(dict(zip(names, x))))
         # each group weighted per sample and by its scale; groups of different sizes count
         # by their own number of samples
         return np.concatenate([groups[k] * weights[k] / math.sqrt(max(1, groups[k].size))
-                               for k in SCALE])
+                               for k in goal.scales])
 
-    before = _rms(residual_groups(base, runs, rate_hz, model))
+    before = _rms(groups_of(base))
     res = least_squares(fun, x0, bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
                         diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=200)
     fitted = base.replace(dict(zip(names, res.x)))
-    after = _rms(residual_groups(fitted, runs, rate_hz, model))
+    after = _rms(groups_of(fitted))
     jac = res.jac
     dof = max(1, res.fun.size - len(names))
     s2 = 2.0 * res.cost / dof
@@ -266,7 +296,8 @@ def default_fit(base: Parameters) -> tuple[str, ...]:
 
 
 def calibrate_models(runs: Sequence[Run], base: Parameters, fit: Optional[Sequence[str]] = None,
-                     rate_hz: float = 100.0) -> tuple[Parameters, dict[str, FitResult]]:
+                     rate_hz: float = 100.0, objective: str = "rates"
+                     ) -> tuple[Parameters, dict[str, FitResult]]:
     """Fit each model named by ``fit`` (default: both, :func:`default_fit`) on the same runs.
 
     Returns the parameters with every fitted value applied, and the fit of each model.
@@ -278,13 +309,13 @@ def calibrate_models(runs: Sequence[Run], base: Parameters, fit: Optional[Sequen
     for model in MODELS:
         mine = [n for n in names if model_of(n) == model]
         if mine:
-            fits[model] = calibrate(runs, base, mine, rate_hz)
+            fits[model] = calibrate(runs, base, mine, rate_hz, objective)
             merged.update(zip(mine, fits[model].values))
     return base.replace(merged), fits
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),
-                 ("drift_m", "5 s window drift [m]"),
+                 ("drift_m", "window drift [m]"), ("heading_deg", "window heading [deg]"),
                  ("mean_abs_yaw_rate_deg_s", "mean |yaw-rate error| [deg/s]"))
 
 

@@ -49,6 +49,7 @@ class EvalOptions:
     settle_s: float = 5.0
     truth_delay_s: Optional[float] = 0.0          # None: estimate per bag ('auto')
     dynamics_fit: Sequence[str] = DEFAULT_FIT
+    objective: str = "rates"                      # calibration.OBJECTIVES
     read_args: dict[str, Any] = field(default_factory=dict)   # read_bag keyword arguments
 
 
@@ -72,7 +73,7 @@ def model_parameters(base: Parameters) -> dict[str, Parameters]:
 
 def _fit(model: str, runs: list[Run], start: Parameters, opts: EvalOptions) -> FitResult:
     names = opts.dynamics_fit if model == "dynamics" else KINEMATIC_FIT[start.kinematic.model]
-    return calibrate(runs, start, list(names), opts.rate_hz)
+    return calibrate(runs, start, list(names), opts.rate_hz, opts.objective)
 
 
 def _test(path: str, params: dict[str, Parameters], opts: EvalOptions) -> dict[str, Any]:
