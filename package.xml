@@ -11,18 +11,37 @@
   <maintainer email="maintainers@trackdyn-odom.invalid">trackdyn_odom maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- ROS: the node (rclpy) and the messages it uses -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
+  <!-- Python: the models, the bag tools, calibration and plots. python3-numba has no rule for
+       Ubuntu 24.04 in rosdistro and rosbags none at all: resource/rosdep.yaml gives pip
+       rules for both (see the README, "Installing on a ROS machine") -->
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-numba-pip</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
+  <!-- tests (colcon test / pytest): hypothesis, the mcap readers, colcon itself, and the
+       generators that build a message package in test_node_tf.py when tf2_msgs is missing -->
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-mcap-pip</test_depend>
+  <test_depend>python3-mcap-ros2-support-pip</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>ament_cmake</test_depend>
+  <test_depend>rosidl_default_generators</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

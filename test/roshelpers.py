@@ -37,13 +37,15 @@ class SimHarness:
     node stamps inputs deterministically with the clock value published before them.
     """
 
-    def __init__(self, context, overrides: Optional[dict] = None, name: str = "tester") -> None:
+    def __init__(self, context, overrides: Optional[dict] = None, name: str = "tester",
+                 start_clock: bool = True, namespace: Optional[str] = None) -> None:
         # published as fast as the node takes them: stamp with the last tick (deterministic)
         overrides = {"interpolate_sim_time": False, **(overrides or {})}
         params = [Parameter("use_sim_time", value=True)]
         params += [Parameter(k, value=v) for k, v in (overrides or {}).items()]
-        self.node = OdometryNode(context=context, parameter_overrides=params)
-        self.tester = Node(name, context=context)
+        self.node = OdometryNode(context=context, parameter_overrides=params,
+                                 namespace=namespace)
+        self.tester = Node(name, context=context, namespace=namespace)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.executor.add_node(self.tester)
@@ -63,7 +65,8 @@ class SimHarness:
         self.wait_for(lambda: self.clock_pub.get_subscription_count() > 0 and (
             not sprockets or (self.left.get_subscription_count() > 0
                               and self.right.get_subscription_count() > 0)), what="discovery")
-        self.set_clock(0)
+        if start_clock:
+            self.set_clock(0)
 
     def spin_until(self, cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "") -> None:
         deadline = time.monotonic() + timeout_s
@@ -97,11 +100,13 @@ class SimHarness:
                         >= sum(before[0]) + before[1] + count, what="inputs")
 
     def drive(self, t_s: np.ndarray, ul: np.ndarray, ur: np.ndarray, clock_hz: float,
-              until_s: Optional[float] = None, realtime: bool = False) -> None:
-        """Publish samples (t_s, ul, ur) and /clock ticks at clock_hz, in time order; with
-        realtime, each at its own time on the steady clock, as a bag player does."""
+              until_s: Optional[float] = None, realtime: bool = False,
+              since_s: float = 0.0) -> None:
+        """Publish samples (t_s, ul, ur) and /clock ticks at clock_hz after since_s, in time
+        order; with realtime, each at its own time on the steady clock, as a bag player does."""
         end = float(t_s[-1] if until_s is None else until_s)
-        ticks = np.arange(1, int(np.floor(end * clock_hz + 1e-9)) + 1) / clock_hz
+        ticks = np.arange(int(np.floor(since_s * clock_hz + 1e-9)) + 1,
+                          int(np.floor(end * clock_hz + 1e-9)) + 1) / clock_hz
         events = [(float(t), 0, i) for i, t in enumerate(t_s)] + [(float(t), -1, 0)
                                                                     for t in ticks]
         events.sort(key=lambda e: (e[0], e[1]))      # at equal times the clock goes first
@@ -114,6 +119,10 @@ class SimHarness:
                 self.set_clock(int(round(t * 1e9)))
             else:
                 self.send(ul[i], ur[i])
+
+    def diagnostics_values(self) -> dict[str, str]:
+        """The key/values of the node's last diagnostic status."""
+        return {kv.key: kv.value for kv in self.got.diagnostics[-1].status[0].values}
 
     def settle(self) -> None:
         """Let the last odometry messages arrive."""

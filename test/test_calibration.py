@@ -9,6 +9,7 @@ import pytest
 
 from trackdyn_odom.tools.bagio import BagError, read_bag
 from trackdyn_odom.tools.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
+from trackdyn_odom.model.parameters import NODE_KEYS
 from trackdyn_odom.tools.paramfile import load
 from trackdyn_odom.tools.scenario_bags import TABLE_2, write_circle_run_bag, write_scenario_bag
 
@@ -79,7 +80,7 @@ def test_calibrate_command_recovers_truth_and_writes_a_loadable_file(cli_cmd, tm
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert "before" in res.stdout and "+- 1 sigma" in res.stdout
-    fitted, _ = load(out)
+    fitted, _ = load(out, extra_keys=NODE_KEYS)     # with the twist noise
     assert fitted.terrain.lateral_shear_ratio == pytest.approx(0.5, rel=1e-3)
     assert fitted.terrain.shear_modulus_m == pytest.approx(0.03, rel=1e-3)
     text = out.read_text()

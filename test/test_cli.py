@@ -93,7 +93,7 @@ def test_bad_csv_exits_2_with_one_line(cli_cmd, tmp_path, body, words):
 @pytest.mark.parametrize("args, words", [
     (["--input", "/nonexistent/in.csv"], ["cannot read", "/nonexistent/in.csv"]),
     (["--params", "/nonexistent/p.yaml"], ["not found", "/nonexistent/p.yaml"]),
-    (["--set", "vehicle.mass_kg=-5"], ["vehicle.mass_kg", "-5", "> 0"]),
+    (["--set", "vehicle.mass_kg=-5"], ["vehicle.mass_kg", "-5", ">= 1"]),
     (["--set", "vehicle.nope=1"], ["unknown parameter", "vehicle.nope"]),
     (["--rate", "0"], ["--rate", "positive"]),
 ])

@@ -14,6 +14,7 @@ import pytest
 
 from trackdyn_odom.tools.bagio import NS, read_bag
 from trackdyn_odom.tools.latency import estimate_truth_delay_s, shift_truth
+from trackdyn_odom.model.parameters import NODE_KEYS
 from trackdyn_odom.tools.paramfile import load
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,7 +48,7 @@ def test_calibrate_fits_both_models_side_by_side(cli_cmd, tmp_path):
     assert res.returncode == 0, res.stderr
     assert "dynamics before" in res.stdout and "kinematic before" in res.stdout
     assert "dynamics model:" in res.stdout and "kinematic model:" in res.stdout
-    fitted, _ = load(out)
+    fitted, _ = load(out, extra_keys=NODE_KEYS)     # with the twist noise
     base, _ = load(REPO / "config" / "peer_tracked.yaml")
     assert fitted.kinematic.tread_multiplier != base.kinematic.tread_multiplier
     assert fitted.terrain.lateral_shear_ratio != base.terrain.lateral_shear_ratio
@@ -62,7 +63,7 @@ def test_calibrate_kinematic_only_and_bad_fit_lists(cli_cmd, tmp_path):
               "kinematic.tread_multiplier")
     assert res.returncode == 0, res.stderr
     assert "dynamics before" not in res.stdout and "kinematic before" in res.stdout
-    assert load(out)[0].kinematic.tread_multiplier > 1.05
+    assert load(out, extra_keys=NODE_KEYS)[0].kinematic.tread_multiplier > 1.05
     for bad in (",", "kinematic.nope", "vehicle.mass_kg"):
         res = run(cli_cmd, "calibrate", PEER / "general", "--output", tmp_path / "x.yaml",
                   "--fit", bad)

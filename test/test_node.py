@@ -92,7 +92,13 @@ def test_frames_covariance_and_one_message_per_clock_tick(harness):
         m = msgs[-1]
         assert m.header.frame_id == "odom_test" and m.child_frame_id == "chassis"
         cov = np.array(m.pose.covariance).reshape(6, 6)
-        assert np.all(np.diag(cov) > 0) and np.count_nonzero(cov - np.diag(np.diag(cov))) == 0
+        assert np.all(np.diag(cov) > 0) and np.allclose(cov, cov.T)
+        planar = cov[np.ix_([0, 1, 5], [0, 1, 5])]
+        assert np.all(np.linalg.eigvalsh(planar) > 0)          # a covariance: positive definite
+        assert np.diag(cov)[2:5].tolist() == [1e6] * 3         # z, roll, pitch unobserved
+        off = cov.copy()
+        off[np.ix_([0, 1, 5], [0, 1, 5])] = 0.0
+        assert np.count_nonzero(off - np.diag(np.diag(off))) == 0   # only the planar block
         assert np.all(np.diag(np.array(m.twist.covariance).reshape(6, 6)) > 0)
         stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in msgs[-100:]]
         assert np.all(np.diff(stamps) > 0)
@@ -124,20 +130,28 @@ def test_stale_input_holds_pose_and_inflates_covariance(harness):
     running = h.got.odom[-1]
     assert running.twist.twist.linear.x > 0.5
     # no inputs for 2 s, the clock goes on
+    n0 = len(h.got.odom)
     for k in range(1, 201):
         h.set_clock(int((t[-1] + 0.01 * k) * 1e9))
     h.settle()
     held = h.got.odom[-1]
     assert pose_of(held) == pose_of(h.got.odom[-50])          # pose held
     assert held.twist.twist.linear.x == 0.0 and held.twist.twist.angular.z == 0.0
-    assert held.pose.covariance[0] == pytest.approx(1000.0 * running.pose.covariance[0])
+    # the last fresh message before the outage: the held covariance is it, inflated
+    fresh = [m for m in h.got.odom[n0 - 5:] if m.twist.covariance[0] < 1e6][-1]
+    assert held.pose.covariance[0] == pytest.approx(1000.0 * fresh.pose.covariance[0])
+    assert held.pose.covariance[35] == pytest.approx(1000.0 * fresh.pose.covariance[35])
+    # twist zero, but with the variance of an unobserved axis: no filter takes it for "stopped"
+    assert list(np.diag(np.array(held.twist.covariance).reshape(6, 6))) == [1e6] * 6
     x_held = held.pose.pose.position.x
-    # inputs come back: the pose advances again and the covariance is normal
+    # inputs come back: the pose advances again and the covariance is not inflated, it grows on
     t2 = t[-1] + 2.0 + np.arange(100) / 50.0
-    h.drive(t2 - 0.0, np.full(100, 2.0), np.full(100, 2.0), clock_hz=100.0, until_s=t2[-1])
+    h.drive(t2, np.full(100, 2.0), np.full(100, 2.0), clock_hz=100.0, until_s=t2[-1],
+            since_s=h.now_ns / 1e9)
     h.settle()
     back = h.got.odom[-1]
-    assert back.pose.covariance[0] == running.pose.covariance[0]
+    assert fresh.pose.covariance[0] < back.pose.covariance[0] < held.pose.covariance[0]
+    assert back.twist.covariance[0] == running.twist.covariance[0]
     assert abs(back.pose.pose.position.x - x_held) > 0.5
     diag = {kv.key: kv.value for kv in h.got.diagnostics[-1].status[0].values}
     assert float(diag["left_input_age_s"]) < 0.5

@@ -68,8 +68,9 @@ def test_extra_keys_are_returned_not_refused(tmp_path):
     ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: .nan}\n",
      ["vehicle.mass_kg", "nan", "finite"]),
     ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: -1.0}\n",
-     ["vehicle.mass_kg", "-1.0", "> 0"]),
-    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: 0}\n", ["vehicle.mass_kg", "> 0"]),
+     ["vehicle.mass_kg", "-1.0", ">= 1"]),
+    ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {mass_kg: 0}\n",
+     ["vehicle.mass_kg", ">= 1"]),
     ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheels: 1}\n",
      ["vehicle.road_wheels", "1", ">= 2"]),
     ("trackdyn_odom:\n  ros__parameters:\n    vehicle: {road_wheels: 2.5}\n",
@@ -83,7 +84,7 @@ def test_extra_keys_are_returned_not_refused(tmp_path):
     ("trackdyn_odom:\n  ros__parameters:\n    model: {shear_displacement: both}\n",
      ["model.shear_displacement", "resultant"]),
     ("trackdyn_odom:\n  ros__parameters:\n    terrain: {friction_angle_deg: 95}\n",
-     ["terrain.friction_angle_deg", "< 90"]),
+     ["terrain.friction_angle_deg", "<= 60"]),
     ("other_node:\n  ros__parameters: {}\n", ["trackdyn_odom", "other_node"]),
     ("trackdyn_odom: [1, 2\n", ["not valid YAML"]),
 ])
@@ -133,7 +134,7 @@ def test_node_settings_share_the_spec_checks():
     from trackdyn_odom.model.parameters import NodeSettings
 
     assert NodeSettings.from_values({"rate_hz": 50}).rate_hz == 50.0
-    for values, words in (({"rate_hz": -5.0}, "> 0"), ({"input_unit": "furlongs"}, "one of"),
+    for values, words in (({"rate_hz": -5.0}, ">= 1"), ({"input_unit": "furlongs"}, "one of"),
                           ({"pose_covariance_diagonal": [0.0] * 6}, "not all be 0"),
                           ({"twist_covariance_diagonal": [1.0] * 5}, "list of 6"),
                           ({"rate_hz_typo": 5.0}, "unknown")):

@@ -7,6 +7,7 @@ stderr, never a traceback.
 from __future__ import annotations
 
 import argparse
+import io
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -16,6 +17,54 @@ PROG = "trackdyn-odom"
 
 class CliError(Exception):
     """A user error: printed as one line, exit status 2."""
+
+
+#: longest error line printed [characters]: a hostile input must not flood the terminal
+MAX_ERROR_CHARS = 300
+
+
+def _one_line(text: object) -> str:
+    """``text`` (a message or an exception) as one line of at most MAX_ERROR_CHARS
+    characters."""
+    line = " ".join(str(text).split())
+    return line if len(line) <= MAX_ERROR_CHARS else line[:MAX_ERROR_CHARS - 3] + "..."
+
+
+def _bounded(option: str, value: float, low: float, high: float, low_open: bool = False) -> float:
+    """``value`` of a numeric option, checked to lie in [low, high] (or (low, high]) before
+    any work is done; raises CliError naming the option."""
+    ok = value == value and value <= high and (value > low if low_open else value >= low)
+    if not ok:
+        raise CliError(f"{option} {value:g}: must be {'>' if low_open else '>='} {low:g} and "
+                       f"<= {high:g}")
+    return value
+
+
+def _output_file(path: str) -> str:
+    """An output file's directory checked before the work starts (a long run must not end in
+    'cannot write'); the file itself is written atomically later."""
+    from .tools.files import check_output_dir
+
+    if path == "-":
+        return path
+    try:
+        check_output_dir(Path(path).parent if Path(path).parent != Path("") else Path("."))
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
+    if Path(path).is_dir():
+        raise CliError(f"cannot write {path}: it is a directory")
+    return path
+
+
+def _output_dir(path: str) -> Path:
+    """An output directory checked writable (or creatable) before the work starts; the writer
+    makes it when it writes."""
+    from .tools.files import check_output_dir
+
+    try:
+        return check_output_dir(path, may_create=True)
+    except OSError as exc:
+        raise CliError(f"cannot write to {path}: {exc.strerror or exc}") from None
 
 
 def _add_params_args(p: argparse.ArgumentParser) -> None:
@@ -38,42 +87,83 @@ def load_params(args: argparse.Namespace):
     return params, NodeSettings.from_values(extras)
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from .tools.resources import data_path
-    from .tools.simulate import read_inputs_csv, simulate, summary, write_trajectories_csv
+def _rate_hz(option: str, value: float) -> float:
+    """A model rate [Hz] from the command line, within the node's ``rate_hz`` bounds."""
+    from .model.parameters import NODE_SPEC_BY_NAME
 
-    if args.rate <= 0 or args.rate != args.rate:
-        raise CliError(f"--rate {args.rate:g}: must be a positive number of Hz")
-    params, _ = load_params(args)
-    source = args.input if args.input else data_path("example_drive.csv")
-    t, ul, ur = read_inputs_csv(sys.stdin if str(source) == "-" else source)
-    traj = simulate(params, t, ul, ur, args.rate)
-    if args.output == "-":
-        write_trajectories_csv(traj, sys.stdout)
-        print(summary(traj), file=sys.stderr)
-        return 0
+    from .model.parameters import ParameterError
+
+    spec = NODE_SPEC_BY_NAME["rate_hz"]
+    try:
+        return spec.coerce(value)
+    except ParameterError:
+        raise CliError(f"{option} {value:g}: must be a positive rate in Hz, {spec.bounds_text()} "
+                       "(the node's rate_hz)") from None
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .tools.files import atomic_file
+    from .tools.resources import data_path
+    from .tools.simulate import check_steps, read_inputs_csv, simulate_to_csv, summary
+
+    rate = _rate_hz("--rate", args.rate)
     if args.output:
-        try:
-            write_trajectories_csv(traj, args.output)
-        except OSError as exc:
-            raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
-    print(summary(traj) + (f" -> {args.output}" if args.output else ""))
+        _output_file(args.output)
+    params, node_cfg = load_params(args)
+    source = args.input if args.input else data_path("example_drive.csv")
+    t, ul, ur = read_inputs_csv(sys.stdin if str(source) == "-" else source,
+                                node_cfg.max_track_speed_mps)
+    check_steps(t, rate, str(source))
+    if args.output == "-":
+        print(summary(simulate_to_csv(params, t, ul, ur, rate, sys.stdout)), file=sys.stderr)
+        return 0
+    if not args.output:
+        print(summary(simulate_to_csv(params, t, ul, ur, rate, _Discard())))
+        return 0
+    try:
+        with atomic_file(args.output) as tmp, open(tmp, "w", newline="") as f:
+            run = simulate_to_csv(params, t, ul, ur, rate, f)
+    except OSError as exc:
+        raise CliError(f"cannot write {args.output}: {exc.strerror or exc}") from None
+    print(summary(run) + f" -> {args.output}")
     return 0
+
+
+class _Discard(io.StringIO):
+    """A text sink that keeps nothing (simulate without --output prints only the summary)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .ros.bench import node_load
-    from .tools.bench import run_benchmarks
+    from .tools.bench import MAX_HOURS, MAX_NODE_SECONDS, run_benchmarks
+    from .tools.files import json_text
 
-    import json
-
+    _bounded("--hours", args.hours, 0.0, MAX_HOURS, low_open=True)
+    _bounded("--node-seconds", args.node_seconds, 0.0, MAX_NODE_SECONDS)
+    _bounded("--adapt-seconds", args.adapt_seconds, 0.0, MAX_NODE_SECONDS)
+    if args.output:
+        _output_file(args.output)
     report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy)
     if args.node_seconds > 0:
         report["node"] = node_load(args.node_seconds)
-    text = json.dumps(report, indent=2)
+    if args.adapt_seconds > 0:
+        # the same run: the node without and with online adaptation, over the same time
+        plain, adapting = node_load(args.adapt_seconds), node_load(args.adapt_seconds,
+                                                                     adapt=True)
+        report["node_adapt"] = {
+            "without": plain, "with": adapting,
+            "extra_cpu_percent_of_one_core": round(
+                adapting["node_cpu_percent_of_one_core"]
+                - plain["node_cpu_percent_of_one_core"], 2),
+            "extra_latency_p99_ms": round(adapting["input_to_odom_latency_ms"]["p99"]
+                                          - plain["input_to_odom_latency_ms"]["p99"], 2)}
+    text = json_text(report)
     print(text)
     if args.output:
-        Path(args.output).write_text(text + "\n")
+        _write(args.output, text + "\n")
     return 0
 
 
@@ -82,6 +172,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     from .tools.paramfile import apply_overrides, load, parse_assignments
     from .tools.scenario_bags import Noise, write_scenario_bag
 
+    _new_bag(args.output)
     params, _ = load_params(args)
     truth = params
     if args.truth_params:
@@ -99,25 +190,72 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _new_bag(path: str) -> None:
+    """A bag to be written: it must not exist (rosbag2 writes new bags) and its directory must
+    be writable, checked before the work starts."""
+    if Path(path).exists() or Path(path).is_symlink():
+        raise CliError(f"{path} exists already (rosbag2 writes a new directory)")
+    parent = Path(path).parent
+    _output_dir(str(parent) if str(parent) else ".")
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    import json
+    from .tools.bagio import BagError
+    from .tools.evaluation import input_warnings, replay, report, write_plots
+    from .tools.files import json_text
 
-    from .tools.evaluation import replay, report, write_plots
-
+    if args.output:
+        _output_file(args.output)
+    if args.plots:
+        _output_dir(args.plots)
     params, node_cfg = load_params(args)
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                    node_cfg.max_track_speed_mps)
+    try:
+        result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                        node_cfg.max_track_speed_mps, node_cfg)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
+                               node_cfg.input_timeout_s, node_cfg.rate_hz):
+        print(f"{PROG} replay: warning: {line}", file=sys.stderr)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
+    if args.outage is not None or args.adapt:
+        rep["outage"] = _outage(args, data, params, node_cfg)
     if args.plots:
-        rep["plots"] = [str(p) for p in write_plots(data, result, args.plots)]
-    text = json.dumps(rep, indent=2)
+        rep["plots"] = [str(p) for p in _plots(write_plots, data, result, args.plots)]
+    text = json_text(rep)
     if args.output:
         _write(args.output, text + "\n")
     print(text if not args.output else _table(rep))
     return 0
+
+
+def _plots(write, *args) -> list:
+    """Run a plot writer; a file it cannot write becomes one line (each figure is atomic)."""
+    try:
+        return write(*args)
+    except OSError as exc:
+        raise CliError(f"cannot write the plots: {exc.strerror or exc}") from None
+
+
+def _outage(args: argparse.Namespace, data, params, node_cfg) -> dict:
+    """replay's ``outage`` block: --outage START_S[:END_S], with --adapt the adaptive rows."""
+    from .tools.adapt import AdaptSettings, outage_report, parse_outage
+    from .tools.bagio import BagError
+
+    if args.outage is None:
+        raise CliError("--adapt needs --outage START_S[:END_S] (the reference is the bag's "
+                       "truth until START_S)")
+    if data.truth is None:
+        raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
+    try:
+        start_s, end_s = parse_outage(args.outage)
+        return outage_report(data, params, node_cfg.rate_hz, AdaptSettings.from_node(node_cfg),
+                             start_s, end_s, args.adapt)
+    except (ValueError, BagError) as exc:
+        raise CliError(str(exc)) from None
 
 
 def _write(path: str, text: str) -> None:
@@ -126,7 +264,7 @@ def _write(path: str, text: str) -> None:
     try:
         write_text_atomic(path, text)
     except OSError as exc:
-        raise CliError(f"cannot write {path}: {exc.strerror}") from None
+        raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
@@ -135,7 +273,8 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
     return {"input_topics": tuple(args.input_topics), "truth_topic": args.truth_topic,
             "joints": (node_cfg.left_joint, node_cfg.right_joint),
             "sprocket_radius_m": params.vehicle.sprocket_radius_m,
-            "input_unit": node_cfg.input_unit}
+            "input_unit": node_cfg.input_unit,
+            "truth_stamp": getattr(args, "truth_stamp", "header")}
 
 
 def _truth_delay(args: argparse.Namespace):
@@ -174,6 +313,9 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--input-topics", nargs=2, metavar=("LEFT", "RIGHT"),
                    default=("left_sprocket_speed", "right_sprocket_speed"),
                    help="Float64 topics, or the same JointState topic twice")
+    p.add_argument("--truth-stamp", choices=("header", "log"), default="header",
+                   help="time of a truth pose: its header.stamp where set (default), or its "
+                        "log time")
     p.add_argument("--truth-delay", default="0", metavar="S|auto",
                    help="the truth's lag behind the sprocket speeds [s], removed before "
                         "residuals and metrics; 'auto' estimates it per bag by aligning the "
@@ -194,74 +336,108 @@ def _table(rep: dict) -> str:
                       "truth"] + comparison_table(models))
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    import json
+#: most worker processes of evaluate (each holds its bags and a numba runtime)
+MAX_JOBS = 64
+#: longest --settle-s [s]
+MAX_SETTLE_S = 3600.0
 
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
     from .tools.bagio import BagError
     from .tools.calibration import DEFAULT_FIT
+    from .tools.adapt import AdaptSettings
     from .tools.evaluate import EvalOptions, evaluate, public, stderr_progress, table, write_plots
+    from .tools.files import json_text
 
+    _bounded("--settle-s", args.settle_s, 0.0, MAX_SETTLE_S)
+    if args.output:
+        _output_file(args.output)
+    if args.plots:
+        _output_dir(args.plots)
     params, node_cfg = load_params(args)
     fit = DEFAULT_FIT
     if args.fit is not None:
         fit = tuple(n.strip() for n in args.fit.split(",") if n.strip())
         if not fit or any(n.startswith("kinematic.") for n in fit):
-            raise CliError(f"--fit {args.fit!r}: give dynamics parameter names (the kinematic "
-                           "baselines always fit their own)")
-    if args.jobs is not None and args.jobs < 1:
-        raise CliError(f"--jobs {args.jobs}: must be at least 1")
+            raise CliError(f"--fit {_one_line(repr(args.fit))}: give dynamics parameter names "
+                           "(the kinematic baselines always fit their own)")
+        from .tools.calibration import _check_fit_names
+
+        _check_fit_names(fit)               # before the bags are read
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise CliError(f"--jobs {args.jobs}: must be at least 1 and at most {MAX_JOBS}")
+    if args.outage is not None and not 0.0 < args.outage < 1.0:
+        raise CliError(f"--outage {args.outage:g}: a fraction of each test bag, in (0, 1)")
     opts = EvalOptions(rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
-                       objective=args.objective, read_args=_read_args(args, params, node_cfg))
+                       objective=args.objective, outage_fraction=args.outage,
+                       adapt=AdaptSettings.from_node(node_cfg),
+                       read_args=_read_args(args, params, node_cfg), settings=node_cfg)
     try:
         rep = evaluate(args.train, args.test, params, opts, args.jobs or 0, stderr_progress)
     except BagError as exc:
         raise CliError(str(exc)) from None
     if args.plots:
-        rep["plots"] = [str(p) for p in write_plots(rep, args.plots)]
+        rep["plots"] = [str(p) for p in _plots(write_plots, rep, args.plots)]
     out = public(rep)
     print(table(rep))
     if args.output:
-        _write(args.output, json.dumps(out, indent=2) + "\n")
+        _write(args.output, json_text(out) + "\n")
         print(f"wrote {args.output}")
     return 0
 
 
+def _ros_init():
+    """SIGINT/SIGTERM as a stop flag (before rclpy is imported), then rclpy without its own
+    handlers (they would shut the context down under a publishing loop); returns the flag."""
+    from .ros.shutdown import StopRequest
+
+    stop = StopRequest.install()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    return stop
+
+
 def cmd_play(args: argparse.Namespace) -> int:
+    stop = _ros_init()
     import rclpy
 
-    from .tools.bagio import BagError
     from .ros.player import play
 
-    rclpy.init()
     try:
-        info = play(args.bag, args.rate, args.clock_hz, args.topics or None, args.wait_for)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
-    except KeyboardInterrupt:
-        return 130
+        info = play(args.bag, args.rate, args.clock_hz, args.topics or None, args.wait_for,
+                    max_gap_s=args.max_gap, stop=lambda: stop.requested)
     finally:
         rclpy.try_shutdown()
+    extra = "".join([f", {info['skipped']} undecodable skipped" if info["skipped"] else "",
+                     f", topics skipped: {', '.join(info['skipped_topics'])}"
+                     if info["skipped_topics"] else "",
+                     " (interrupted)" if info["interrupted"] else ""])
     print(f"played {info['messages']} messages, {info['duration_s']:.1f} s of bag in "
-          f"{info['wall_s']:.1f} s")
+          f"{info['wall_s']:.1f} s{extra}")
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    import rclpy
-
-    from .tools.bagio import BagError
-    from .ros.player import record
-
     topics = {}
     for item in args.topics:
         topic, _, msgtype = item.partition(":")
+        if not topic.strip("/"):
+            raise CliError(f"--topics {_one_line(repr(item))}: expected TOPIC[:TYPE]")
         topics[topic] = msgtype or "nav_msgs/msg/Odometry"
-    rclpy.init()
+    if args.duration is not None:
+        _bounded("--duration", args.duration, 0.0, 1e7, low_open=True)
+    _new_bag(args.bag)
+    stop = _ros_init()
+    import rclpy
+
+    from .ros.player import record
+
     try:
-        n = record(args.bag, topics, args.duration, args.storage, not args.wall_clock)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
+        n = record(args.bag, topics, args.duration, args.storage, not args.wall_clock,
+                   stop=lambda: stop.requested)
     finally:
         rclpy.try_shutdown()
     print(f"recorded {n} messages to {args.bag}")
@@ -271,8 +447,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from .ros.demo import run_demo
 
-    if not (args.rate > 0 and args.rate <= 100):
-        raise CliError(f"--rate {args.rate:g}: must be in (0, 100]")
+    _bounded("--rate", args.rate, 0.0, 100.0, low_open=True)
+    _output_dir(args.output)
     return run_demo(args.output, args.rate, args.train, args.test, args.params)
 
 
@@ -280,37 +456,46 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
     from .tools.bagio import BagError
-    from .tools.calibration import calibrate_models, models_report, prepare
+    from .tools.calibration import (_check_fit_names, calibrate_models, models_report,
+                                    noise_parameters, prepare)
+    from .tools.evaluation import input_warnings
     from .tools.paramfile import write_parameter_file
 
     t0 = time.monotonic()
+    _bounded("--settle-s", args.settle_s, 0.0, MAX_SETTLE_S)
+    _output_file(args.output)
     params, node_cfg = load_params(args)
     fit = None
     if args.fit is not None:
         fit = [n.strip() for n in args.fit.split(",") if n.strip()]
         if not fit:
-            raise CliError(f"--fit {args.fit!r}: no parameter names")
+            raise CliError(f"--fit {_one_line(repr(args.fit))}: no parameter names")
+        _check_fit_names(fit)               # before the bags are read
     runs, delays = [], []
     for bag in args.bags:
         data, delay = _read_bag(args, bag, params, node_cfg)
         delays.append(f"  {bag}: truth delay {delay['truth_delay_s']} s "
                       f"({delay['truth_delay_source']})")
         try:
-            runs.append(prepare(data, node_cfg.rate_hz, args.settle_s))
+            runs.append(prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg))
         except BagError as exc:
             raise CliError(str(exc)) from None
+        for line in input_warnings(data, None, node_cfg.max_track_speed_mps):
+            print(f"{PROG} calibrate: warning: {bag}: {line}", file=sys.stderr)
     fitted, fits = calibrate_models(runs, params, fit, node_cfg.rate_hz, args.objective)
-    report = "\n".join(delays + [models_report(fits)])
+    noise, noise_lines = noise_parameters(fitted, runs, list(fits), node_cfg.rate_hz)
+    report = "\n".join(delays + [models_report(fits)] + noise_lines)
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)
               + f"base parameters: {args.params or 'bundled sand.yaml'}\n" + report)
-    extras = {k: v for k, v in node_cfg.as_dict().items() if k not in ("input",)} \
-        if args.keep_node else None
+    extras = {k: v for k, v in node_cfg.as_dict().items()
+              if k not in ("input",) and v is not None} if args.keep_node else {}
+    extras.update(noise)                 # the twist noise of the fitted models, always
     try:
         write_parameter_file(args.output, fitted, header, extras)
     except OSError as exc:
-        raise CliError(f"cannot write {args.output}: {exc.strerror}") from None
+        raise CliError(f"cannot write {args.output}: {exc.strerror or exc}") from None
     print(f"wrote {args.output} ({time.monotonic() - t0:.1f} s)")
     return 0
 
@@ -340,6 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="length of the random drive in hours (default 1)")
     p.add_argument("--no-accuracy", action="store_true",
                    help="skip the accuracy runs (50x finer reference)")
+    p.add_argument("--adapt-seconds", type=float, default=60.0,
+                   help="length of the node-with-adaptation comparison (0 skips it; default 60)")
     p.add_argument("--node-seconds", type=float, default=20.0,
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--output", metavar="JSON", help="also write the report here")
@@ -373,6 +560,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params_args(p)
     p.add_argument("--output", metavar="JSON", help="write the report here (and print a table)")
     p.add_argument("--plots", metavar="DIR", help="write PNG figures here")
+    p.add_argument("--outage", metavar="START_S[:END_S]", help="GNSS-outage protocol: the "
+                   "truth is the reference until START_S (seconds from the first sample), then "
+                   "withheld; errors over the outage, every model re-anchored on the truth pose "
+                   "at START_S (JSON 'outage')")
+    p.add_argument("--adapt", action="store_true", help="with --outage: also the adaptive "
+                   "models, re-fitted online on the reference before the outage")
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_replay)
 
@@ -414,6 +607,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default as calibrate)")
     p.add_argument("--settle-s", type=float, default=5.0,
                    help="ignore the first seconds of each train bag in the fit")
+    p.add_argument("--outage", type=float, metavar="FRACTION", help="also the GNSS-outage "
+                   "protocol per test bag: the truth is the reference for the first FRACTION "
+                   "of the bag (e.g. 0.5), then withheld; fixed and adaptive models compared "
+                   "over the rest")
     _add_objective_arg(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_evaluate)
@@ -428,6 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topics", nargs="*", help="only these topics")
     p.add_argument("--wait-for", metavar="TOPIC",
                    help="start when this topic has a subscriber (e.g. left_sprocket_speed)")
+    p.add_argument("--max-gap", type=float, metavar="S",
+                   help="shorten gaps in the bag longer than S seconds to S (the clock jumps "
+                        "over the rest); default: wait them out, as ros2 bag play")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("record", help="record topics to a new bag (raw, mcap by default)")
@@ -468,26 +668,51 @@ EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .model.parameters import ParameterError
-    from .tools.simulate import InputError
-
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["node"]:
-        # everything after `node` belongs to ROS (--ros-args ...), not to argparse
+        # everything after `node` belongs to ROS (--ros-args ...), not to argparse; first, so
+        # that the node's signal handlers are in place before anything heavy is imported
         from .ros.node import main as node_main
 
         return node_main([f"{PROG} node", *argv[1:]])
+    import signal
+
+    from .model.parameters import ParameterError
+    from .tools.bagio import BagError
+    from .tools.simulate import InputError
+
+    if hasattr(signal, "SIGXFSZ"):
+        # past a file-size limit (ulimit -f) a write then fails with EFBIG, which the atomic
+        # writers clean up after, instead of the signal killing the process mid-file
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, ParameterError, InputError) as exc:
-        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+    except (CliError, ParameterError, InputError, BagError) as exc:
+        print(f"{PROG} {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if isinstance(exc, BrokenPipeError):
+            return _broken_pipe()
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"{PROG} {args.command}: error: {_one_line((exc.strerror or str(exc)) + where)}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
-    except BrokenPipeError:
-        return 0
+
+
+def _broken_pipe() -> int:
+    """The reader of our stdout went away (``| head``): exit quietly, without Python's
+    'Exception ignored' message when it flushes stdout at exit."""
+    import os
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except OSError:
+        pass
+    return 0
 
 
 if __name__ == "__main__":

@@ -31,7 +31,8 @@ def configure() -> None:
     os.environ["NUMBA_CACHE_DIR"] = str(path)
     import numba.core.config as numba_config  # read at numba import: set it live too
 
-    numba_config.CACHE_DIR = str(path)
+    # CACHE_DIR is set by numba's config loader at import, unknown to a type checker
+    numba_config.CACHE_DIR = str(path)  # type: ignore[attr-defined]
 
 
 configure()

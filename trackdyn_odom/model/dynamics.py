@@ -13,6 +13,21 @@ Where the paper's equations land:
 * load transfer and track tension, Eqs. 11-19 (rederived in MODEL.md 5): :func:`_wheel_loads`;
 * rolling resistance Eq. 22, moments Eqs. 23-24 and motion Eq. 25 (MODEL.md 6): :func:`_derivs`.
 
+Rolling resistance (MODEL.md 10). Eq. 22 takes the sign of the resistance from the *belt* speed
+u_sigma, so it pushes the hull backwards whenever the sprocket turns, even with the hull stalled:
+where f*N exceeds the available traction (soft clay, f > tan phi) the paper's model drives the
+vehicle backwards under forward-turning tracks (measured: 2 m/s on both tracks gave -16 m/s).
+Here its sign follows the hull's velocity over the ground at the track, v_x - omega*y_sigma,
+smoothed by v_eps (:func:`_rolling_signs`): a resistance opposes motion and cannot create it, a
+stalled hull feels none (it now stalls: 2 m/s tracks on that clay give a creep below v_eps).
+Where the tracks do not slip the two readings agree: on the Table 2 circles the model's output
+is the same (Table 1 alone 4.03 deg/s, sand_calibrated 0.0505 deg/s, as before); the fits, on a
+flat K-phi valley, move: held out 0.18 and 0.11 deg/s for the two splits (0.08 and 0.22 before,
+0.15 on average both times). README, "Choices beyond MODEL.md".
+
+Lifted wheels: MODEL.md 5 clips a wheel's load at 0, which loses the lifted wheel's share; here
+the loaded wheels of that track are scaled back to its N_side (:func:`_wheel_loads`).
+
 Loads. The loads depend on the accelerations and tractive forces they cause (an algebraic
 loop). MODEL.md 5 takes those "from the previous step"; iterating that rule once per step makes
 the trajectory depend on the step size, so :func:`_consistent_derivs` solves the rule's fixed
@@ -33,7 +48,7 @@ so mirrored inputs give bit-for-bit mirrored forces and u_l == u_r gives exactly
 
 Argument groups. The helpers pass their many arrays as a few tuples (numba unpacks them at no
 cost): ``geo = (prm, xw, xp, wp, tc, xm)`` (constants, layout and this step's contact
-geometry), ``inp = (ul, ur, trl, trr)`` (this step's track speeds and rolling signs),
+geometry), ``inp = (ul, ur)`` (this step's track speeds),
 ``tol = (atol, rtol)`` and ``work``, the preallocated work arrays of :func:`dynamics_run`.
 """
 from __future__ import annotations
@@ -232,7 +247,15 @@ def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
     forces that the loads are computed from. Writes pc[side, s] = (c0 + p_s tan phi)*b with
     p_s = W_s/(b*l), W_s = max(0, N_side/n + dN_long,s + dN_tens,side,s) [N]; pc is exactly
     CB where a wheel is unloaded (the test for it in _load_jacobian). nload[side] = N_side [N]
-    (Eq. 18); side 0 = left, 1 = right; tens[2, n] is work space.
+    (Eq. 18); side 0 = left, 1 = right; tens[2, n + 2] is work space.
+
+    Lifted wheels (beyond MODEL.md, section 10 of its limits): MODEL.md's max(0, .) drops the
+    negative share of a wheel the transfer lifts, so that track then carries more than N_side
+    (measured: 8 % more with a steep track run; traction rises with the load, and the vehicle
+    crept faster than any balance of forces allows, or ran away where the feedback exceeds
+    1). Here the loaded wheels of such a track are scaled by N_side / sum W, so each track
+    carries its N_side whatever lifts: tens[side, n] receives that factor (1.0 exactly where no
+    wheel lifts, which leaves every other result bit for bit as it was), tens[side, n + 1] N.
     """
     n = xw.size
     half = 0.5 * prm[I_MASS] * prm[I_G]
@@ -250,19 +273,42 @@ def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
     gain = prm[I_LGAIN] * ax
     nl = nload[0] / n
     nr = nload[1] / n
+    sl = 0.0
+    sr = 0.0
+    lift_l = False
+    lift_r = False
     for s in range(n):
         dlong = gain * (xw[s] - prm[I_XBAR])
-        wl = max(0.0, nl + dlong + tens[0, s])
-        wr = max(0.0, nr + dlong + tens[1, s])
-        pc[0, s] = prm[I_CB] + wl * prm[I_TANPHI_L]
-        pc[1, s] = prm[I_CB] + wr * prm[I_TANPHI_L]
+        wl = nl + dlong + tens[0, s]
+        wr = nr + dlong + tens[1, s]
+        if wl < 0.0:
+            wl = 0.0
+            lift_l = True
+        if wr < 0.0:
+            wr = 0.0
+            lift_r = True
+        pc[0, s] = wl                      # loads first; pressure coefficients below
+        pc[1, s] = wr
+        sl += wl
+        sr += wr
+    # a lifted wheel's share is carried by the others: each track keeps its N_side
+    fl = max(nload[0], 0.0) / sl if lift_l and sl > 0.0 else (0.0 if lift_l else 1.0)
+    fr = max(nload[1], 0.0) / sr if lift_r and sr > 0.0 else (0.0 if lift_r else 1.0)
+    tens[0, n] = fl
+    tens[1, n] = fr
+    tens[0, n + 1] = max(nload[0], 0.0)
+    tens[1, n + 1] = max(nload[1], 0.0)
+    for s in range(n):
+        pc[0, s] = prm[I_CB] + (pc[0, s] * fl) * prm[I_TANPHI_L]
+        pc[1, s] = prm[I_CB] + (pc[1, s] * fr) * prm[I_TANPHI_L]
 
 
 @_helper(inline="always")
 def _derivs(prm, sums, pc, nload, trl, trr, vx, vy, om, jac, f, jm, fxt, d):
     """Velocity derivatives f = (dv_x, dv_y, domega) (Eq. 25) and, if jac, df/d(v_x, v_y, omega).
 
-    trl, trr are tanh(u/v_eps) of the left and right track (the sign in Eq. 22).
+    trl, trr are the smoothed signs of the left and right track's ground speed (the sign in
+    Eq. 22, see :func:`_rolling_signs`); with jac, their dependence on (v_x, omega) is in jm.
 
     fxt[side] receives the shear tractive force F_x of each track [N] (for the tension model);
     d[9] is work space.
@@ -289,11 +335,14 @@ def _derivs(prm, sums, pc, nload, trl, trr, vx, vy, om, jac, f, jm, fxt, d):
         fy *= kap
         mxy *= kap
         fxt[side] = fx
-        fr = prm[I_F] * nload[side] * (trl if side == 0 else trr)
+        tr = trl if side == 0 else trr
+        fr = prm[I_F] * nload[side] * tr
         fx_t += fx - fr
         fy_t += fy
         mz_t += (mxy - y * fx) + y * fr
         if jac:
+            # fr = f N tanh((v_x - omega y)/v_eps): dfr/dv_x = q, dfr/domega = -y q
+            q = prm[I_F] * nload[side] * (1.0 - tr * tr) / prm[I_VEPS]
             a3 = a4 = a5 = b6 = b7 = b8 = c9 = c10 = c11 = 0.0
             for s in range(nw):
                 p = pc[side, s]
@@ -306,16 +355,18 @@ def _derivs(prm, sums, pc, nload, trl, trr, vx, vy, om, jac, f, jm, fxt, d):
                 c9 += p * sums[side, s, 9]
                 c10 += p * sums[side, s, 10]
                 c11 += p * sums[side, s, 11]
-            dfx_w = a5 - y * a3
+            # one addition per side and entry: mirrored sides then cancel exactly
+            dfx_v = a3 - q                      # dF_x/dv_x of this track, resistance included
+            dfx_w = (a5 - y * a3) + y * q       # dF_x/domega
             dfy_w = kap * (b8 - y * b6)
             dmxy_w = kap * (c11 - y * c9)
-            d[0] += a3
+            d[0] += dfx_v
             d[1] += a4
             d[2] += dfx_w
             d[3] += kap * b6
             d[4] += kap * b7
             d[5] += dfy_w
-            d[6] += kap * c9 - y * a3
+            d[6] += kap * c9 - y * dfx_v
             d[7] += kap * c10 - y * a4
             d[8] += dmxy_w - y * dfx_w
     f[0] = fx_t / m + vy * om
@@ -369,23 +420,38 @@ def _load_map(prm, xw, sums, trl, trr, lw, pc, nload, tens):
 
 
 @_helper(inline="always")
-def _map_column(prm, xw, sums, trl, trr, pc, lw, dn_l, dn_r, amat, j):
+def _map_column(prm, xw, sums, trl, trr, pc, lw, dn_l, dn_r, amat, j, tens):
     """Column j of the load map's Jacobian from per-wheel load changes lw[LW_DW + side*n + s]
     [N per unit] and track load changes dn_side [N per unit]; unloaded wheels (pc == CB) do not
-    respond."""
+    respond. On a track with a lifted wheel the loads are scaled by f = N/S (tens[side, n],
+    see _wheel_loads; tens[side, n + 1] is its N): dW_s = f dw_s + w_s df with
+    df = f (dN - f dS)/N, dS = the sum of the loaded wheels' dw."""
     n = xw.size
     fxl = 0.0
     fyl = 0.0
     fxr = 0.0
     fyr = 0.0
     tl = prm[I_TANPHI_L]
-    for s in range(xw.size):
-        if pc[0, s] != prm[I_CB]:
-            fxl += tl * lw[LW_DW + s] * sums[0, s, 0]
-            fyl += tl * lw[LW_DW + s] * sums[0, s, 1]
-        if pc[1, s] != prm[I_CB]:
-            fxr += tl * lw[LW_DW + n + s] * sums[1, s, 0]
-            fyr += tl * lw[LW_DW + n + s] * sums[1, s, 1]
+    cb = prm[I_CB]
+    for side in range(2):
+        f = tens[side, n]
+        dn = dn_l if side == 0 else dn_r
+        g = 0.0              # df/f, times tl * w_s * f = pc_s - CB below
+        if f != 1.0 and f > 0.0:
+            ds = 0.0
+            for s in range(n):
+                if pc[side, s] != cb:
+                    ds += lw[LW_DW + side * n + s]
+            g = (dn - f * ds) / tens[side, n + 1]
+        for s in range(n):
+            if pc[side, s] != cb:
+                dp = tl * f * lw[LW_DW + side * n + s] + (pc[side, s] - cb) * g
+                if side == 0:
+                    fxl += dp * sums[0, s, 0]
+                    fyl += dp * sums[0, s, 1]
+                else:
+                    fxr += dp * sums[1, s, 0]
+                    fyr += dp * sums[1, s, 1]
     m = prm[I_MASS]
     kap = prm[I_KAPPA]
     amat[0, j] = ((fxl - prm[I_F] * dn_l * trl) + (fxr - prm[I_F] * dn_r * trr)) / m
@@ -396,17 +462,18 @@ def _map_column(prm, xw, sums, trl, trr, pc, lw, dn_l, dn_r, amat, j):
 
 @_helper()
 def _load_jacobian(prm, xw, sums, trl, trr, lw, pc, tens, amat, nu):
-    """Jacobian of :func:`_load_map` at x (exact: the map is affine on each piece)."""
+    """Jacobian of :func:`_load_map` at x (exact: the map is affine on each piece where no
+    wheel lifts, and rational where one does: see _wheel_loads)."""
     n = xw.size
     for s in range(n):
         lw[LW_DW + s] = prm[I_LGAIN] * (xw[s] - prm[I_XBAR])
         lw[LW_DW + n + s] = lw[LW_DW + s]
-    _map_column(prm, xw, sums, trl, trr, pc, lw, 0.0, 0.0, amat, 0)
+    _map_column(prm, xw, sums, trl, trr, pc, lw, 0.0, 0.0, amat, 0, tens)
     dn = prm[I_MASS] * prm[I_H] / prm[I_B]
     for s in range(n):
         lw[LW_DW + s] = -dn / n
         lw[LW_DW + n + s] = dn / n
-    _map_column(prm, xw, sums, trl, trr, pc, lw, -dn, dn, amat, 1)
+    _map_column(prm, xw, sums, trl, trr, pc, lw, -dn, dn, amat, 1, tens)
     if nu == 2:
         return
     fl = 0.5 * (lw[LW_X + 2] + lw[LW_X + 3])
@@ -423,7 +490,7 @@ def _load_jacobian(prm, xw, sums, trl, trr, lw, pc, tens, amat, nu):
         for s in range(n):
             lw[LW_DW + s] = tens[0, s]
             lw[LW_DW + n + s] = tens[1, s]
-        _map_column(prm, xw, sums, trl, trr, pc, lw, 0.0, 0.0, amat, 2 + side)
+        _map_column(prm, xw, sums, trl, trr, pc, lw, 0.0, 0.0, amat, 2 + side, tens)
     for i in range(4):
         cl = amat[i, 2]
         cr = amat[i, 3]
@@ -431,8 +498,18 @@ def _load_jacobian(prm, xw, sums, trl, trr, lw, pc, tens, amat, nu):
         amat[i, 3] = 0.5 * (cl - cr)
 
 
+@_helper(inline="always")
+def _rolling_signs(prm, vx, om):
+    """Smoothed signs tanh(g/v_eps) of the rolling resistance of the left and right track, g the
+    hull's ground speed at the track, v_x - omega*y (MODEL.md 10; not the belt speed of Eq. 22).
+    Mirror-exact: the left track's g of a mirrored state is the right track's g bit for bit."""
+    half_b = 0.5 * prm[I_B]
+    return (math.tanh((vx - om * half_b) / prm[I_VEPS]),
+            math.tanh((vx - om * (-half_b)) / prm[I_VEPS]))
+
+
 @_helper()
-def _consistent_derivs(prm, xw, sums, pc, nload, trl, trr, vx, vy, om, jac, f, jm, fxt, dw, ld,
+def _consistent_derivs(prm, xw, sums, pc, nload, vx, vy, om, jac, f, jm, fxt, dw, ld,
                        reuse, lw, amat, tens):
     """:func:`_derivs` with loads consistent with the forces they produce.
 
@@ -452,6 +529,7 @@ def _consistent_derivs(prm, xw, sums, pc, nload, trl, trr, vx, vy, om, jac, f, j
     tension = prm[I_SIN_GF] != 0.0 or prm[I_SIN_GR] != 0.0
     nu = 4 if tension else 2
     m = prm[I_MASS]
+    trl, trr = _rolling_signs(prm, vx, om)
     lw[LW_X] = ld[0]
     lw[LW_X + 1] = ld[1]
     lw[LW_X + 2] = ld[2] + ld[3]
@@ -570,7 +648,7 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
     inf if the step failed.
     """
     prm, xw, xp, wp, tc, xm = geo
-    ul, ur, trl, trr = inp
+    ul, ur = inp
     atol, rtol = tol
     sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat, tens, kv = work
     nq = xp.size // xw.size
@@ -598,8 +676,8 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
             _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, yi[0], yi[1], yi[2], False, sums)
             for i in range(4):
                 ld2[i] = ld[i]
-            _consistent_derivs(prm, xw, sums, pc, nload, trl, trr, yi[0], yi[1], yi[2], False, fv,
-                               jm, fxt, dw, ld2, True, lw, amat, tens)
+            _consistent_derivs(prm, xw, sums, pc, nload, yi[0], yi[1], yi[2], False, fv, jm,
+                               fxt, dw, ld2, True, lw, amat, tens)
             _pose_rate(yi[0], yi[1], yi[2], yi[3], fp)
         for i in range(3):
             acc_v = fv[i]
@@ -685,7 +763,7 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
     dw = np.zeros(9)
     lw = np.zeros(LW_SIZE + 2 * nw)
     amat4 = np.zeros((4, 4))
-    tens = np.zeros((2, nw))
+    tens = np.zeros((2, nw + 2))
     kv = np.empty(3)
     ld = np.empty(4)
     ld2 = np.empty(4)
@@ -701,8 +779,6 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
         ur = u_r[k]
         _contact(ul, xp, half_l, prm[I_UMIN], tc, xm, 0)
         _contact(ur, xp, half_l, prm[I_UMIN], tc, xm, 1)
-        trl = math.tanh(ul / prm[I_VEPS])
-        trr = math.tanh(ur / prm[I_VEPS])
         t_rem = dt
         nsub = 0
         while t_rem > 0.0:
@@ -718,8 +794,8 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
             _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, y0[0], y0[1], y0[2], True, sums)
             for i in range(4):
                 ld[i] = state[S_AX + i]
-            _consistent_derivs(prm, xw, sums, pc, nload, trl, trr, y0[0], y0[1], y0[2], True, f0,
-                               jm, fxt, dw, ld, True, lw, amat4, tens)
+            _consistent_derivs(prm, xw, sums, pc, nload, y0[0], y0[1], y0[2], True, f0, jm,
+                               fxt, dw, ld, True, lw, amat4, tens)
             for i in range(4):
                 state[S_AX + i] = ld[i]
             _pose_rate(y0[0], y0[1], y0[2], y0[3], fp0)
@@ -727,8 +803,7 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
                 forced = nsub >= maxsub or h <= H_MIN_S
                 if nsub >= maxsub:
                     h = t_rem
-                err = _ros34pw2_step(geo, (ul, ur, trl, trr), tol, y0, f0, fp0, jm, ld, h,
-                                     work)
+                err = _ros34pw2_step(geo, (ul, ur), tol, y0, f0, fp0, jm, ld, h, work)
                 if err <= 1.0 or forced:
                     if not math.isfinite(err):
                         # no usable step: hold the twist, advance the pose with it
@@ -781,10 +856,9 @@ def forces_at(prm, xw, xp, wp, state, ul, ur, f, jm, pc, nload, fxt, ld):
     """
     nw = xw.size
     sums = _sums_at(prm, xp, wp, nw, ul, ur, state[S_VX], state[S_VY], state[S_W])
-    _consistent_derivs(prm, xw, sums, pc, nload, math.tanh(ul / prm[I_VEPS]),
-                       math.tanh(ur / prm[I_VEPS]), state[S_VX], state[S_VY], state[S_W], True,
+    _consistent_derivs(prm, xw, sums, pc, nload, state[S_VX], state[S_VY], state[S_W], True,
                        f, jm, fxt, np.zeros(9), ld, False,
-                       np.zeros(LW_SIZE + 2 * nw), np.zeros((4, 4)), np.zeros((2, nw)))
+                       np.zeros(LW_SIZE + 2 * nw), np.zeros((4, 4)), np.zeros((2, nw + 2)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -794,11 +868,12 @@ def forces_fixed_loads(prm, xw, xp, wp, vel, ul, ur, pc, nload, f, jm):
     For tests: the analytic Jacobian jm must match finite differences of f at fixed loads.
     """
     sums = _sums_at(prm, xp, wp, xw.size, ul, ur, vel[0], vel[1], vel[2])
-    _derivs(prm, sums, pc, nload, math.tanh(ul / prm[I_VEPS]), math.tanh(ur / prm[I_VEPS]),
-            vel[0], vel[1], vel[2], True, f, jm, np.zeros(2), np.zeros(9))
+    trl, trr = _rolling_signs(prm, vel[0], vel[2])
+    _derivs(prm, sums, pc, nload, trl, trr, vel[0], vel[1], vel[2], True, f, jm, np.zeros(2),
+            np.zeros(9))
 
 
 @njit(cache=True, error_model="numpy")
 def wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload):
     """Public wrapper of the load model for tests: see :func:`_wheel_loads`."""
-    _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, np.empty((2, xw.size)))
+    _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, np.empty((2, xw.size + 2)))

@@ -13,9 +13,7 @@ import numpy as np
 
 from . import dynamics as dyn
 from . import kinematics as kin
-from .parameters import Parameters
-
-G_MPS2 = 9.81
+from .parameters import G_MPS2, Parameters
 
 #: Column order of the arrays returned by ``run``.
 COLUMNS = ("x_m", "y_m", "theta_rad", "vx_mps", "vy_mps", "omega_radps")
@@ -164,6 +162,17 @@ class DynamicsModel(_FixedRateModel):
         """Back to the origin, at rest, heading 0, static loads."""
         self._state[:] = 0.0
 
+    def set_parameters(self, params: Parameters) -> None:
+        """Switch to new parameters at the current step boundary; the state (pose, twist,
+        integrator memory) carries on. The road-wheel layout must stay the same (the
+        adaptation fits terrain and inertia, not the number of wheels or quadrature)."""
+        xw, xp, wp = quadrature(params)
+        if xp.shape != self._xp.shape:
+            raise ValueError("set_parameters: the road-wheel layout or quadrature changed")
+        self.params = params
+        self._const = pack_constants(params)
+        self._xw, self._xp, self._wp = xw, xp, wp
+
     def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
         dyn.dynamics_run(self._state, self._const, self._xw, self._xp, self._wp, ul, ur,
                          self.dt_s, out)
@@ -233,6 +242,11 @@ class KinematicModel(_FixedRateModel):
 
     def reset(self) -> None:
         self._state[:] = 0.0
+
+    def set_parameters(self, params: Parameters) -> None:
+        """Switch to new parameters at the current step boundary; the pose carries on."""
+        self.params = params
+        self._coef = pack_kinematic(params)
 
     def stop(self) -> None:
         """Zero the twist and keep the pose."""

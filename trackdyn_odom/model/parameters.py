@@ -24,7 +24,7 @@ from typing import Any, Iterator, Mapping, Optional
 
 NODE_NAME = "trackdyn_odom"
 #: Keys a ROS parameter file may carry that the package itself does not define.
-ROS_KEYS = frozenset({"use_sim_time"})
+ROS_KEYS = frozenset({"use_sim_time", "start_type_description_service"})
 
 
 class ParameterError(ValueError):
@@ -186,16 +186,20 @@ class Vehicle(_Checked):
     """Vehicle geometry and inertia (paper Table 1, MODEL.md section 2)."""
 
     _prefix = "vehicle."
-    mass_kg: float = _p(13000.0, "kg", "vehicle mass m", gt=0)
-    yaw_inertia_kgm2: float = _p(4500.0, "kg m²", "yaw moment of inertia I_z", gt=0)
-    contact_length_m: float = _p(2.78, "m", "track ground-contact length L", gt=0)
-    tread_m: float = _p(1.64, "m", "track centre-line spacing B", gt=0)
-    track_width_m: float = _p(0.28, "m", "track width b", gt=0)
+    # Bounds: what tracked vehicles are (a 1 kg toy to a 1000 t excavator), so that no value
+    # makes the model leave its validity or its arrays; coupled limits in _check_consistency.
+    mass_kg: float = _p(13000.0, "kg", "vehicle mass m", ge=1, le=1e6)
+    yaw_inertia_kgm2: float = _p(4500.0, "kg m²", "yaw moment of inertia I_z (radius of "
+                                 "gyration 10-100 % of the footprint diagonal)", gt=0, le=1e9)
+    contact_length_m: float = _p(2.78, "m", "track ground-contact length L", ge=0.05, le=20)
+    tread_m: float = _p(1.64, "m", "track centre-line spacing B", ge=0.05, le=20)
+    track_width_m: float = _p(0.28, "m", "track width b", ge=0.005, le=5)
     wheel_contact_length_m: float = _p(0.12, "m", "ground-contact length under one road wheel l",
-                                       gt=0)
-    sprocket_radius_m: float = _p(0.183, "m", "sprocket radius r (rad/s inputs to m/s)", gt=0)
-    cog_height_m: float = _p(1.059, "m", "height of the centre of gravity h", ge=0)
-    road_wheels: int = _p(4, "–", "road wheels per track n (≥ 2)", ge=2)
+                                       ge=0.001, le=20)
+    sprocket_radius_m: float = _p(0.183, "m", "sprocket radius r (rad/s inputs to m/s)",
+                                  ge=0.001, le=5)
+    cog_height_m: float = _p(1.059, "m", "height of the centre of gravity h", ge=0, le=10)
+    road_wheels: int = _p(4, "–", "road wheels per track n", ge=2, le=20)
     road_wheel_x_m: Optional[tuple[float, ...]] = _p(
         None, "m", "road-wheel centres x_s, front first; default outer centres at ±(L − l)/2",
         default_text="evenly spaced")
@@ -210,12 +214,14 @@ class Terrain(_Checked):
     """Soil shear and rolling parameters (paper Eq. 1 and Eq. 22, MODEL.md section 6)."""
 
     _prefix = "terrain."
-    cohesion_pa: float = _p(1.3, "Pa", "soil cohesion c", ge=0)
-    friction_angle_deg: float = _p(31.1, "deg", "internal friction angle φ", ge=0, lt=90)
-    shear_modulus_m: float = _p(0.012, "m", "shear deformation modulus K", gt=0)
+    # Bounds: soils (saturated clay phi ~ 0 to dense gravel ~ 50 deg; K of sands and clays
+    # 1-50 mm, calibrations go to 0.5 mm); coupled limits in _check_consistency.
+    cohesion_pa: float = _p(1.3, "Pa", "soil cohesion c", ge=0, le=1e6)
+    friction_angle_deg: float = _p(31.1, "deg", "internal friction angle φ", ge=0, le=60)
+    shear_modulus_m: float = _p(0.012, "m", "shear deformation modulus K", ge=1e-4, le=1)
     rolling_resistance: float = _p(0.065, "–", "rolling resistance coefficient f", ge=0, lt=1)
     lateral_shear_ratio: float = _p(1.0, "–", "lateral/longitudinal shear ratio κ (1: "
-                                    "isotropic, the paper)", gt=0, le=10)
+                                    "isotropic, the paper)", ge=0.2, le=5)
 
 
 @dataclass(frozen=True)
@@ -223,18 +229,20 @@ class ModelOptions(_Checked):
     """Numerical choices of the model (MODEL.md section 2) and of its integrator."""
 
     _prefix = "model."
+    # Bounds keep the stiffness and the sub-step count finite (contact time <= L/u_min).
     min_track_speed_mps: float = _p(0.05, "m/s", "floor u_min on abs(u) in the contact time",
-                                    gt=0)
-    rolling_sign_eps_mps: float = _p(0.05, "m/s", "smoothing v_ε of sign(u) in rolling "
-                                     "resistance", gt=0)
+                                    ge=0.001, le=1)
+    rolling_sign_eps_mps: float = _p(0.05, "m/s", "smoothing v_ε of the sign of the hull's "
+                                     "ground speed in rolling resistance", ge=0.001, le=1)
     quadrature_points: int = _p(5, "–", "Gauss–Legendre points per road-wheel patch", ge=1, le=16)
     shear_displacement: str = _p("resultant", "–", "`resultant` j (MODEL.md) or `longitudinal` "
                                  "j_x (paper-literal)", choices=("resultant", "longitudinal"))
     abs_tolerance_mps: float = _p(2e-5, "m/s", "integrator absolute error per sub-step (v_x, "
-                                  "v_y; ω uses it over B/2)", gt=0, le=1)
-    rel_tolerance: float = _p(1e-4, "–", "integrator relative error per sub-step", gt=0, le=1)
+                                  "v_y; ω uses it over B/2)", ge=1e-9, le=0.1)
+    rel_tolerance: float = _p(1e-4, "–", "integrator relative error per sub-step", ge=1e-9,
+                              le=0.1)
     max_substeps: int = _p(2000, "–", "sub-step cap per outer step (then forced, and counted)",
-                           ge=1)
+                           ge=1, le=10000)
 
 
 @dataclass(frozen=True)
@@ -263,12 +271,13 @@ class KinematicOptions(_Checked):
     right_speed_multiplier: float = _p(1.0, "–", "right track speed × multiplier "
                                        "(diff_drive_controller's "
                                        "`right_wheel_radius_multiplier`)", ge=0.1, le=10)
+    # ICR positions within 100 m of base_link: beyond, 1e300 gave 1e299 m poses
     icr_left_m: Optional[float] = _p(None, "m", "lateral position y_l of the left track's ICR "
-                                     "(`icr`)", default_text="+B/2")
+                                     "(`icr`)", default_text="+B/2", ge=-100, le=100)
     icr_right_m: Optional[float] = _p(None, "m", "lateral position y_r of the right track's ICR "
-                                      "(`icr`)", default_text="−B/2")
+                                      "(`icr`)", default_text="−B/2", ge=-100, le=100)
     icr_longitudinal_m: float = _p(0.0, "m", "longitudinal position x_v of the vehicle's ICR "
-                                   "(`icr`): v_y = −x_v ω")
+                                   "(`icr`): v_y = −x_v ω", ge=-100, le=100)
 
 
 SECTIONS: dict[str, type] = {"vehicle": Vehicle, "terrain": Terrain, "model": ModelOptions,
@@ -281,38 +290,99 @@ class NodeSettings(_Checked):
 
     Defaults follow diff_drive_controller where it has the same setting; covariances are the
     diagonals robot_localization reads (x, y, z, roll, pitch, yaw; 1e6 marks an unobserved axis).
+    The bounds keep every value where the node can honour it (no overflowing step counts, no
+    timer that takes a core, no infinite covariance).
     """
 
-    rate_hz: float = _p(100.0, "Hz", "model step rate (fixed steps of 1/rate_hz)", gt=0.0,
+    rate_hz: float = _p(100.0, "Hz", "model step rate (fixed steps of 1/rate_hz)", ge=1.0,
                         le=2000.0)
+    publish_rate_hz: Optional[float] = _p(
+        None, "Hz", "rate of the timer that integrates up to the clock and publishes odometry "
+        "(and tf); at most `rate_hz`", ge=0.1, le=2000.0, default_text="`rate_hz`")
     input: str = _p("sprockets", "–", "`sprockets`: Float64 on the two sprocket topics; "
                     "`joint_states`: JointState", choices=("sprockets", "joint_states"))
     input_unit: str = _p("mps", "–", "unit of Float64 inputs: `mps` track speed or `radps` "
                          "sprocket speed (× `vehicle.sprocket_radius_m`)", choices=("mps", "radps"))
-    left_joint: str = _p("left_sprocket_joint", "–", "JointState name of the left sprocket "
-                         "(velocity in rad/s)")
-    right_joint: str = _p("right_sprocket_joint", "–", "JointState name of the right sprocket "
-                          "(velocity in rad/s)")
+    input_field: str = _p("velocity", "–", "JointState field read: `velocity` [rad/s] or "
+                          "`position` [rad], differentiated between messages (wrap and reset "
+                          "safe)", choices=("velocity", "position"))
+    left_joint: str = _p("left_sprocket_joint", "–", "JointState name of the left sprocket")
+    right_joint: str = _p("right_sprocket_joint", "–", "JointState name of the right sprocket")
+    use_header_stamp: bool = _p(False, "–", "JointState inputs: time a sample by its "
+                                "`header.stamp` (when non-zero) instead of its arrival")
+    left_sign: int = _p(1, "–", "1 or -1: multiplies the left input (a mirrored motor)", ge=-1,
+                        le=1)
+    right_sign: int = _p(1, "–", "1 or -1: multiplies the right input (a mirrored motor)",
+                         ge=-1, le=1)
     odom_frame: str = _p("odom", "–", "header.frame_id of both odometry topics")
     base_frame: str = _p("base_link", "–", "child_frame_id of both odometry topics")
+    publish_tf: bool = _p(False, "–", "broadcast `odom_frame` → `base_frame` on /tf "
+                          "(tf2_msgs/TFMessage) from `tf_model`")
+    tf_model: str = _p("dynamics", "–", "model whose pose goes to /tf: `dynamics` or "
+                       "`kinematic`", choices=("dynamics", "kinematic"))
     pose_covariance_diagonal: tuple[float, ...] = _p(
-        (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "m², rad²",
-        "pose covariance diagonal (x, y, z, roll, pitch, yaw)", ge=0.0, length=6,
-        not_all_zero=True)
+        (1.0e-6, 1.0e-6, 1.0e6, 1.0e6, 1.0e6, 1.0e-6), "m², rad²",
+        "pose covariance diagonal at reset (x, y, z, roll, pitch, yaw; the odom frame starts "
+        "at the pose, so x, y, yaw are small), from where x, y, yaw grow with the twist "
+        "covariance", ge=0.0, le=1.0e6, length=6, not_all_zero=True)
     twist_covariance_diagonal: tuple[float, ...] = _p(
         (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "(m/s)², (rad/s)²",
-        "twist covariance diagonal (v_x, v_y, v_z, ω_x, ω_y, ω_z)", ge=0.0, length=6,
-        not_all_zero=True)
+        "dynamics model (`odom`): twist error variance (v_x, v_y, v_z, ω_x, ω_y, ω_z); "
+        "`calibrate` writes it", ge=0.0, le=1.0e6, length=6, not_all_zero=True)
+    kinematic_twist_covariance_diagonal: tuple[float, ...] = _p(
+        (0.001, 0.001, 1.0e6, 1.0e6, 1.0e6, 0.01), "(m/s)², (rad/s)²",
+        "kinematic baseline (`odom_kinematic`): as `twist_covariance_diagonal`", ge=0.0,
+        le=1.0e6, length=6, not_all_zero=True)
+    twist_error_correlation_s: float = _p(
+        1.0, "s", "dynamics model: correlation time τ of its twist error; the pose covariance "
+        "grows with 2 τ × twist variance per second; `calibrate` writes it", gt=0.0, le=3600.0)
+    kinematic_twist_error_correlation_s: float = _p(
+        1.0, "s", "kinematic baseline: as `twist_error_correlation_s`", gt=0.0, le=3600.0)
     input_timeout_s: float = _p(0.5, "s", "an input older than this is stale: pose held, twist "
-                                "zero, covariance inflated", gt=0.0)
-    stale_covariance_factor: float = _p(1000.0, "–", "covariance multiplier while the inputs "
-                                        "are stale", ge=1.0)
+                                "zero with variance 1e6", ge=0.001, le=3600.0)
+    stale_covariance_factor: float = _p(1000.0, "–", "pose covariance multiplier while the "
+                                        "inputs are stale", ge=1.0, le=1.0e6)
+    reset_on_time_jump: bool = _p(True, "–", "a clock jump (backwards, or forwards by more than "
+                                  "`input_timeout_s` at once) resets both models to the origin")
     max_track_speed_mps: float = _p(30.0, "m/s", "faster inputs (absolute) are dropped as "
-                                    "implausible", gt=0.0)
-    diagnostics_period_s: float = _p(1.0, "s", "period of /diagnostics", gt=0.0)
+                                    "implausible", gt=0.0, le=1000.0)
+    diagnostics_period_s: float = _p(1.0, "s", "period of /diagnostics (steady clock)", ge=0.1,
+                                     le=3600.0)
+    hardware_id: Optional[str] = _p(None, "–", "`hardware_id` of the diagnostic status",
+                                    default_text="the node's fully qualified name")
+    expected_input_rate_hz: float = _p(0.0, "Hz", "expected rate of each input; a rate outside "
+                                       "± `input_rate_tolerance` of it is a diagnostic WARN "
+                                       "(0: not checked)", ge=0.0, le=100000.0)
+    input_rate_tolerance: float = _p(0.25, "–", "relative tolerance of "
+                                     "`expected_input_rate_hz`", ge=0.0, le=1.0)
     interpolate_sim_time: bool = _p(True, "–", "on simulated time, stamp inputs that arrive "
                                     "between two /clock ticks with the steady time since the "
                                     "last tick (at most one tick interval)")
+    adapt: bool = _p(False, "–", "re-fit both models' calibrated sets online against "
+                     "`reference_topic` (the odometry itself is never moved by the reference)")
+    reference_topic: str = _p("reference/odom", "–", "nav_msgs/Odometry position reference "
+                              "(GNSS/INS, lidar localisation; pose in any fixed frame), with "
+                              "`adapt`")
+    reference_timeout_s: float = _p(1.0, "s", "an older reference freezes the adaptation",
+                                    gt=0.0, le=3600.0)
+    adapt_window_s: float = _p(60.0, "s", "data each online fit sees", ge=10.0, le=600.0)
+    adapt_period_s: float = _p(5.0, "s", "time between online fits", ge=1.0, le=3600.0)
+    adapt_output_path: str = _p("trackdyn_odom_adapted.yaml", "–", "where `~/save_parameters` "
+                                "writes the current set (a complete parameter file)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("left_sign", "right_sign"):
+            if getattr(self, name) == 0:
+                raise ParameterError(f"{name} = 0: must be 1 or -1")
+        if self.publish_rate_hz is not None and self.publish_rate_hz > self.rate_hz:
+            raise ParameterError(f"publish_rate_hz = {self.publish_rate_hz:g}: must be <= "
+                                 f"rate_hz = {self.rate_hz:g} (nothing new to publish)")
+
+    @property
+    def publish_hz(self) -> float:
+        """The publish timer's rate [Hz]: ``publish_rate_hz``, else ``rate_hz``."""
+        return self.publish_rate_hz if self.publish_rate_hz is not None else self.rate_hz
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> "NodeSettings":
@@ -410,6 +480,87 @@ def _check_consistency(p: Parameters) -> None:
     if not y_l - y_r > 1e-3:
         raise ParameterError(f"kinematic.icr_left_m = {y_l:g}, kinematic.icr_right_m = {y_r:g}: "
                              "the left ICR must lie left of the right one (y_l - y_r > 1 mm)")
+    _check_layout(p)
+    _check_validity(p)
+
+
+G_MPS2 = 9.81
+
+
+def validity_margins(p: Parameters) -> dict[str, float]:
+    """The dimensionless quantities that bound the model's validity (see
+    :func:`_check_validity`), with mu = tan phi + c_traction the soil's largest traction per
+    unit weight:
+
+    * ``pitch_over``: (mu + f) h / d, d the distance from the centre of gravity to the nearer
+      end of the contact (the outer patch edge): below 1 no traction or braking the soil can
+      give tips the vehicle over an end of its tracks;
+    * ``roll_over``: kappa mu h / (B/2): below 1 no lateral grip rolls it over a track (and
+      both tracks keep a positive load, N_side of Eq. 18);
+    * ``cohesion_traction``: c 2 n b l / (m g), the traction cohesion alone gives, in weights;
+    * ``gyration``: sqrt(I_z / m) / sqrt(L^2 + B^2), the radius of gyration over the footprint
+      diagonal.
+    """
+    v, t = p.vehicle, p.terrain
+    xs = p.road_wheel_x()
+    mean = sum(xs) / len(xs)
+    end_m = min(xs[0] - mean, mean - xs[-1]) + 0.5 * v.wheel_contact_length_m
+    area = 2 * v.road_wheels * v.track_width_m * v.wheel_contact_length_m
+    cohesion = t.cohesion_pa * area / (v.mass_kg * G_MPS2)
+    mu = math.tan(math.radians(t.friction_angle_deg)) + cohesion
+    return {"pitch_over": (mu + t.rolling_resistance) * v.cog_height_m / end_m,
+            "roll_over": t.lateral_shear_ratio * mu * v.cog_height_m / (0.5 * v.tread_m),
+            "cohesion_traction": cohesion,
+            "gyration": math.sqrt(v.yaw_inertia_kgm2 / v.mass_kg)
+            / math.hypot(v.contact_length_m, v.tread_m)}
+
+
+def _check_validity(p: Parameters) -> None:
+    """Refuse parameter combinations the model cannot represent (MODEL.md section 10), each
+    with one message naming the parameters involved. The model has no pitch or roll motion:
+    a vehicle the soil's traction could tip over an end of its tracks or roll over a track is
+    outside it (wheels that lift are represented, see dynamics._wheel_loads; found by testing:
+    h = 1.06 m on L = 0.5 m reached 248 m/s from 2 m/s track speeds before that, a fully
+    unloaded inner track braked into nonsense). Cohesion gives traction without load; beyond
+    the vehicle's weight it would tip any real vehicle and stiffens the model past its
+    integrator. The radius of gyration is at least 10 % of the footprint diagonal (the tracks
+    alone, 10-20 % of the mass at +-B/2, give about that; a uniform box 29 %); below that the
+    yaw dynamics stiffens past the integrator's sub-step cap (found by testing: 2 % forced
+    sub-steps). Above 100 % is no vehicle either.
+    """
+    v, t = p.vehicle, p.terrain
+    m = validity_margins(p)
+    soil = (f"terrain.friction_angle_deg = {t.friction_angle_deg:g}, terrain.cohesion_pa = "
+            f"{t.cohesion_pa:g}")
+    if not m["pitch_over"] < 1.0:
+        raise ParameterError(
+            f"vehicle.cog_height_m = {v.cog_height_m:g} with {soil}, terrain.rolling_resistance "
+            f"= {t.rolling_resistance:g} and the road-wheel layout (vehicle.contact_length_m = "
+            f"{v.contact_length_m:g}, vehicle.road_wheels = {v.road_wheels}): full traction "
+            f"would tip the vehicle over an end of its tracks ((mu + f) h / d = "
+            f"{m['pitch_over']:.3g}, must be < 1), which the model cannot represent")
+    if not m["roll_over"] < 1.0:
+        raise ParameterError(
+            f"vehicle.cog_height_m = {v.cog_height_m:g} with vehicle.tread_m = {v.tread_m:g}, "
+            f"terrain.lateral_shear_ratio = {t.lateral_shear_ratio:g} and {soil}: full lateral "
+            f"grip would roll the vehicle over a track (kappa mu h / (B/2) = "
+            f"{m['roll_over']:.3g}, must be < 1), which the model cannot represent")
+    if not m["cohesion_traction"] <= 1.0:
+        raise ParameterError(
+            f"terrain.cohesion_pa = {t.cohesion_pa:g} on the contact area (2 n b l = "
+            f"{2 * v.road_wheels * v.track_width_m * v.wheel_contact_length_m:.4g} m^2) of "
+            f"vehicle.mass_kg = {v.mass_kg:g}: cohesion alone gives "
+            f"{m['cohesion_traction']:.3g} times the vehicle's weight in traction (must be "
+            "<= 1)")
+    if not 0.1 <= m["gyration"] <= 1.0:
+        raise ParameterError(
+            f"vehicle.yaw_inertia_kgm2 = {v.yaw_inertia_kgm2:g} with vehicle.mass_kg = "
+            f"{v.mass_kg:g}: the radius of gyration sqrt(I_z/m) is {m['gyration']:.3g} times the "
+            f"footprint diagonal sqrt(L^2 + B^2) = "
+            f"{math.hypot(v.contact_length_m, v.tread_m):.3g} m (must be 0.1-1)")
+
+
+def _check_layout(p: Parameters) -> None:
     v = p.vehicle
     n, lw, half_L = v.road_wheels, v.wheel_contact_length_m, v.contact_length_m / 2.0
     if v.road_wheel_x_m is None:
@@ -434,8 +585,13 @@ def _check_consistency(p: Parameters) -> None:
 
 
 def markdown_table(specs: tuple[Spec, ...]) -> str:
-    """The README's table of ``specs``: name, unit, default, meaning (generated, tested)."""
-    rows = ["| name | unit | default | meaning |", "|---|---|---|---|"]
+    """The README's table of ``specs``: name, unit, default, range, meaning (generated,
+    tested). The range is the spec's bounds (choices are named in the meaning)."""
+    rows = ["| name | unit | default | range | meaning |", "|---|---|---|---|---|"]
     for s in specs:
-        rows.append(f"| `{s.name}` | {s.unit} | {s.doc_default()} | {s.text} |")
+        bounds = ", ".join(f"{op} {getattr(s, k):g}" for k, op in
+                           (("gt", ">"), ("ge", "≥"), ("lt", "<"), ("le", "≤"))
+                           if getattr(s, k) is not None)
+        rows.append(f"| `{s.name}` | {s.unit} | {s.doc_default()} | {bounds or '–'} | "
+                    f"{s.text} |")
     return "\n".join(rows)

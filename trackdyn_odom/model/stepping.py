@@ -17,7 +17,13 @@ Time is an integer count of nanoseconds on one clock (the node clock, wall or si
   interval (a time gap in a bag, a clock stepped forward by months) is one stale run whatever
   its length: constant time and memory, no step materialised. The first step after an outage
   takes a side's new speed from its first new sample on, not the speed held from before.
-* A clock that goes backwards resets both models to the origin.
+* A clock that goes backwards resets both models to the origin (``reset_on_time_jump``; else
+  the pose is kept and stepping restarts on the new time grid).
+* Each model carries its planar pose covariance (:mod:`.covariance`), propagated with its steps,
+  held with its pose, reset with it.
+* The sample queue is bounded: samples with the same time and side replace each other (exact:
+  only the last one acts), and beyond :data:`MAX_PENDING_SAMPLES` new samples are refused (a
+  clock that stopped while samples keep coming).
 """
 from __future__ import annotations
 
@@ -27,10 +33,13 @@ from typing import Optional
 
 import numpy as np
 
+from .covariance import PoseCovariance
 from .models import DynamicsModel, KinematicModel
-from .parameters import Parameters
+from .parameters import NodeSettings, Parameters
 
 NS = 1_000_000_000
+#: At most this many samples wait for their steps (2 s at 10 kHz, about 2 MB).
+MAX_PENDING_SAMPLES = 20_000
 
 
 @dataclass
@@ -39,7 +48,7 @@ class AdvanceResult:
 
     steps: int                 # model steps integrated
     stale_steps: int           # steps skipped because the inputs were stale
-    clock_jumped_back: bool    # the models were reset because time went backwards
+    clock_jumped_back: bool    # time went backwards (models reset with reset_on_time_jump)
     became_stale: bool         # inputs turned stale during this call
     became_fresh: bool         # inputs recovered during this call
 
@@ -48,13 +57,24 @@ class FixedRateStepper:
     """Both models stepped at a fixed rate from timestamped track speeds [m/s]."""
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0,
-                 input_timeout_s: float = 0.5) -> None:
+                 input_timeout_s: float = 0.5, settings: Optional[NodeSettings] = None) -> None:
+        """``settings`` gives the covariances and ``reset_on_time_jump`` (defaults: the node's
+        defaults); ``rate_hz`` and ``input_timeout_s`` are given on their own."""
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
+        cfg = settings if settings is not None else NodeSettings()
         self.dynamics = DynamicsModel(params, rate_hz)
         self.kinematic = KinematicModel(params, rate_hz)
         self.dt_ns = int(round(NS / rate_hz))
         self.input_timeout_ns = int(round(input_timeout_s * NS))
+        self.reset_on_time_jump = cfg.reset_on_time_jump
+        dt_s, half = self.dt_ns / NS, 0.5 * params.vehicle.tread_m
+        self.dynamics_cov = PoseCovariance(cfg.pose_covariance_diagonal,
+                                           cfg.twist_covariance_diagonal,
+                                           cfg.twist_error_correlation_s, dt_s, half)
+        self.kinematic_cov = PoseCovariance(cfg.pose_covariance_diagonal,
+                                            cfg.kinematic_twist_covariance_diagonal,
+                                            cfg.kinematic_twist_error_correlation_s, dt_s, half)
         self._events: list[tuple[int, int, float]] = []   # (t_ns, side, u_mps), time order
         self._held = [0.0, 0.0]
         self._last_sample_ns: list[Optional[int]] = [None, None]
@@ -69,26 +89,80 @@ class FixedRateStepper:
         self.reset()
 
     # -- inputs --------------------------------------------------------------------------
-    def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
-        """A track speed [m/s] for ``side`` (0 left, 1 right) received at ``t_ns``."""
+    def add_sample(self, t_ns: int, side: int, u_mps: float) -> bool:
+        """A track speed [m/s] for ``side`` (0 left, 1 right) received at ``t_ns``.
+
+        Returns False when the queue is full (:data:`MAX_PENDING_SAMPLES`): the sample is not
+        taken. A sample older than the last one is moved to its time (arrival order wins).
+        """
         if not math.isfinite(u_mps):
             raise ValueError(f"track speed {u_mps!r} is not finite")
-        if self._events and t_ns < self._events[-1][0]:
-            t_ns = self._events[-1][0]          # keep time order; arrival order wins
-        self._events.append((int(t_ns), side, float(u_mps)))
+        events = self._events
+        t_ns = int(t_ns)
+        if events and t_ns <= events[-1][0]:
+            t_ns = events[-1][0]            # keep time order; arrival order wins
+            # same time and side: only the last sample acts, so it replaces the earlier one
+            for j in (-1, -2):
+                if len(events) >= -j and events[j][0] == t_ns and events[j][1] == side:
+                    events[j] = (t_ns, side, float(u_mps))
+                    return True
+        if len(events) >= MAX_PENDING_SAMPLES:
+            return False
+        events.append((t_ns, side, float(u_mps)))
+        return True
+
+    @property
+    def pending_samples(self) -> int:
+        """Samples waiting for their steps."""
+        return len(self._events)
 
     def input_age_s(self, now_ns: int) -> tuple[Optional[float], Optional[float]]:
         """Age [s] of the last sample of each track at ``now_ns`` (None: never received)."""
         latest = list(self._last_sample_ns)
-        for t, side, _ in self._events:
-            latest[side] = t
-        return tuple(None if t is None else max(0.0, (now_ns - t) / NS) for t in latest)
+        seen = [False, False]
+        for t, side, _ in reversed(self._events):       # the newest sample of each side
+            if not seen[side]:
+                latest[side], seen[side] = t, True
+                if seen[0] and seen[1]:
+                    break
+        left, right = (None if t is None else max(0.0, (now_ns - t) / NS) for t in latest)
+        return left, right
 
     # -- time ----------------------------------------------------------------------------
     def reset(self) -> None:
-        """Both models back to the origin, at rest; inputs and clock kept."""
+        """Both models back to the origin, at rest, with their initial covariance; inputs and
+        clock kept."""
         self.dynamics.reset()
         self.kinematic.reset()
+        self.dynamics_cov.reset()
+        self.kinematic_cov.reset()
+
+    def jump_forward(self, now_ns: int) -> AdvanceResult:
+        """The clock jumped forwards to ``now_ns`` (the caller tells: the stepper cannot tell
+        a jump from a silence). No time passed in the gap, so no step is integrated in it,
+        not even the ones the last samples would still have made fresh: the step grid moves to
+        ``now_ns`` at once, the inputs become stale (pose held, twist zero) and, with
+        ``reset_on_time_jump``, both models are reset. Constant time, whatever the gap."""
+        res = AdvanceResult(0, 0, False, False, False)
+        events, held, last = self._events, self._held, self._last_sample_ns
+        i = 0
+        while i < len(events) and events[i][0] <= now_ns:    # samples from before the jump
+            te, side, u = events[i]
+            held[side] = u
+            last[side] = te
+            i += 1
+        del events[:i]
+        new_t = now_ns - now_ns % self.dt_ns
+        if self._t_ns is not None:
+            res.stale_steps = max(0, (new_t - self._t_ns) // self.dt_ns)
+        self._t_ns = new_t
+        res.became_stale = not self.stale
+        self.stale = True
+        self.dynamics.stop()
+        self.kinematic.stop()
+        if self.reset_on_time_jump:
+            self.reset()
+        return res
 
     def advance_to(self, now_ns: int) -> AdvanceResult:
         """Integrate every whole step that starts and ends at or before ``now_ns``."""
@@ -99,7 +173,8 @@ class FixedRateStepper:
             self._t_ns = start - start % self.dt_ns
         elif now_ns < self._t_ns - self.dt_ns:
             jumped = True
-            self.reset()
+            if self.reset_on_time_jump:
+                self.reset()
             self._events = [e for e in self._events if e[0] <= now_ns]
             self._last_sample_ns = [None if t is None or t > now_ns else t
                                     for t in self._last_sample_ns]
@@ -200,14 +275,16 @@ class FixedRateStepper:
                 if self.stale:
                     res.became_fresh = True
                 self.stale = False
-                self.dynamics.run_trusted(np.array(ul[a:b]), np.array(ur[a:b]))
-                self.kinematic.run_trusted(np.array(ul[a:b]), np.array(ur[a:b]))
+                u_l, u_r = np.array(ul[a:b]), np.array(ur[a:b])
+                self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
+                self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
                 res.steps += b - a
             else:
                 if not self.stale:
                     res.became_stale = True
                 self.stale = True
-                # pose held, twist zero (and the dynamics restarts from rest)
+                # pose held, twist zero (and the dynamics restarts from rest); so is the
+                # covariance (while stale it is published inflated: the node's business)
                 self.dynamics.stop()
                 self.kinematic.stop()
                 res.stale_steps += sum(count[a:b])
@@ -218,3 +295,52 @@ class FixedRateStepper:
     def time_ns(self) -> Optional[int]:
         """Start time of the next step (the time the published state refers to)."""
         return self._t_ns
+
+
+class PositionDifferentiator:
+    """Speed [rad/s] of one joint from its positions [rad]: Δposition / Δt between messages.
+
+    The speed is the mean over the interval that ends at the new message, timed at it (so the
+    distance the stepper integrates is the distance the encoder measured, for even sampling).
+    Robust to what encoders and drivers do:
+
+    * a driver that wraps the position into ±π (or [0, 2π)): a jump of about 2π between two
+      positions that both lie within ±2π is a wrap when the wrapped change is a plausible speed;
+    * a reset (driver restart, encoder zeroed) or any other implausible jump: no speed, the new
+      position is the new baseline;
+    * a duplicate or older stamp: ignored; a gap longer than ``max_gap_ns``: new baseline, no
+      speed (an outage is not averaged into one sample).
+    """
+
+    def __init__(self, max_speed_radps: float, max_gap_ns: int) -> None:
+        self.max_speed_radps = float(max_speed_radps)
+        self.max_gap_ns = int(max_gap_ns)
+        self._last: Optional[tuple[int, float]] = None
+
+    def reset(self) -> None:
+        self._last = None
+
+    def update(self, t_ns: int, position_rad: float) -> tuple[Optional[float], str]:
+        """(speed [rad/s] or None, why none: '' | 'first' | 'stamp' | 'gap' | 'jump')."""
+        t_ns = int(t_ns)
+        last = self._last
+        if last is None:
+            self._last = (t_ns, position_rad)
+            return None, "first"
+        t0, p0 = last
+        dt_ns = t_ns - t0
+        if dt_ns <= 0:
+            return None, "stamp"
+        self._last = (t_ns, position_rad)
+        if dt_ns > self.max_gap_ns:
+            return None, "gap"
+        dt = dt_ns / NS
+        d = position_rad - p0
+        limit = self.max_speed_radps * dt
+        if abs(d) <= limit:
+            return d / dt, ""
+        wrapped = math.remainder(d, 2.0 * math.pi)
+        if abs(p0) <= 2.0 * math.pi + 1e-6 and abs(position_rad) <= 2.0 * math.pi + 1e-6 \
+                and abs(wrapped) <= limit:
+            return wrapped / dt, ""
+        return None, "jump"

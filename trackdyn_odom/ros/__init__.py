@@ -6,4 +6,4 @@ Submodules are imported on demand (``from trackdyn_odom.ros.node import Odometry
 that importing the package does not start rclpy.
 """
 
-__all__ = ["bench", "demo", "node", "params", "player"]
+__all__ = ["bench", "demo", "node", "odometry", "params", "player", "shutdown"]

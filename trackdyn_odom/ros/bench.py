@@ -24,12 +24,36 @@ def _proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
+def _tree_cpu_s(pid: int) -> float:
+    """CPU time [s] of a process and its live descendants (the adaptation's fit worker)."""
+    total = _proc_cpu_s(pid)
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return total
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                children = [int(c) for c in f.read().split()]
+        except OSError:
+            continue
+        for child in children:
+            try:
+                total += _tree_cpu_s(child)
+            except OSError:
+                pass
+    return total
+
+
+def node_load(seconds: float = 20.0, input_hz: float = 50.0,
+              adapt: bool = False) -> dict[str, Any]:
     """CPU of the node process and input-to-odometry latency, 100 Hz, both inputs at 50 Hz.
 
     The node runs as its own process (``trackdyn-odom node``, wall clock, default parameters)
     on a private ROS domain; this process publishes the inputs and receives the odometry.
-    Latency: from publishing a left/right pair to receiving the next ``odom`` message.
+    Latency: from publishing a left/right pair to receiving the next ``odom`` message. With
+    ``adapt``, the node adapts online (window 60 s, period 5 s) to a 10 Hz reference (the
+    kinematic path of the inputs) and the CPU includes its fit worker process.
     """
     import rclpy
     from nav_msgs.msg import Odometry
@@ -38,8 +62,11 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
 
     domain = 150 + os.getpid() % 80
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([sys.executable, "-m", "trackdyn_odom.cli", "node"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
+    if adapt:
+        cmd += ["--ros-args", "-p", "adapt:=true"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("trackdyn_bench", context=ctx)
@@ -56,6 +83,8 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
     node.create_subscription(Odometry, "odom", on_odom, 50)
     left = node.create_publisher(Float64, "left_sprocket_speed", 10)
     right = node.create_publisher(Float64, "right_sprocket_speed", 10)
+    reference = node.create_publisher(Odometry, "reference/odom", 10)
+    pose = [0.0, 0.0, 0.0]
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     try:
@@ -74,6 +103,16 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
                     u = 2.0 + 0.5 * math.sin(0.2 * k / input_hz)
                     left.publish(Float64(data=u - 0.2))
                     right.publish(Float64(data=u + 0.2))
+                    dt = 1.0 / input_hz         # the reference: the kinematic path (B 1.64 m)
+                    pose[2] += 0.4 / 1.64 * dt
+                    pose[0] += u * math.cos(pose[2]) * dt
+                    pose[1] += u * math.sin(pose[2]) * dt
+                    if adapt and k % max(1, int(input_hz / 10)) == 0:
+                        msg = Odometry()
+                        msg.pose.pose.position.x, msg.pose.pose.position.y = pose[0], pose[1]
+                        msg.pose.pose.orientation.z = math.sin(pose[2] / 2)
+                        msg.pose.pose.orientation.w = math.cos(pose[2] / 2)
+                        reference.publish(msg)
                     if record:
                         pending.append(time.perf_counter())
                     next_pub += 1.0 / input_hz
@@ -83,9 +122,9 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
         drive(3.0, record=False)                 # warm-up
         latencies.clear()
         received[0] = 0
-        cpu0, wall0 = _proc_cpu_s(proc.pid), time.monotonic()
+        cpu0, wall0 = _tree_cpu_s(proc.pid), time.monotonic()
         drive(seconds, record=True)
-        cpu1, wall1 = _proc_cpu_s(proc.pid), time.monotonic()
+        cpu1, wall1 = _tree_cpu_s(proc.pid), time.monotonic()
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -98,7 +137,9 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0) -> dict[str, Any]:
     lat = np.sort(np.asarray(latencies)) * 1000.0
     return {
         "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
-                 f"{seconds:g} s measured",
+                 f"{seconds:g} s measured" + (", adapting to a 10 Hz reference (window 60 s, "
+                                              "period 5 s), fit worker included" if adapt
+                                              else ""),
         "node_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
         "odom_rate_hz": round(received[0] / (wall1 - wall0), 1),
         "input_to_odom_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),

@@ -14,12 +14,12 @@ the ground truth is not made by this project's model. The demo
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -27,12 +27,12 @@ from typing import Optional
 
 import numpy as np
 
-from ..tools.bagio import NS, iter_raw, read_bag, typestore
+from ..tools.bagio import NS, BagError, iter_raw, read_bag, typestore
 from ..tools.calibration import calibrate_models, models_report, prepare
 from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_metrics,
                                 write_plots)
 from ..tools.evaluate import model_parameters
-from ..tools.files import write_text_atomic
+from ..tools.files import json_text, replace_dir, write_text_atomic
 from ..tools.paramfile import load, write_parameter_file
 from ..tools.resources import bag_path, config_path
 
@@ -63,7 +63,7 @@ def recorded_trajectories(bag: Path, query_ns: np.ndarray) -> ReplayResult:
     for topic in ("/odom", "/odom_kinematic"):
         a = np.array(sorted(rows[topic]))
         if a.size == 0:
-            raise RuntimeError(f"the node published nothing on {topic}")
+            raise BagError(f"the node published nothing on {topic}")
         idx = np.clip(np.searchsorted(a[:, 0], query_ns, side="right") - 1, 0, len(a) - 1)
         sel = a[idx]
         sel[:, 3] = np.unwrap(sel[:, 3])
@@ -98,8 +98,9 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
+        # a node that dies (bad parameters) ends the playback at once, not after the timeout
         info = play(bag, rate=rate, clock_hz=40.0, wait_for="/left_sprocket_speed",
-                    wait_timeout_s=120.0, context=ctx)
+                    wait_timeout_s=120.0, context=ctx, stop=lambda: node.poll() is not None)
         time.sleep(1.0)                      # the last odometry messages
     finally:
         stop.set()
@@ -113,6 +114,9 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
         except subprocess.TimeoutExpired:
             node.kill()
             err = ""
+    if info["interrupted"]:
+        tail = err.strip().splitlines()[-1] if err and err.strip() else "no message"
+        raise BagError(f"the node exited with status {node.returncode} during the demo: {tail}")
     info["recorded_messages"] = rec.count
     info["node_exit"] = node.returncode
     info["node_stderr_tail"] = err.strip().splitlines()[-3:] if err else []
@@ -131,43 +135,59 @@ def demo_table(models: dict[str, dict]) -> list[str]:
 
 def run_demo(out_dir: str, rate: float = 2.0, train: Optional[str] = None,
              test: Optional[str] = None, params_file: Optional[str] = None) -> int:
+    """The demo; its outputs (``calibrated.yaml``, ``recorded/``, ``plots/``, ``report.json``)
+    are written under temporary names in ``out_dir`` and put in place together at the end, so
+    a failed or interrupted demo leaves the previous ones untouched."""
     t_start = time.monotonic()
     out = Path(out_dir)
-    for sub in ("recorded", "plots"):
-        if (out / sub).exists():
-            shutil.rmtree(out / sub)
     out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".demo.", suffix=".tmp", dir=out))
+    try:
+        return _run_demo(out, work, rate, train, test, params_file, t_start)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Optional[str],
+              params_file: Optional[str], t_start: float) -> int:
     train_bag = Path(train) if train else bag_path(DEFAULT_TRAIN)
     test_bag = Path(test) if test else bag_path(DEFAULT_TEST)
     base_file = Path(params_file) if params_file else config_path(DEFAULT_PARAMS)
     base, _ = load(base_file)
+    data = read_bag(test_bag)
+    if data.truth is None:
+        raise BagError(f"{test_bag}: no ground truth: the demo compares the node with it")
     print(f"1/3 calibrating both models on {train_bag.name} ({base_file.name} as the start)...")
     fitted, fits = calibrate_models([prepare(read_bag(train_bag))], base)
-    calibrated = out / "calibrated.yaml"
+    calibrated = work / "calibrated.yaml"
     report = models_report(fits)
     write_parameter_file(calibrated, fitted, f"trackdyn-odom demo: calibrated on {train_bag}\n"
                          + report)
     print("\n".join("    " + line for line in report.splitlines()[:5]))
     print(f"2/3 playing the held-out {test_bag.name} at {rate:g}x through the node "
           "(simulated time, /clock at 40 Hz)...")
-    run = run_through_node(test_bag, out / "recorded", calibrated, rate,
+    run = run_through_node(test_bag, work / "recorded", calibrated, rate,
                            150 + os.getpid() % 80)
-    data = read_bag(test_bag)
-    node = recorded_trajectories(out / "recorded", data.truth.t_ns)
+    node = recorded_trajectories(work / "recorded", data.truth.t_ns)
     plain = replay(data, model_parameters(fitted)["kinematic_uncalibrated"])
     tr = data.truth
     truth = TruthTrack.of(tr.x_m, tr.y_m, tr.yaw_rad, tr.yaw_rate_radps())
     models = {"kinematic_uncalibrated": trajectory_metrics(truth, plain.kinematic),
               "kinematic": trajectory_metrics(truth, node.kinematic),
               "dynamics": trajectory_metrics(truth, node.dynamics)}
-    rep = {"train": str(train_bag), "test": str(test_bag), "params": str(calibrated),
+    plots = [out / "plots" / p.name for p in write_plots(data, node, work / "plots",
+                                                          "kinematic (calibrated)")]
+    rep = {"train": str(train_bag), "test": str(test_bag), "params": str(out / calibrated.name),
            "recorded": str(out / "recorded"), "distance_m": round(truth.distance_m, 2),
            "models": models,
            "note": "calibrated on the train bag, run on the held-out test bag; both bags come "
                    "from an independent tracked-vehicle simulator (not this project's model)",
-           "plots": [str(p) for p in write_plots(data, node, out / "plots",
-                                                 "kinematic (calibrated)")]}
-    write_text_atomic(out / "report.json", json.dumps(rep, indent=2) + "\n")
+           "plots": [str(p) for p in plots]}
+    write_text_atomic(work / "report.json", json_text(rep) + "\n")
+    for name in ("recorded", "plots"):                 # everything complete: put it in place
+        replace_dir(work / name, out / name)
+    for name in ("calibrated.yaml", "report.json"):
+        os.replace(work / name, out / name)
     print(f"3/3 the node's odometry against {test_bag.name}'s ground truth "
           f"({rep['distance_m']} m, held out):")
     print("\n".join(demo_table(models)))

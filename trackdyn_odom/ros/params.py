@@ -4,20 +4,30 @@ Every model and node parameter is declared read-only, with its real type (lists 
 DOUBLE_ARRAY, also when their default is "computed"), its description and its range, so
 ``ros2 param describe`` shows what the README's tables show. Values are then checked by the
 same :meth:`Spec.coerce` the YAML loader uses: one rule, one message.
+
+Names that no spec defines are refused (:func:`refuse_unknown`), from ``-p`` and from params
+files alike, so that a mistyped calibrated key cannot silently run on its default; params files
+are checked before rcl parses them (:func:`check_params_files`), so a missing, binary or
+malformed file gives one line instead of rcl's error and a traceback.
 """
 from __future__ import annotations
 
+import difflib
 import sys
-from typing import Any
+from pathlib import Path
+from typing import Any, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..model.parameters import MODEL_SPECS, NODE_SPECS, ParameterError, Spec
+from ..model.parameters import MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec
 
-__all__ = ["declare_all", "descriptor"]
+__all__ = ["check_params_files", "declare_all", "descriptor", "params_files", "refuse_unknown"]
+
+#: every name the node accepts: the spec's and the standard ROS ones
+KNOWN_NAMES = frozenset(s.name for s in MODEL_SPECS + NODE_SPECS) | ROS_KEYS
 
 _FLOAT_MAX = sys.float_info.max
 _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
@@ -77,3 +87,84 @@ def declare_all(node: Node) -> tuple[dict[str, Any], dict[str, Any]]:
     model = {s.name: _declare(node, s) for s in MODEL_SPECS}
     settings = {s.name: _declare(node, s) for s in NODE_SPECS}
     return model, settings
+
+
+def refuse_unknown(node: Node) -> None:
+    """Raise ParameterError naming the first given parameter that no spec defines.
+
+    ``node`` must have been created with ``automatically_declare_parameters_from_overrides``
+    (the public way to see every name given by ``-p`` and params files); the declarations made
+    that way are taken back here, so that :func:`declare_all` declares them with their specs.
+    """
+    names = node.list_parameters([], 0).names
+    unknown = sorted(n for n in names if n not in KNOWN_NAMES)
+    if unknown:
+        name = unknown[0]
+        close = difflib.get_close_matches(name, sorted(KNOWN_NAMES), n=1)
+        more = f" (and {len(unknown) - 1} more: {', '.join(unknown[1:4])})" if len(unknown) > 1 \
+            else ""
+        raise ParameterError(f"'{name}': unknown name"
+                             + (f" (did you mean '{close[0]}'?)" if close else "") + more
+                             + ", it would be ignored; check -p and the params file")
+    for name in names:
+        if name in KNOWN_NAMES and name not in ROS_KEYS:
+            node.undeclare_parameter(name)
+
+
+def params_files(args: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths of a command line (inside ``--ros-args`` sections)."""
+    files, in_ros, i = [], False, 0
+    while i < len(args):
+        a = args[i]
+        if a == "--ros-args":
+            in_ros = True
+        elif a == "--" and in_ros:
+            in_ros = False
+        elif in_ros and a == "--params-file":
+            if i + 1 < len(args):
+                files.append(args[i + 1])
+            i += 1
+        i += 1
+    return files
+
+
+def check_params_files(args: Sequence[str]) -> None:
+    """Raise ParameterError (one line) for a params file rcl could not read or parse: missing,
+    a directory, unreadable, binary, not YAML, or not a ROS parameter file."""
+    import yaml
+    from rclpy.parameter import parameter_dict_from_yaml_file
+
+    for name in params_files(args):
+        path = Path(name)
+        if not path.exists():
+            raise ParameterError(f"params file {name}: not found")
+        if path.is_dir():
+            raise ParameterError(f"params file {name}: is a directory")
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise ParameterError(f"params file {name}: cannot be read ({exc.strerror})") \
+                from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ParameterError(f"params file {name}: not a text file (binary?)") from None
+        if "\x00" in text:
+            raise ParameterError(f"params file {name}: not a text file (binary?)")
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            where = getattr(exc, "problem_mark", None)
+            line = f" (line {where.line + 1})" if where is not None else ""
+            raise ParameterError(f"params file {name}: not valid YAML{line}") from None
+        if doc is None:
+            continue                          # empty: rcl accepts it, nothing is set
+        if not isinstance(doc, dict):
+            raise ParameterError(f"params file {name}: not a ROS parameter file (expected "
+                                 "'node_name: ros__parameters: ...')")
+        try:
+            parameter_dict_from_yaml_file(str(path))
+        except Exception as exc:     # rclpy raises RuntimeError, TypeError, ... by content
+            lines = str(exc).strip().splitlines()
+            raise ParameterError(f"params file {name}: not a ROS parameter file "
+                                 f"({lines[0] if lines else type(exc).__name__})") from None

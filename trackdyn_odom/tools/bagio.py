@@ -43,20 +43,35 @@ def _time(t_ns: int):
 
 
 class BagWriter:
-    """Write messages to a rosbag2 bag (``storage`` 'mcap' or 'sqlite3')."""
+    """Write messages to a new rosbag2 bag (``storage`` 'mcap' or 'sqlite3'), atomically: the
+    bag is written to a hidden directory beside ``path`` and moved there by :meth:`close`;
+    :meth:`abort` (or leaving a ``with`` block by an exception) removes it, so a failure leaves
+    no partial bag and a rerun works. Raises BagError with one line."""
 
     def __init__(self, path: str | Path, storage: str = "mcap") -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
+        from .files import new_bag_dir
+
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
         if plugin is None:
             raise BagError(f"--storage {storage!r}: must be mcap or sqlite3")
-        path = Path(path)
-        if path.exists():
-            raise BagError(f"{path} exists already (rosbag2 writes a new directory)")
-        self._writer = Writer(path, version=9, storage_plugin=plugin)
-        self._writer.open()
+        self.path = Path(path)
+        if self.path.exists() or self.path.is_symlink():
+            raise BagError(f"{self.path} exists already (rosbag2 writes a new directory)")
+        try:
+            self._holder, inner = new_bag_dir(self.path)
+        except OSError as exc:
+            raise BagError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        try:
+            self._writer = Writer(inner, version=9, storage_plugin=plugin)
+            self._writer.open()
+        except Exception as exc:
+            self.abort()
+            raise BagError(f"cannot write {self.path}: {_one_line(exc)}") from None
+        self._inner = inner
         self._connections: dict[str, object] = {}
+        self._closed = False
 
     def connection(self, topic: str, msgtype: str):
         if topic not in self._connections:
@@ -65,20 +80,50 @@ class BagWriter:
         return self._connections[topic]
 
     def write(self, topic: str, msgtype: str, t_ns: int, msg) -> None:
-        conn = self.connection(topic, msgtype)
-        self._writer.write(conn, int(t_ns), bytes(_ts().serialize_cdr(msg, msgtype)))
+        self.write_raw(topic, msgtype, t_ns, bytes(_ts().serialize_cdr(msg, msgtype)))
 
     def write_raw(self, topic: str, msgtype: str, t_ns: int, data: bytes) -> None:
-        self._writer.write(self.connection(topic, msgtype), int(t_ns), data)
+        try:
+            self._writer.write(self.connection(topic, msgtype), int(t_ns), data)
+        except OSError as exc:           # full disk, file-size limit: one line, no partial bag
+            self.abort()
+            raise BagError(f"cannot write {self.path}: {exc.strerror or exc}") from None
 
     def close(self) -> None:
-        self._writer.close()
+        """Finish the bag and move it to its path (once; later calls do nothing)."""
+        from .files import commit_bag_dir
+
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.close()
+            commit_bag_dir(self._holder, self._inner, self.path)
+        except Exception as exc:
+            self.abort()
+            raise BagError(f"cannot write {self.path}: {_one_line(exc)}") from None
+
+    def abort(self) -> None:
+        """Drop the unfinished bag (nothing is left at its path)."""
+        from .files import discard_bag_dir
+
+        self._closed = True
+        writer = getattr(self, "_writer", None)
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:
+                pass
+        discard_bag_dir(self._holder)
 
     def __enter__(self) -> "BagWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def float64(value: float):
@@ -132,7 +177,8 @@ class Truth:
         """The recorded yaw rate, or the derivative of the unwrapped heading without one."""
         if self.omega_radps is not None:
             return self.omega_radps
-        return np.gradient(np.unwrap(self.yaw_rad), self.t_ns / NS)
+        # relative times: epoch nanoseconds (~1.7e18) do not fit a float64
+        return np.gradient(np.unwrap(self.yaw_rad), (self.t_ns - self.t_ns[0]) / NS)
 
 
 @dataclass
@@ -144,6 +190,7 @@ class BagData:
     topics: dict[str, str]
     start_ns: int
     end_ns: int
+    skipped_messages: int = 0      # payloads that could not be decoded (skipped)
 
     def merged_samples(self, max_speed_mps: float = math.inf):
         """Both tracks' samples in time order (left first at equal times), without the ones
@@ -157,12 +204,35 @@ class BagData:
         keep = np.isfinite(u) & (np.abs(u) <= max_speed_mps)
         return t[keep], side[keep], u[keep]
 
+    def usable_samples(self, max_speed_mps: float = math.inf):
+        """:meth:`merged_samples`, refusing a side without one usable sample (a side that is
+        all NaN would otherwise run as 0 m/s): raises BagError with one line. Returns
+        (t_ns, side, u_mps, dropped) with the count of samples the node would drop."""
+        t, side, u = self.merged_samples(max_speed_mps)
+        for s, name, samples in ((0, "left", self.left), (1, "right", self.right)):
+            if not np.any(side == s):
+                raise BagError(f"{self.path}: no usable {name} sprocket speed: all "
+                               f"{samples.u_mps.size} samples are NaN, infinite or faster "
+                               f"than {max_speed_mps:g} m/s (max_track_speed_mps)")
+        return t, side, u, self.left.u_mps.size + self.right.u_mps.size - t.size
+
 
 def _open_reader(path: Path):
     from rosbags.rosbag2 import Reader
 
+    from .paramfile import YamlRefused, read_yaml_file
+
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    meta = path / "metadata.yaml"
+    if path.is_dir() and meta.is_file():
+        # rosbags parses it without limits: an alias bomb or a huge file would cost minutes
+        try:
+            read_yaml_file(meta, "bag's metadata.yaml")
+        except YamlRefused as exc:
+            raise BagError(f"{meta}: {exc}") from None
+        except OSError as exc:
+            raise BagError(f"{meta}: cannot read it ({exc.strerror})") from None
     try:
         reader = Reader(path)
         reader.open()
@@ -171,9 +241,13 @@ def _open_reader(path: Path):
     return reader
 
 
-def _one_line(exc: Exception) -> str:
+def _one_line(exc: BaseException, limit: int = 200) -> str:
+    """The first line of an exception's message, at most ``limit`` characters."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
     text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
+    line = text[0] if text else type(exc).__name__
+    return line if len(line) <= limit else line[:limit] + "..."
 
 
 def _yaw(qz: float, qw: float, qx: float = 0.0, qy: float = 0.0) -> float:
@@ -189,18 +263,22 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
              truth_topic: Optional[str] = "/ground_truth/odom", joints: tuple[str, str] = (
                  "left_sprocket_joint", "right_sprocket_joint"),
              sprocket_radius_m: float = 1.0, input_unit: str = "mps",
-             progress: bool = False) -> BagData:
+             progress: bool = False, truth_stamp: str = "header") -> BagData:
     """Read the sprocket speeds (Float64 topics, or one JointState topic for both sides) and the
     ground truth (nav_msgs/Odometry or geometry_msgs/PoseStamped) of a bag.
 
     Float64 values are scaled by ``sprocket_radius_m`` when ``input_unit`` is 'radps';
-    JointState velocities are rad/s and always scaled. Raises BagError with one line.
+    JointState velocities are rad/s and always scaled. ``truth_stamp`` 'header' times a truth
+    message by its ``header.stamp`` when that is set (the time the pose refers to), 'log' by its
+    log time. Raises BagError with one line.
     """
+    if truth_stamp not in ("header", "log"):
+        raise BagError(f"--truth-stamp {truth_stamp!r}: must be header or log")
     path = Path(path)
     reader = _open_reader(path)
     try:
         return _read(reader, path, input_topics, truth_topic, joints, sprocket_radius_m,
-                     input_unit, progress)
+                     input_unit, progress, truth_stamp == "header")
     except BagError:
         raise
     except Exception as exc:
@@ -213,7 +291,8 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
             pass
 
 
-def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress):
+def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress,
+          header_stamps=True):
     topics = {c.topic: c.msgtype for c in reader.connections}
     if not topics or reader.message_count == 0:
         raise BagError(f"{path}: the bag is empty")
@@ -245,50 +324,90 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     show = progress and sys.stderr.isatty()
     unpack = struct.Struct("<d").unpack_from
     truth_t: list[int] = []     # kept apart: epoch stamps (~1.7e18 ns) do not fit a float64
+    skipped = 0
     for conn, t_ns, raw in reader.messages(connections=conns):
         done += 1
         if show and done % 5000 == 0:
             print(f"\rreading {path.name}: {100 * done / total:5.1f} %", end="", file=sys.stderr)
-        if conn.topic == tt:
-            msg = ts.deserialize_cdr(raw, conn.msgtype)
-            if conn.msgtype == "nav_msgs/msg/Odometry":
-                p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                truth_rows.append((p.x, p.y, _yaw(q.z, q.w, q.x, q.y),
-                                   msg.twist.twist.angular.z))
-            else:
-                p, q = msg.pose.position, msg.pose.orientation
-                truth_rows.append((p.x, p.y, _yaw(q.z, q.w, q.x, q.y), math.nan))
-            truth_t.append(t_ns)
-            continue
-        if conn.msgtype == "std_msgs/msg/Float64":
-            side = 0 if conn.topic == lt else 1
-            if raw[1] == 1:                       # CDR little endian: 4-byte header, double
-                value = unpack(raw, 4)[0]
-            else:
-                value = ts.deserialize_cdr(raw, conn.msgtype).data
-            side_t[side].append(t_ns)
-            side_u[side].append(value * scale)
-            continue
-        msg = ts.deserialize_cdr(raw, conn.msgtype)    # JointState
-        names = list(msg.name)
-        for side, joint in enumerate(joints):
-            if joint in names and names.index(joint) < len(msg.velocity):
-                side_t[side].append(t_ns)
-                side_u[side].append(float(msg.velocity[names.index(joint)]) * radius)
+        try:
+            _decode(conn, t_ns, raw, tt, lt, joints, scale, radius, header_stamps, ts, unpack,
+                    side_t, side_u, truth_rows, truth_t)
+        except Exception:        # a garbage payload: skipped and counted, not fatal
+            skipped += 1
     if show:
         print("\r" + " " * 40 + "\r", end="", file=sys.stderr)
     for side, name in ((0, "left"), (1, "right")):
         if not side_t[side]:
-            raise BagError(f"{path}: no {name} sprocket speeds in the bag")
-    truth = None
-    if truth_rows:
-        a = np.array(truth_rows, dtype=float)
-        omega = a[:, 3] if np.all(np.isfinite(a[:, 3])) else None
-        truth = Truth(np.array(truth_t, dtype=np.int64), a[:, 0], a[:, 1], a[:, 2], omega)
+            raise BagError(f"{path}: no {name} sprocket speeds in the bag"
+                           + (f" ({skipped} messages could not be decoded)" if skipped else ""))
+    truth = _truth(path, tt, truth_t, truth_rows) if truth_rows else None
     left = Samples(np.array(side_t[0], dtype=np.int64), np.array(side_u[0]))
     right = Samples(np.array(side_t[1], dtype=np.int64), np.array(side_u[1]))
     return BagData(path, left, right, truth, topics, int(reader.start_time),
-                   int(reader.end_time))
+                   int(reader.end_time), skipped)
+
+
+#: truth coordinates beyond this are refused as absurd (UTM northings are ~1e7 m)
+MAX_TRUTH_COORDINATE_M = 1.0e9
+
+
+def _truth(path: Path, topic: str, truth_t: list[int], truth_rows: list[tuple]) -> Truth:
+    """The truth track in time order; refuses non-finite or absurd poses (never filled in),
+    drops samples whose time repeats the previous one (their rates would divide by zero)."""
+    tt_ns = np.array(truth_t, dtype=np.int64)
+    order = np.argsort(tt_ns, kind="stable")      # header stamps need not be in log order
+    a = np.array(truth_rows, dtype=float)[order]
+    tt_ns = tt_ns[order]
+    bad = ~np.all(np.isfinite(a[:, :3]), axis=1) | \
+        (np.abs(a[:, :2]) > MAX_TRUTH_COORDINATE_M).any(axis=1)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise BagError(f"{path}: {int(bad.sum())} of {bad.size} truth poses on {topic} are not "
+                       f"finite or beyond {MAX_TRUTH_COORDINATE_M:g} m (first: sample "
+                       f"{first + 1}, x={a[first, 0]:g}, y={a[first, 1]:g}); fix them, or use "
+                       "--truth-topic none to run without truth")
+    keep = np.r_[True, np.diff(tt_ns) > 0]
+    a, tt_ns = a[keep], tt_ns[keep]
+    omega = a[:, 3] if np.all(np.isfinite(a[:, 3])) else None
+    return Truth(tt_ns, a[:, 0], a[:, 1], a[:, 2], omega)
+
+
+def _decode(conn, t_ns, raw, tt, lt, joints, scale, radius, header_stamps, ts, unpack,
+            side_t, side_u, truth_rows, truth_t) -> None:
+    """Decode one message into the sample lists (raises on a garbage payload; nothing is
+    appended then)."""
+    if conn.topic == tt:
+        msg = ts.deserialize_cdr(raw, conn.msgtype)
+        if conn.msgtype == "nav_msgs/msg/Odometry":
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            row = (float(p.x), float(p.y), _yaw(q.z, q.w, q.x, q.y),
+                   float(msg.twist.twist.angular.z))
+        else:
+            p, q = msg.pose.position, msg.pose.orientation
+            row = (float(p.x), float(p.y), _yaw(q.z, q.w, q.x, q.y), math.nan)
+        stamp = msg.header.stamp
+        stamp_ns = int(stamp.sec) * NS + int(stamp.nanosec)     # integers: exact
+        truth_rows.append(row)
+        truth_t.append(stamp_ns if header_stamps and stamp_ns != 0 else t_ns)
+        return
+    if conn.msgtype == "std_msgs/msg/Float64":
+        side = 0 if conn.topic == lt else 1
+        if len(raw) == 12 and raw[1] == 1:    # CDR little endian: 4-byte header, double
+            value = unpack(raw, 4)[0]
+        else:
+            value = ts.deserialize_cdr(raw, conn.msgtype).data
+        side_t[side].append(t_ns)
+        side_u[side].append(float(value) * scale)
+        return
+    msg = ts.deserialize_cdr(raw, conn.msgtype)    # JointState
+    names = list(msg.name)
+    values = []
+    for side, joint in enumerate(joints):
+        if joint in names and names.index(joint) < len(msg.velocity):
+            values.append((side, float(msg.velocity[names.index(joint)]) * radius))
+    for side, value in values:
+        side_t[side].append(t_ns)
+        side_u[side].append(value)
 
 
 def iter_raw(path: str | Path, topics: Optional[Iterable[str]] = None):

@@ -20,6 +20,12 @@ from . import scenarios
 from ..model.models import DynamicsModel, KinematicModel
 from ..model.parameters import Parameters
 
+#: longest random drive of ``bench --hours`` (one hour takes about 15 s here; inputs and rows
+#: are held in memory, 64 bytes per 10 ms step)
+MAX_HOURS = 10.0
+#: longest node measurement of ``bench --node-seconds`` [s]
+MAX_NODE_SECONDS = 3600.0
+
 _START_PROBE = """
 import time
 t0 = time.perf_counter()

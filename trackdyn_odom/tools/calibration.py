@@ -13,7 +13,12 @@ Residuals, after a settling time at the start of each bag (the model starts at r
   truth, in units of 1 m (it integrates the two others, so it counts less).
 
 The step inputs are built once per bag with the node's stepping rules
-(:meth:`FixedRateStepper.schedule`); each evaluation only reruns the model's kernel.
+(:meth:`FixedRateStepper.schedule`, with the node's ``input_timeout_s`` and
+``max_track_speed_mps``); each evaluation only reruns the model's kernel. An interval without
+fresh inputs (a time gap in the bag, a dropout longer than the timeout) is one stale step in
+the prepared run, whatever its length, as in the node: pose held, twist zero, the dynamics
+restarts from rest after it. Truth samples in a stale interval, and in the first ``settle_s``
+after each restart, are not fitted, and no drift window spans a stale interval.
 """
 from __future__ import annotations
 
@@ -24,7 +29,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..model.models import DynamicsModel, KinematicModel
-from ..model.parameters import ParameterError, Parameters, model_keys
+from ..model.parameters import NodeSettings, ParameterError, Parameters, model_keys
 from ..model.stepping import FixedRateStepper
 from .bagio import NS, BagData, BagError
 
@@ -36,7 +41,7 @@ KINEMATIC_FIT = {"differential": ("kinematic.tread_multiplier", "kinematic.left_
                  "icr": ("kinematic.icr_left_m", "kinematic.icr_right_m",
                          "kinematic.icr_longitudinal_m")}
 #: fit ranges: physical limits for the model, not the parameters' validity bounds
-BOUNDS = {"terrain.shear_modulus_m": (0.0001, 0.2), "terrain.lateral_shear_ratio": (0.05, 2.0),
+BOUNDS = {"terrain.shear_modulus_m": (0.0001, 0.2), "terrain.lateral_shear_ratio": (0.2, 2.0),
           "terrain.rolling_resistance": (0.0, 0.3), "terrain.friction_angle_deg": (5.0, 45.0),
           "terrain.cohesion_pa": (0.0, 50000.0), "vehicle.yaw_inertia_kgm2": (0.1, 1e6),
           "vehicle.cog_height_m": (0.0, 3.0), "vehicle.contact_length_m": (0.1, 10.0),
@@ -82,35 +87,97 @@ class Run:
     omega: np.ndarray
     speed: np.ndarray
     turning: float             # mean |omega| of the truth [rad/s]
+    #: steps (rows) that stand for a whole stale interval: the model stops there (pose held,
+    #: twist zero) instead of stepping; empty for a bag without outages
+    stale_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
-def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0) -> Run:
-    """Step inputs and aligned truth of one bag; refuses a bag without ground truth."""
+#: most steps with fresh inputs one bag may give calibration: 24 h at 100 Hz (its arrays and
+#: every model evaluation grow with them)
+MAX_RUN_STEPS = 8_640_000
+_FEED_CHUNK = 5_000          # samples handed to the stepper at a time (its queue is bounded)
+
+
+def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0,
+            settings: Optional[NodeSettings] = None, stale_samples: bool = False) -> Run:
+    """Step inputs and aligned truth of one bag, with the node's stepping rules (``settings``:
+    ``input_timeout_s``, ``max_track_speed_mps``; default the node's defaults).
+
+    Constant time and memory per stale interval, whatever its length. Truth samples that fall
+    in a stale interval are dropped unless ``stale_samples`` (evaluation compares them, with
+    the held pose, as the node publishes it); so are those within ``settle_s`` of the bag's
+    first sample or of a restart after an outage. Raises BagError with one line for a bag
+    without usable truth, without a usable sample of a side, or with too few samples.
+    """
+    cfg = settings if settings is not None else NodeSettings()
     if data.truth is None:
         raise BagError(f"{data.path}: no ground truth (nav_msgs/Odometry or "
                        "geometry_msgs/PoseStamped): it cannot be used for calibration")
-    st = FixedRateStepper(Parameters(), rate_hz, input_timeout_s=1e9)
-    for t, side, u in zip(*data.merged_samples()):
-        st.add_sample(int(t), int(side), float(u))
-    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
-    end = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(data.truth.t_ns[-1]))
-    ul, ur, _, _ = st.schedule(end)     # never stale here (timeout 1e9): one entry per step
-    t_start = first - first % st.dt_ns
+    t, side, u, _ = data.usable_samples(cfg.max_track_speed_mps)
+    st = FixedRateStepper(Parameters(), rate_hz, cfg.input_timeout_s)
     tr = data.truth
-    idx = (tr.t_ns - t_start) // st.dt_ns - 1                    # state after the step ending at t
-    keep = (idx >= 0) & (idx < len(ul)) & ((tr.t_ns - first) / NS >= settle_s)
+    first = int(t[0])
+    end = max(int(t[-1]), int(tr.t_ns[-1]))
+    t_start = first - first % st.dt_ns
+    ul: list[float] = []
+    ur: list[float] = []
+    starts: list[int] = []       # global step index at which each entry starts
+    stale: list[int] = []        # entries standing for a stale interval
+    step = fresh_steps = 0
+    # the samples go in chunks, each followed by the steps up to its last sample: the same
+    # schedule as all at once (later samples are never earlier), with a bounded queue
+    for a in [*range(0, t.size, _FEED_CHUNK), None]:
+        if a is not None:
+            b = min(a + _FEED_CHUNK, t.size)
+            for k in range(a, b):
+                st.add_sample(int(t[k]), int(side[k]), float(u[k]))
+        el, er, fresh, count = st.schedule(int(t[b - 1]) if a is not None else end)
+        for i in range(len(fresh)):
+            if not fresh[i] and stale and stale[-1] == len(ul) - 1:
+                step += count[i]             # consecutive stale entries: one interval
+                continue
+            if not fresh[i]:
+                stale.append(len(ul))
+            else:
+                fresh_steps += 1
+            ul.append(el[i])
+            ur.append(er[i])
+            starts.append(step)
+            step += count[i]
+        if fresh_steps > MAX_RUN_STEPS:
+            raise BagError(f"{data.path}: more than {MAX_RUN_STEPS / rate_hz / 3600:g} h of "
+                           f"driving at {rate_hz:g} Hz; split the bag")
+    if fresh_steps == 0:
+        raise BagError(f"{data.path}: no step with fresh samples of both tracks (each side "
+                       f"within input_timeout_s = {cfg.input_timeout_s:g} s of the other)")
+    starts_a = np.asarray(starts, dtype=np.int64)
+    stale_a = np.asarray(stale, dtype=np.int64)
+    # truth sample -> the state after the step ending at its time -> the entry holding it
+    g = (tr.t_ns - t_start) // st.dt_ns - 1
+    row = np.searchsorted(starts_a, g, side="right") - 1
+    in_run = (g >= 0) & (g < step) & (row >= 0)
+    row = np.clip(row, 0, len(starts) - 1)
+    is_stale = np.isin(row, stale_a)
+    # time since the bag's first sample, or since the restart after the last outage [s]
+    before = np.searchsorted(stale_a, row, side="left")      # stale entries before the row
+    restart = starts_a[np.minimum(stale_a[np.maximum(before - 1, 0)] + 1, len(starts) - 1)] \
+        if stale_a.size else np.zeros_like(row)
+    since_s = np.where(before > 0, (tr.t_ns - (t_start + restart * st.dt_ns)) / NS,
+                       (tr.t_ns - first) / NS)
+    keep = in_run & (since_s >= settle_s) & (stale_samples | ~is_stale)
     if keep.sum() < 10:
-        raise BagError(f"{data.path}: fewer than 10 ground-truth samples after the first "
-                       f"{settle_s:g} s")
+        raise BagError(f"{data.path}: fewer than 10 usable ground-truth samples ({int(keep.sum())}"
+                       f" of {tr.t_ns.size}; the first {settle_s:g} s of each stretch with "
+                       "fresh inputs are not used)")
     yaw = np.unwrap(tr.yaw_rad)
-    t_s = tr.t_ns / NS
+    t_s = (tr.t_ns - t_start) / NS       # relative: epoch ns do not fit a float64
     omega = tr.yaw_rate_radps()
     vx = np.gradient(tr.x_m, t_s)
     vy = np.gradient(tr.y_m, t_s)
     speed = np.hypot(vx, vy)
-    return Run(str(data.path), np.asarray(ul), np.asarray(ur), idx[keep].astype(np.int64),
+    return Run(str(data.path), np.asarray(ul), np.asarray(ur), row[keep].astype(np.int64),
                t_s[keep], tr.x_m[keep], tr.y_m[keep], yaw[keep], omega[keep], speed[keep],
-               float(np.mean(np.abs(omega[keep]))))
+               float(np.mean(np.abs(omega[keep]))), stale_a)
 
 
 def model_of(name: str) -> str:
@@ -118,20 +185,46 @@ def model_of(name: str) -> str:
     return "kinematic" if name.startswith("kinematic.") else "dynamics"
 
 
+def run_model(params: Parameters, run: Run, rate_hz: float = 100.0,
+              model: str = "dynamics") -> np.ndarray:
+    """Model rows (x, y, theta, vx, vy, omega) of every step of the run, stopping (pose held,
+    twist zero) at its stale steps as the node does."""
+    cls = KinematicModel if model == "kinematic" else DynamicsModel
+    m = cls(params, rate_hz)
+    if run.stale_steps.size == 0:
+        return m.run(run.ul, run.ur)
+    out = np.empty((run.ul.size, 6))
+    a = 0
+    for s in run.stale_steps:
+        if s > a:
+            out[a:s] = m.run(run.ul[a:s], run.ur[a:s])
+        m.stop()
+        out[s] = m.pose + m.twist
+        a = int(s) + 1
+    if a < run.ul.size:
+        out[a:] = m.run(run.ul[a:], run.ur[a:])
+    return out
+
+
 def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0,
                    model: str = "dynamics") -> np.ndarray:
     """Model rows (x, y, theta, vx, vy, omega) at the run's truth samples."""
-    cls = KinematicModel if model == "kinematic" else DynamicsModel
-    return cls(params, rate_hz).run(run.ul, run.ur)[run.idx]
+    return run_model(params, run, rate_hz, model)[run.idx]
 
 
-def _windows(t: np.ndarray, window_s: float = WINDOW_S) -> list[tuple[int, int]]:
+def _windows(t: np.ndarray, window_s: float = WINDOW_S,
+             run: Optional[Run] = None) -> list[tuple[int, int]]:
+    """Consecutive windows (i, j) of at least ``window_s`` over the samples; with ``run``,
+    none that spans one of its stale steps (the model restarted from rest there)."""
     out, i = [], 0
     while i < len(t):
         j = int(np.searchsorted(t, t[i] + window_s))
         if j >= len(t):
             break
-        out.append((i, j))
+        if run is None or run.stale_steps.size == 0 or \
+                np.searchsorted(run.stale_steps, run.idx[i]) == \
+                np.searchsorted(run.stale_steps, run.idx[j]):
+            out.append((i, j))
         i = j
     return out
 
@@ -147,7 +240,7 @@ def residual_groups(params: Parameters, runs: Sequence[Run], rate_hz: float = 10
         m = model_at_truth(params, run, rate_hz, model)
         yaw.append(np.degrees(m[:, 5] - run.omega))
         spd.append(np.hypot(m[:, 3], m[:, 4]) - run.speed)
-        for i, j in _windows(run.t_s, window_s):
+        for i, j in _windows(run.t_s, window_s, run):
             head.append(math.degrees((m[j, 2] - m[i, 2]) - (run.yaw[j] - run.yaw[i])))
             for src, (x, y, th) in (("m", (m[:, 0], m[:, 1], m[:, 2])),
                                     ("t", (run.x, run.y, run.yaw))):
@@ -184,12 +277,29 @@ class FitResult:
     params: Parameters
     warnings: list[str] = field(default_factory=list)
     evaluations: int = 0
+    cost_before: float = math.nan      # the objective (sum of squared scaled residuals)
+    cost_after: float = math.nan
 
 
 def _rms(groups: dict[str, np.ndarray]) -> dict[str, float]:
     out = {k: float(np.sqrt(np.mean(v ** 2))) if v.size else 0.0 for k, v in groups.items()}
     out["mean_abs_yaw_rate_deg_s"] = float(np.mean(np.abs(groups["yaw_rate_deg_s"])))
     return out
+
+
+def _scaled(groups: dict[str, np.ndarray], goal: Objective) -> np.ndarray:
+    """The least-squares residual vector: each group weighted per sample and by its scale;
+    groups of different sizes count by their own number of samples."""
+    return np.concatenate([groups[k] / goal.scales[k] / math.sqrt(max(1, groups[k].size))
+                           for k in goal.scales])
+
+
+def objective_cost(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                   model: str = "dynamics", objective: str = "rates") -> float:
+    """The fit's cost (sum of squared scaled residuals) of ``params`` on ``runs``."""
+    goal = OBJECTIVES[objective]
+    return float(np.sum(_scaled(residual_groups(params, runs, rate_hz, model, goal.window_s),
+                                goal) ** 2))
 
 
 def _check_fit_names(names: Sequence[str]) -> None:
@@ -214,7 +324,7 @@ def _start_value(base: Parameters, name: str) -> float:
 
 def calibrate(runs: Sequence[Run], base: Parameters,
               fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0,
-              objective: str = "rates") -> FitResult:
+              objective: str = "rates", max_evaluations: int = 200) -> FitResult:
     """Bounded least squares of the chosen parameters of one model; warnings for weak fits.
 
     The names decide the model: ``kinematic.*`` names fit the kinematic baseline (as
@@ -237,23 +347,33 @@ def calibrate(runs: Sequence[Run], base: Parameters,
         raise ParameterError(f"--objective {objective!r}: must be one of "
                              f"{', '.join(OBJECTIVES)}")
     goal = OBJECTIVES[objective]
-    weights = {k: 1.0 / v for k, v in goal.scales.items()}
     count = [0]
 
     def groups_of(p: Parameters) -> dict[str, np.ndarray]:
         return residual_groups(p, runs, rate_hz, model, goal.window_s)
 
+    outside = [0]
+    wall: list[np.ndarray] = []
+
     def fun(x: np.ndarray) -> np.ndarray:
         count[0] += 1
-        groups = groups_of(base.replace(dict(zip(names, x))))
-        # each group weighted per sample and by its scale; groups of different sizes count
-        # by their own number of samples
-        return np.concatenate([groups[k] * weights[k] / math.sqrt(max(1, groups[k].size))
-                               for k in goal.scales])
+        try:
+            p = base.replace(dict(zip(names, x)))
+        except ParameterError:
+            # a combination the model cannot represent (parameters._check_validity) inside
+            # the box: a wall of cost, which the trust region steps back from
+            if not wall:
+                raise
+            outside[0] += 1
+            return wall[0]
+        return _scaled(groups_of(p), goal)
 
     before = _rms(groups_of(base))
+    r0 = fun(x0)
+    cost_before = float(np.sum(r0 ** 2))
+    wall.append(np.full(r0.size, math.sqrt(100.0 * max(cost_before, 1.0) / max(1, r0.size))))
     res = least_squares(fun, x0, bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
-                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=200)
+                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=max_evaluations)
     fitted = base.replace(dict(zip(names, res.x)))
     after = _rms(groups_of(fitted))
     jac = res.jac
@@ -283,11 +403,15 @@ def calibrate(runs: Sequence[Run], base: Parameters,
             if np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.95:
                 warnings.append(f"{names[i]} and {names[j]} are strongly correlated "
                                 f"({corr[i, j]:+.2f}): the bags cannot separate them")
+    if outside[0]:
+        warnings.append(f"{outside[0]} of {count[0]} evaluations fell on parameter combinations "
+                        "the model cannot represent (parameters._check_validity); the fit "
+                        "stayed out of them")
     if max(r.turning for r in runs) < 0.02 and not any("excite" in w for w in warnings):
         warnings.append("the drives hardly turn (mean |yaw rate| < 1 deg/s): lateral terrain "
                         "parameters are weakly determined")
     return FitResult(model, names, res.x, x0, sigma, corr, before, after, fitted, warnings,
-                     count[0])
+                     count[0], cost_before, float(2.0 * res.cost))
 
 
 def default_fit(base: Parameters) -> tuple[str, ...]:
@@ -312,6 +436,89 @@ def calibrate_models(runs: Sequence[Run], base: Parameters, fit: Optional[Sequen
             fits[model] = calibrate(runs, base, mine, rate_hz, objective)
             merged.update(zip(mine, fits[model].values))
     return base.replace(merged), fits
+
+
+#: node parameters of each model's twist noise, written by ``calibrate``
+NOISE_KEYS = {"dynamics": ("twist_covariance_diagonal", "twist_error_correlation_s"),
+              "kinematic": ("kinematic_twist_covariance_diagonal",
+                            "kinematic_twist_error_correlation_s")}
+_UNOBSERVED = 1.0e6        # variance of the axes a planar model does not estimate
+
+
+@dataclass
+class TwistNoise:
+    """A model's twist noise from its post-fit residuals (see :func:`twist_noise`)."""
+
+    model: str
+    variance: list[float]          # (v_x, v_y, v_z, ω_x, ω_y, ω_z) [(m/s)², (rad/s)²]
+    correlation_s: float
+    samples: int
+
+
+def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                model: str = "dynamics") -> TwistNoise:
+    """The twist covariance diagonal and error correlation time that make the model's 95 %
+    position ellipse honest on ``runs``.
+
+    The variances are the mean squares of the residuals of v_x, v_y (against the truth's
+    velocity in its own body frame) and ω. Their shape fixes the shape of the propagated
+    covariance; its size grows linearly with τ (:mod:`trackdyn_odom.model.covariance`, P
+    started at 0), so τ follows in closed form: the squared Mahalanobis distances of the truth
+    positions under the τ = 1/2 covariance, divided by 2τ, must have their 95 % quantile at the
+    χ² 95 % value. Errors are those ``replay`` scores: each run aligned at its first compared
+    sample.
+    """
+    from ..model.covariance import CHI2_2D_95, PoseCovariance, mahalanobis2
+
+    res_vx, res_vy, res_w, d2 = [], [], [], []
+    full_rows = []
+    for run in runs:
+        full = run_model(params, run, rate_hz, model)
+        full_rows.append(full)
+        m = full[run.idx]
+        vxw, vyw = np.gradient(run.x, run.t_s), np.gradient(run.y, run.t_s)
+        c, s = np.cos(run.yaw), np.sin(run.yaw)
+        res_vx.append(m[:, 3] - (c * vxw + s * vyw))
+        res_vy.append(m[:, 4] - (-s * vxw + c * vyw))
+        res_w.append(m[:, 5] - run.omega)
+    variance = [max(1e-8, float(np.mean(np.concatenate(r) ** 2))) for r in (res_vx, res_vy)]
+    variance += [_UNOBSERVED] * 3 + [max(1e-8, float(np.mean(np.concatenate(res_w) ** 2)))]
+    dt_s = 1.0 / rate_hz
+    for run, full in zip(runs, full_rows):
+        cov = PoseCovariance([0.0] * 6, variance, 0.5, dt_s,
+                             0.5 * params.vehicle.tread_m).history(full)[run.idx]
+        m = full[run.idx]
+        cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
+        ct, st = math.cos(run.yaw[0]), math.sin(run.yaw[0])
+        mx, my = m[:, 0] - m[0, 0], m[:, 1] - m[0, 1]
+        tx, ty = run.x - run.x[0], run.y - run.y[0]
+        err = np.stack([cm * mx + sm * my - (ct * tx + st * ty),
+                        -sm * mx + cm * my - (-st * tx + ct * ty)], axis=1)
+        rot = np.array([[cm, sm], [-sm, cm]])
+        d2.append(mahalanobis2(err[1:], (rot @ cov[:, :2, :2] @ rot.T)[1:]))
+    q95 = float(np.quantile(np.concatenate(d2), 0.95)) if d2 else CHI2_2D_95
+    tau = min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95))) if math.isfinite(q95) else 3600.0
+    return TwistNoise(model, variance, tau, int(sum(len(r) for r in res_w)))
+
+
+def noise_parameters(fitted: Parameters, runs: Sequence[Run],
+                     models: Sequence[str] = MODELS, rate_hz: float = 100.0
+                     ) -> tuple[dict[str, object], list[str]]:
+    """Node parameters of each model's twist noise (:data:`NOISE_KEYS`) after a fit, and the
+    report lines for them."""
+    values: dict[str, object] = {}
+    lines = ["twist noise from the post-fit residuals (node parameters; 95 % position ellipse "
+             "honest on these bags):"]
+    for model in models:
+        noise = twist_noise(fitted, runs, rate_hz, model)
+        cov_key, tau_key = NOISE_KEYS[model]
+        values[cov_key] = [float(f"{v:.4g}") for v in noise.variance]
+        values[tau_key] = float(f"{noise.correlation_s:.4g}")
+        sd = [math.sqrt(v) for v in noise.variance]
+        lines.append(f"  {model}: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, "
+                     f"omega {math.degrees(sd[5]):.2f} deg/s, correlation time "
+                     f"{noise.correlation_s:.3g} s")
+    return values, lines
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),

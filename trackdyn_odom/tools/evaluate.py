@@ -25,18 +25,21 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from ..model.parameters import KinematicOptions, Parameters
-from .bagio import BagData, read_bag
+from ..model.parameters import KinematicOptions, NodeSettings, Parameters
+from .bagio import NS, BagData, read_bag
 from .calibration import (DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
                           model_at_truth, prepare)
 from .evaluation import TruthTrack, trajectory_metrics
 from .latency import resolve_truth_delay
 
-__all__ = ["MODELS", "EvalOptions", "evaluate", "table"]
+__all__ = ["MODELS", "OUTAGE_MODELS", "EvalOptions", "evaluate", "table"]
 
 #: the compared models, in table order, and which kernel each one runs
 MODELS = {"dynamics": "dynamics", "kinematic_uncalibrated": "kinematic", "kinematic": "kinematic",
           "icr": "kinematic"}
+OUTAGE_MODELS = ("dynamics", "dynamics_adaptive", "kinematic", "kinematic_adaptive")
+OUTAGE_KEYS = ("mean_error_m", "mean_error_pct", "final_error_m", "error_at_30s_m",
+               "error_at_60s_m")
 SUMMARY_KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error_deg_s",
                 "mean_heading_error_deg", "final_position_error_m")
 
@@ -50,7 +53,10 @@ class EvalOptions:
     truth_delay_s: Optional[float] = 0.0          # None: estimate per bag ('auto')
     dynamics_fit: Sequence[str] = DEFAULT_FIT
     objective: str = "rates"                      # calibration.OBJECTIVES
+    outage_fraction: Optional[float] = None       # GNSS-outage protocol per test bag
+    adapt: Optional[Any] = None                   # adapt.AdaptSettings (default: the node's)
     read_args: dict[str, Any] = field(default_factory=dict)   # read_bag keyword arguments
+    settings: Optional[NodeSettings] = None       # input_timeout_s, max_track_speed_mps
 
 
 def _load(path: str, opts: EvalOptions) -> tuple[BagData, dict[str, Any]]:
@@ -60,7 +66,7 @@ def _load(path: str, opts: EvalOptions) -> tuple[BagData, dict[str, Any]]:
 
 def _prepare(path: str, opts: EvalOptions, settle_s: float) -> tuple[Run, dict[str, Any]]:
     data, delay = _load(path, opts)
-    return prepare(data, opts.rate_hz, settle_s), delay
+    return prepare(data, opts.rate_hz, settle_s, opts.settings), delay
 
 
 def model_parameters(base: Parameters) -> dict[str, Parameters]:
@@ -77,14 +83,28 @@ def _fit(model: str, runs: list[Run], start: Parameters, opts: EvalOptions) -> F
 
 
 def _test(path: str, params: dict[str, Parameters], opts: EvalOptions) -> dict[str, Any]:
-    run, delay = _prepare(path, opts, settle_s=0.0)
+    data, delay = _load(path, opts)
+    # truth in an input outage is compared too, with the held pose the node publishes
+    run = prepare(data, opts.rate_hz, 0.0, opts.settings, stale_samples=True)
     truth = TruthTrack.of(run.x, run.y, run.yaw, run.omega)
     rows = {m: model_at_truth(params[m], run, opts.rate_hz, kind) for m, kind in MODELS.items()}
-    return {"bag": path, "distance_m": round(truth.distance_m, 2),
-            "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
-            "models": {m: trajectory_metrics(truth, r) for m, r in rows.items()},
-            "_rows": {m: r.tolist() for m, r in rows.items()},
-            "_truth": [truth.x_m.tolist(), truth.y_m.tolist()]}
+    out = {"bag": path, "distance_m": round(truth.distance_m, 2),
+           "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
+           "models": {m: trajectory_metrics(truth, r) for m, r in rows.items()},
+           "_rows": {m: r.tolist() for m, r in rows.items()},
+           "_truth": [truth.x_m.tolist(), truth.y_m.tolist()]}
+    if opts.outage_fraction is not None:
+        from .adapt import AdaptSettings, outage_report
+
+        # fixed sets: each model's calibrated one; the adaptive models start from them
+        fixed = params["dynamics"].replace(
+            {f"kinematic.{k}": v for k, v in vars(params["kinematic"].kinematic).items()})
+        first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+        start_s = opts.outage_fraction * (data.end_ns - first) / NS
+        rep = outage_report(data, fixed, opts.rate_hz, opts.adapt or AdaptSettings(), start_s)
+        rep["adaptation"].pop("log")
+        out["outage"] = rep
+    return out
 
 
 def _mean(values: list[Optional[float]]) -> Optional[float]:
@@ -124,6 +144,11 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
             pool.shutdown()
     summary = {m: {k: _mean([t["models"][m][k] for t in tests]) for k in SUMMARY_KEYS}
                for m in MODELS}
+    extra: dict[str, Any] = {}
+    if opts.outage_fraction is not None:
+        extra["outage_summary"] = {
+            m: {k: _mean([t["outage"]["models"][m][k] for t in tests]) for k in OUTAGE_KEYS}
+            for m in OUTAGE_MODELS}
     return {
         "train": [{"bag": b, **d} for b, (_, d) in zip(train, prepared)],
         "fitted": {m: {n: float(f"{v:.6g}") for n, v in zip(f.names, f.values)}
@@ -132,6 +157,7 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
                           for m, f in fits.items()},
         "tests": tests,
         "summary": summary,
+        **extra,
         "_params": params,
     }
 
@@ -169,7 +195,20 @@ def table(report: dict[str, Any]) -> str:
     for name, t in zip(names, report["tests"]):
         lines.append(row(name, t["models"]))
     lines.append(row("mean", report["summary"]))
+    if "outage_summary" in report:
+        lines += ["", "outage (second part of each test bag, re-anchored on the truth at its "
+                      "start): mean error [m] / [% of distance]",
+                  " " * first + "".join(f"{m:>22s}" for m in OUTAGE_MODELS)]
+        rows = [(n, t["outage"]["models"]) for n, t in zip(names, report["tests"])]
+        for label, models in rows + [("mean", report["outage_summary"])]:
+            lines.append(f"{label:<{first}s}" + "".join(
+                f"{_cell(models[m]['mean_error_m'])}/{_cell(models[m]['mean_error_pct'])}"
+                f"{'':>6s}" for m in OUTAGE_MODELS))
     return "\n".join(lines)
+
+
+def _cell(v: Optional[float]) -> str:
+    return f"{v:>7.3f}" if v is not None else f"{'-':>7s}"
 
 
 def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
@@ -180,6 +219,7 @@ def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from .evaluation import _relative
+    from .files import atomic_file
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -200,8 +240,11 @@ def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         ax.legend(fontsize=8)
         path = out / f"{name}_trajectory.png"
         fig.tight_layout()
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
+        try:
+            with atomic_file(path) as tmp:       # no 0-byte or half-written PNG on failure
+                fig.savefig(tmp, dpi=100, format="png")
+        finally:
+            plt.close(fig)
         files.append(path)
     return files
 

@@ -14,8 +14,10 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .bagio import NS, BagData
-from ..model.parameters import Parameters
+from .bagio import NS, BagData, BagError
+from .files import atomic_file
+from ..model.covariance import inside_ellipse_95
+from ..model.parameters import NodeSettings, Parameters
 from ..model.stepping import FixedRateStepper
 
 
@@ -29,23 +31,34 @@ class ReplayResult:
     kinematic: np.ndarray
     steps: int
     stale_steps: int
+    dynamics_cov: Optional[np.ndarray] = None     # (k, 3, 3) published (x, y, yaw) covariance
+    kinematic_cov: Optional[np.ndarray] = None
+    dropped_samples: int = 0      # inputs the node drops (NaN, inf, faster than the maximum)
 
 
 def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
-           input_timeout_s: float = 0.5, max_track_speed_mps: float = 30.0) -> ReplayResult:
+           input_timeout_s: float = 0.5, max_track_speed_mps: float = 30.0,
+           settings: Optional[NodeSettings] = None) -> ReplayResult:
     """Run both models over the bag's samples at ``rate_hz`` with the node's stepping; the
-    samples the node would drop (non-finite, above ``max_track_speed_mps``) are dropped."""
-    stepper = FixedRateStepper(params, rate_hz, input_timeout_s)
-    t, side, u = data.merged_samples(max_track_speed_mps)
+    samples the node would drop (non-finite, above ``max_track_speed_mps``) are dropped.
+    ``settings`` gives the covariance parameters (default: the node's defaults)."""
+    stepper = FixedRateStepper(params, rate_hz, input_timeout_s, settings)
+    t, side, u, dropped = data.usable_samples(max_track_speed_mps)
     if data.truth is not None:
         query = data.truth.t_ns
     else:
-        query = np.arange(t[0], t[-1] + 1, NS // 10, dtype=np.int64)
-    rows_t, dyn, kin = [], [], []
+        query = _query_grid(t, NS // 10, int(round(input_timeout_s * NS)))
+    rows_t, dyn, kin, dyn_cov, kin_cov = [], [], [], [], []
     j = 0
     steps = stale = 0
     for q in query:
         while j < t.size and t[j] <= q:
+            if stepper.pending_samples >= _MAX_QUEUED:
+                # long stretches between two query times: step up to here first (the same
+                # result, see FixedRateStepper.advance_to) so the queue stays bounded
+                res = stepper.advance_to(int(t[j]))
+                steps += res.steps
+                stale += res.stale_steps
             stepper.add_sample(int(t[j]), int(side[j]), float(u[j]))
             j += 1
         res = stepper.advance_to(int(q))
@@ -54,8 +67,29 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
         rows_t.append(stepper.time_ns)
         dyn.append(stepper.dynamics.pose + stepper.dynamics.twist)
         kin.append(stepper.kinematic.pose + stepper.kinematic.twist)
+        dyn_cov.append(stepper.dynamics_cov.matrix.copy())
+        kin_cov.append(stepper.kinematic_cov.matrix.copy())
+    if steps == 0:
+        raise BagError(f"{data.path}: no model step had fresh samples of both tracks (each "
+                       f"within input_timeout_s = {input_timeout_s:g} s)")
     return ReplayResult(np.array(rows_t, dtype=np.int64), np.array(dyn), np.array(kin),
-                        steps, stale)
+                        steps, stale, np.array(dyn_cov), np.array(kin_cov), dropped)
+
+
+_MAX_QUEUED = 5_000      # samples queued in the stepper before replay steps up to them
+
+
+def _query_grid(t_ns: np.ndarray, tick_ns: int, timeout_ns: int) -> np.ndarray:
+    """Times at which a replay without truth reads the models: a grid of ``tick_ns`` from
+    the first sample, only where inputs are fresh (up to the timeout after each sample); a
+    time gap adds no rows (the pose is held there), so the work is bounded by the samples."""
+    t0 = int(t_ns[0])
+    k = np.unique((t_ns - t0) // tick_ns)
+    span = timeout_ns // tick_ns + 2
+    fill = np.minimum(np.diff(k), span)
+    first = np.repeat(k[:-1], fill)
+    offset = np.arange(int(fill.sum())) - np.repeat(np.cumsum(fill) - fill, fill)
+    return np.r_[first + offset, k[-1]].astype(np.int64) * tick_ns + t0
 
 
 def _relative(x, y, th, i0: int = 0):
@@ -87,11 +121,17 @@ class TruthTrack:
         return cls(tx, ty, tth, omega_radps, path_length(tx, ty))
 
 
-def trajectory_metrics(truth: TruthTrack, rows: np.ndarray) -> dict[str, Any]:
+def trajectory_metrics(truth: TruthTrack, rows: np.ndarray,
+                       cov: Optional[np.ndarray] = None) -> dict[str, Any]:
     """The paper's metrics of one model's rows (k, 6) at the truth samples, both trajectories
-    aligned at the first sample."""
+    aligned at the first sample; with the model's published covariances ``cov`` (k, 3, 3),
+    also ``position_coverage_95``: the fraction of truth positions inside the 95 % ellipse."""
     x, y, th = _relative(rows[:, 0], rows[:, 1], rows[:, 2])
     err = np.hypot(x - truth.x_m, y - truth.y_m)
+    extra: dict[str, Any] = {}
+    if cov is not None:
+        extra["position_coverage_95"] = round(position_coverage(
+            truth, rows, cov), 4)
     herr = np.degrees(np.abs(np.angle(np.exp(1j * (th - truth.theta_rad)))))
     werr = np.degrees(np.abs(rows[:, 5] - truth.omega_radps))
     dist = truth.distance_m
@@ -104,7 +144,22 @@ def trajectory_metrics(truth: TruthTrack, rows: np.ndarray) -> dict[str, Any]:
         "mean_yaw_rate_error_deg_s": round(float(werr.mean()), 4),
         "mean_heading_error_deg": round(float(herr.mean()), 3),
         "max_heading_error_deg": round(float(herr.max()), 3),
+        **extra,
+        # JSON has no NaN: a value that cannot be had is null, with the reason beside it
+        **({"null_reasons": {"mean_position_error_pct": "the truth path has zero length"}}
+           if not dist > 0 else {}),
     }
+
+
+def position_coverage(truth: TruthTrack, rows: np.ndarray, cov: np.ndarray) -> float:
+    """Fraction of truth positions inside the model's 95 % position ellipse, in the frame
+    both trajectories are aligned in (the model's pose at the first sample)."""
+    x, y, _ = _relative(rows[:, 0], rows[:, 1], rows[:, 2])
+    c, s = math.cos(rows[0, 2]), math.sin(rows[0, 2])
+    rot = np.array([[c, s], [-s, c]])                   # odom -> aligned frame
+    cov_xy = rot @ cov[:, :2, :2] @ rot.T
+    err = np.stack([x - truth.x_m, y - truth.y_m], axis=1)
+    return float(np.mean(inside_ellipse_95(err, cov_xy)))
 
 
 def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
@@ -112,8 +167,9 @@ def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
     tr = data.truth
     assert tr is not None
     truth = TruthTrack.of(tr.x_m, tr.y_m, tr.yaw_rad, tr.yaw_rate_radps())
-    out = {name: trajectory_metrics(truth, arr)
-           for name, arr in (("dynamics", result.dynamics), ("kinematic", result.kinematic))}
+    out = {name: trajectory_metrics(truth, arr, cov)
+           for name, arr, cov in (("dynamics", result.dynamics, result.dynamics_cov),
+                                  ("kinematic", result.kinematic, result.kinematic_cov))}
     return {"distance_m": round(truth.distance_m, 2), "models": out}
 
 
@@ -132,13 +188,16 @@ TABLE_ROWS = (("mean position error [m]", "mean_position_error_m"),
               ("max position error [m]", "max_position_error_m"),
               ("mean position error [% of distance]", "mean_position_error_pct"),
               ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
-              ("max heading error [deg]", "max_heading_error_deg"))
+              ("max heading error [deg]", "max_heading_error_deg"),
+              ("truth inside the 95 % ellipse [fraction]", "position_coverage_95"))
 
 
 def comparison_table(models: dict[str, dict[str, Any]], indent: str = "") -> list[str]:
     """Lines of a kinematic-vs-dynamics table of the metrics of :func:`metrics`."""
     lines = [f"{indent}{'':38s}{'kinematic':>12s}{'dynamics':>12s}"]
     for label, key in TABLE_ROWS:
+        if key not in models["kinematic"]:
+            continue
         lines.append(f"{indent}{label:38s}{models['kinematic'][key]:>12}"
                      f"{models['dynamics'][key]:>12}")
     return lines
@@ -160,8 +219,29 @@ def report(data: BagData, result: ReplayResult, params_path: Optional[str] = Non
     rep.update({"rate_hz": rate_hz, "params": params_path,
                 "input_samples": {"left": int(data.left.t_ns.size),
                                   "right": int(data.right.t_ns.size)},
+                "dropped_samples": result.dropped_samples,
+                "skipped_messages": data.skipped_messages,
                 "model_steps": result.steps, "stale_steps": result.stale_steps})
     return rep
+
+
+def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_speed_mps: float,
+                   input_timeout_s: float = 0.5, rate_hz: float = 100.0) -> list[str]:
+    """One line per input problem worked around (the node does the same): undecodable
+    messages skipped, samples dropped, and (with a replay ``result``) more time without fresh
+    inputs than the start-up before both sides arrived."""
+    out = []
+    if data.skipped_messages:
+        out.append(f"{data.skipped_messages} messages could not be decoded and were skipped")
+    dropped = data.left.u_mps.size + data.right.u_mps.size - data.merged_samples(
+        max_track_speed_mps)[0].size
+    if dropped:
+        out.append(f"{dropped} sprocket samples were dropped (NaN, infinite or faster than "
+                   f"{max_track_speed_mps:g} m/s), as the node drops them")
+    if result is not None and result.stale_steps / rate_hz > input_timeout_s:
+        out.append(f"{result.stale_steps / rate_hz:.6g} s without fresh inputs (pose held, "
+                   "twist zero)")
+    return out
 
 
 def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
@@ -181,13 +261,17 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
     def save(fig, name):
         path = out / name
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        try:
+            with atomic_file(path) as tmp:       # no 0-byte or half-written PNG on failure
+                fig.savefig(tmp, dpi=110, format="png")
+        finally:
+            plt.close(fig)
         files.append(path)
 
     fig, ax = plt.subplots(figsize=(8, 3.2))
-    ax.plot((data.left.t_ns - t0) / NS, data.left.u_mps, lw=0.8, label="left track")
-    ax.plot((data.right.t_ns - t0) / NS, data.right.u_mps, lw=0.8, label="right track")
+    for samples, label in ((data.left, "left track"), (data.right, "right track")):
+        ok = np.isfinite(samples.u_mps)              # dropped samples are not plotted
+        ax.plot((samples.t_ns[ok] - t0) / NS, samples.u_mps[ok], lw=0.8, label=label)
     ax.set(xlabel="time [s]", ylabel="track speed [m/s]", title="Sprocket (track) speeds")
     ax.legend()
     save(fig, "speeds.png")

@@ -1,26 +1,173 @@
-"""Output files written whole or not at all: a temporary file beside the target, renamed."""
+"""Output files written whole or not at all, and JSON without NaN tokens.
+
+Every file and bag the tools write goes to a temporary name beside its target (same directory,
+so the final rename is atomic on POSIX) and is renamed over the target only once it is complete.
+A failure (full disk, file-size limit, no permission, an exception, Ctrl-C) leaves the previous
+file untouched and removes the partial one, so a rerun works.
+"""
 from __future__ import annotations
 
+import errno
+import json
+import math
 import os
+import shutil
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Iterator, Optional
 
-__all__ = ["write_text_atomic"]
+__all__ = ["write_text_atomic", "atomic_file", "atomic_bag_dir", "new_bag_dir", "commit_bag_dir",
+           "discard_bag_dir", "replace_dir", "check_output_dir", "finite_json", "json_text"]
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same directory and an atomic
-    rename, so a failure (full disk, no permission) leaves the previous file untouched.
+    """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same directory and an
+    atomic rename, so a failure (full disk, no permission) leaves the previous file untouched.
     Raises OSError."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w") as f:
+    with atomic_file(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
+
+
+@contextmanager
+def atomic_file(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` (same suffix, so tools that infer the format from it
+    still work) that is renamed to ``path`` when the block ends without an exception and
+    removed otherwise. Raises OSError (e.g. the directory is missing or read-only)."""
+    path = Path(path)
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}",
+                                dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())      # mkstemp makes 0600; a new file gets 0666 - umask
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _remove(tmp)
         raise
+
+
+@contextmanager
+def atomic_bag_dir(path: str | Path) -> Iterator[Path]:
+    """A bag directory path to create (:func:`new_bag_dir`), moved to ``path`` when the block
+    ends without an exception (:func:`commit_bag_dir`) and removed otherwise."""
+    holder, inner = new_bag_dir(path)
+    try:
+        yield inner
+    except BaseException:
+        discard_bag_dir(holder)
+        raise
+    commit_bag_dir(holder, inner, Path(path))
+
+
+def new_bag_dir(path: str | Path) -> tuple[Path, Path]:
+    """(holder, inner): a hidden temporary directory beside ``path`` and the bag directory to
+    create in it, ``<dir>/.<name>.XXXX.tmp/<name>`` (rosbag2 names its storage file after the
+    directory, so the inner name is the final one). ``path`` must not exist (rosbag2 writes
+    new bags only); missing parent directories are created. Raises FileExistsError or
+    OSError."""
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        raise FileExistsError(17, "exists already (rosbag2 writes a new directory)", str(path))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    holder = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    return holder, holder / path.name
+
+
+def commit_bag_dir(holder: Path, inner: Path, path: Path) -> None:
+    """Move the finished bag ``inner`` to ``path`` and remove its holder."""
+    try:
+        if path.exists():
+            raise FileExistsError(17, "appeared while the bag was written", str(path))
+        os.rename(inner, path)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
+
+
+def discard_bag_dir(holder: Path) -> None:
+    """Remove an unfinished bag and its holder."""
+    shutil.rmtree(holder, ignore_errors=True)
+
+
+def replace_dir(new: Path, target: Path) -> None:
+    """Put the finished directory ``new`` (beside ``target``) in place of ``target``: the old
+    one is renamed away first and removed only after ``new`` is in place."""
+    old: Optional[Path] = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
+                                    dir=target.parent))
+        os.rename(target, old / target.name)
+    try:
+        os.rename(new, target)
+    except BaseException:
+        if old is not None:
+            os.rename(old / target.name, target)
+            shutil.rmtree(old, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def check_output_dir(path: str | Path, may_create: bool = False) -> Path:
+    """The directory an output will be written to, checked before any work is done: it exists
+    and is writable, or (``may_create``) the nearest existing directory above it is, so the
+    writer can make it later (nothing is created here: a command that fails leaves no empty
+    directories). Raises OSError with a strerror."""
+    path = Path(path)
+    probe_dir = path
+    if may_create:
+        while not probe_dir.exists() and probe_dir != probe_dir.parent:
+            probe_dir = probe_dir.parent
+    if not probe_dir.exists():
+        raise FileNotFoundError(errno.ENOENT, "no such directory", str(path))
+    if not probe_dir.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, "not a directory", str(probe_dir))
+    # os.access is not enough under root or on read-only mounts: try it
+    fd, probe = tempfile.mkstemp(prefix=".trackdyn-probe.", dir=probe_dir)
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _remove(path: Path) -> None:
+    try:
+        path.unlink()
+    except OSError:
+        pass
+
+
+def finite_json(obj: Any, where: str = "") -> tuple[Any, dict[str, str]]:
+    """``obj`` with every non-finite float replaced by None, and ``{path: reason}`` of the
+    replacements (JSON has no NaN or Infinity; ``json.dumps`` would write invalid tokens)."""
+    reasons: dict[str, str] = {}
+
+    def walk(o: Any, at: str) -> Any:
+        if isinstance(o, float) and not math.isfinite(o):
+            reasons[at or "."] = f"not a finite number ({o!r})"
+            return None
+        if isinstance(o, dict):
+            return {k: walk(v, f"{at}.{k}" if at else str(k)) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [walk(v, f"{at}[{i}]") for i, v in enumerate(o)]
+        if hasattr(o, "item") and callable(o.item):      # numpy scalars
+            return walk(o.item(), at)
+        return o
+
+    return walk(obj, where), reasons
+
+
+def json_text(obj: Any, indent: Optional[int] = 2) -> str:
+    """Valid JSON of ``obj``: non-finite floats become null and, for a top-level dict, are
+    listed with their reason under ``null_reasons`` (merged with one the caller set)."""
+    clean, reasons = finite_json(obj)
+    if reasons and isinstance(clean, dict):
+        clean["null_reasons"] = {**(clean.get("null_reasons") or {}), **reasons}
+    return json.dumps(clean, indent=indent, allow_nan=False)

@@ -35,6 +35,27 @@ def _held(t_ns: np.ndarray, u: np.ndarray, grid_ns: np.ndarray) -> np.ndarray:
     return u[np.clip(i, 0, u.size - 1)]
 
 
+MAX_GAP_S = 1.0          # a silence longer than this splits the bag into stretches
+MAX_SPAN_S = 3600.0      # the estimate uses at most this much of the longest stretch
+
+
+def _longest_stretch(data: BagData, start: int, end: int) -> tuple[int, int]:
+    """The longest part of [start, end] without a silence of MAX_GAP_S in the inputs or the
+    truth, at most MAX_SPAN_S long: the 100 Hz grid then stays bounded by the data (a 1000 h
+    gap used to make a grid of 3.6e8 points)."""
+    t = np.unique(np.concatenate([data.left.t_ns, data.right.t_ns, data.truth.t_ns]
+                                 if data.truth is not None else [data.left.t_ns]))
+    t = t[(t >= start) & (t <= end)]
+    if t.size < 2:
+        return start, end
+    cut = np.flatnonzero(np.diff(t) > MAX_GAP_S * NS)
+    first = np.r_[0, cut + 1]
+    last = np.r_[cut, t.size - 1]
+    k = int(np.argmax(t[last] - t[first]))
+    a = int(t[first[k]])
+    return a, min(int(t[last[k]]), a + int(MAX_SPAN_S * NS))
+
+
 def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0) -> Optional[float]:
     """The truth's lag behind the sprocket speeds [s] (>= 0), or None if it cannot be told."""
     if data.truth is None or data.truth.t_ns.size < 10:
@@ -45,6 +66,7 @@ def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0) -> Optional[
         return None
     start = max(int(data.left.t_ns[0]), int(data.right.t_ns[0]), int(tr.t_ns[0]))
     end = min(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(tr.t_ns[-1]))
+    start, end = _longest_stretch(data, start, end)
     step_ns = int(NS / GRID_HZ)
     lags = int(round(max_delay_s * GRID_HZ))
     if end - start < 4 * lags * step_ns:

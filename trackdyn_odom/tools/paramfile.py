@@ -11,6 +11,12 @@ A parameter file is a ROS 2 parameter YAML::
 
 Nested or dotted keys are both accepted, and ``/**`` or ``/trackdyn_odom`` work as the node key.
 Anything malformed is refused with one :class:`ParameterError` naming the key and the value.
+
+Hostile files are refused before they cost time or memory (:func:`safe_yaml`): more than
+:data:`MAX_YAML_BYTES`, bytes that are not UTF-8, nesting deeper than :data:`MAX_YAML_DEPTH`,
+aliases that expand to more than :data:`MAX_YAML_NODES` nodes (an "alias bomb" is a few hundred
+bytes that expand to gigabytes), recursive aliases and duplicate keys (YAML says keys are
+unique; PyYAML silently keeps the last one, so a typo'd copy would win unnoticed).
 """
 from __future__ import annotations
 
@@ -18,45 +24,167 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional
 
 import yaml
+from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from .files import write_text_atomic
 from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_NAME, NODE_SPEC_BY_NAME, ROS_KEYS,
                                 ParameterError, Parameters, model_keys)
 
-__all__ = ["read_ros_parameters", "load", "parse_assignments", "write_parameter_file"]
+__all__ = ["read_ros_parameters", "load", "parse_assignments", "write_parameter_file",
+           "safe_yaml", "read_yaml_file", "YamlRefused"]
+
+MAX_YAML_BYTES = 1_000_000      # parameter files are a few kB; bag metadata a few tens
+MAX_YAML_DEPTH = 64             # nesting levels (ROS parameter files use 3-4)
+MAX_YAML_NODES = 100_000        # nodes after alias expansion
+
+
+class YamlRefused(ValueError):
+    """A YAML text refused by :func:`safe_yaml`; the message says why (no file name)."""
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses deep nesting, duplicate keys and alias expansion beyond the
+    limits (checked on the composed node graph, before anything is constructed)."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Optional[Node], index: Any) -> Node:
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                mark = self.peek_event().start_mark
+                raise YamlRefused(f"nested deeper than {MAX_YAML_DEPTH} levels (line "
+                                  f"{mark.line + 1})")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def get_single_node(self) -> Optional[Node]:
+        node = super().get_single_node()
+        if node is not None:
+            _expanded_size(node, {}, 0)
+        return node
+
+    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if not isinstance(key_node, ScalarNode) or key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise YamlRefused(f"duplicate key {_short(key)} (lines {seen[key]} and "
+                                  f"{key_node.start_mark.line + 1})")
+            seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
+
+
+def _expanded_size(node: Node, memo: dict[int, Optional[int]], total: int) -> int:
+    """Nodes of ``node`` with every alias expanded; raises YamlRefused past the limits. Linear
+    in the graph's size (memoised on shared nodes, which is what aliases are)."""
+    key = id(node)
+    if key in memo:
+        size = memo[key]
+        if size is None:
+            raise YamlRefused(f"recursive alias (line {node.start_mark.line + 1})")
+        return size
+    memo[key] = None
+    size = 1
+    if isinstance(node, SequenceNode):
+        for child in node.value:
+            size += _expanded_size(child, memo, total + size)
+    elif isinstance(node, MappingNode):
+        for k, v in node.value:
+            size += _expanded_size(k, memo, total + size)
+            size += _expanded_size(v, memo, total + size)
+    if total + size > MAX_YAML_NODES:
+        raise YamlRefused(f"aliases expand to more than {MAX_YAML_NODES} nodes (line "
+                          f"{node.start_mark.line + 1})")
+    memo[key] = size
+    return size
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def safe_yaml(text: str) -> Any:
+    """Parse one YAML document with the limits above; raises YamlRefused with one line (the
+    reason and where), for syntax errors too."""
+    if len(text) > MAX_YAML_BYTES:
+        raise YamlRefused(f"larger than {MAX_YAML_BYTES} bytes")
+    try:
+        return yaml.load(text, Loader=_StrictLoader)      # noqa: S506 (a SafeLoader)
+    except YamlRefused:
+        raise
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise YamlRefused(f"not valid YAML ({exc.problem or exc.context}{where})") from None
+    except yaml.YAMLError as exc:
+        raise YamlRefused(f"not valid YAML ({_first_line(exc)})") from None
+    except RecursionError:           # a construct path deeper than the composer's check
+        raise YamlRefused("nested too deeply") from None
+
+
+def _first_line(exc: BaseException, limit: int = 200) -> str:
+    lines = str(exc).strip().splitlines()
+    text = lines[0] if lines else type(exc).__name__
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def read_yaml_file(path: str | Path, what: str = "file") -> Any:
+    """A YAML file read with :func:`safe_yaml`, at most MAX_YAML_BYTES, strictly UTF-8.
+
+    Raises FileNotFoundError, OSError, or YamlRefused naming the problem (not the file)."""
+    with open(path, "rb") as f:
+        raw = f.read(MAX_YAML_BYTES + 1)
+    if len(raw) > MAX_YAML_BYTES:
+        raise YamlRefused(f"larger than {MAX_YAML_BYTES} bytes; a {what} is a few kB")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise YamlRefused(f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                          f"{exc.start})") from None
+    return safe_yaml(text)
 
 
 def read_ros_parameters(path: str | Path) -> dict[str, Any]:
     """Read the ``trackdyn_odom: ros__parameters:`` block of a YAML file as dotted keys."""
     path = Path(path)
     try:
-        text = path.read_text()
+        doc = read_yaml_file(path, "parameter file")
     except FileNotFoundError:
         raise ParameterError(f"parameter file not found: {path}") from None
     except OSError as exc:
         raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    except YamlRefused as exc:
+        raise ParameterError(f"{path}: {exc}") from None
     if not isinstance(doc, dict):
         raise ParameterError(f"{path}: expected a mapping '{NODE_NAME}: ros__parameters: ...'")
     for key in (NODE_NAME, "/" + NODE_NAME, "/**"):
         block = doc.get(key)
         if isinstance(block, dict) and isinstance(block.get("ros__parameters"), dict):
-            return _flatten(block["ros__parameters"])
+            try:
+                return _flatten(block["ros__parameters"])
+            except ParameterError as exc:
+                raise ParameterError(f"{path}: {exc}") from None
+    found = _short(", ".join(map(str, doc)), 200) or "none"
     raise ParameterError(f"{path}: no '{NODE_NAME}: ros__parameters:' block "
-                         f"(found top-level keys: {', '.join(map(str, doc)) or 'none'})")
+                         f"(found top-level keys: {found})")
 
 
 def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in tree.items():
         name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(_flatten(value, name + "."))
-        else:
-            out[name] = value
+        for k, v in (_flatten(value, name + ".") if isinstance(value, dict)
+                     else {name: value}).items():
+            if k in out:           # nested and dotted spellings of one name
+                raise ParameterError(f"{_short(k)} is given twice")
+            out[k] = v
     return out
 
 
@@ -66,9 +194,9 @@ def _typed(name: str, value: Any) -> Any:
     if not isinstance(value, str) or (spec is not None and spec.kind is str):
         return value
     try:
-        return yaml.safe_load(value)
-    except yaml.YAMLError:
-        raise ParameterError(f"{name} = {value!r} is not a valid value") from None
+        return safe_yaml(value)
+    except YamlRefused as exc:
+        raise ParameterError(f"{name} = {_short(value)} is not a valid value ({exc})") from None
 
 
 def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
@@ -104,7 +232,8 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
             elif name in allowed:
                 extras[name] = value
             else:
-                raise ParameterError(f"unknown parameter '{name}'{where} (value {value!r})")
+                raise ParameterError(f"unknown parameter {_short(name)}{where} (value "
+                                     f"{_short(value)})")
         try:
             params = params.replace(model_values)
         except ParameterError as exc:

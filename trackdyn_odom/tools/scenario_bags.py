@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -57,9 +58,11 @@ class Noise:
 def write_scenario_bag(name: str, output: str | Path, truth_params: Parameters,
                        storage: str = "mcap", noise: Noise = Noise(),
                        truth_rate_hz: float = 20.0, input_rate_hz: float = 50.0,
-                       clock_hz: float = 100.0, drive=None) -> dict:
+                       clock_hz: float = 100.0, drive=None,
+                       switch: Optional[tuple[float, Parameters]] = None) -> dict:
     """Write scenario ``name`` (see :data:`scenarios.DRIVES`) as a rosbag2 bag; ``drive``
-    (t_s, u_l, u_r) at input_rate_hz replaces the named drive."""
+    (t_s, u_l, u_r) at input_rate_hz replaces the named drive. ``switch`` = (t_s, params)
+    changes the truth's parameters at t_s (a terrain change mid-drive)."""
     if drive is None and name not in DRIVES:
         raise ParameterError(f"unknown scenario {name!r} (known: {', '.join(DRIVES)})")
     t, ul, ur = drive if drive is not None else DRIVES[name](input_rate_hz)
@@ -70,6 +73,9 @@ def write_scenario_bag(name: str, output: str | Path, truth_params: Parameters,
     truth = []
     j = 0
     for q in truth_t:
+        if switch is not None and q >= t_ns[0] + switch[0] * NS:
+            stepper.dynamics.set_parameters(switch[1])
+            switch = None
         while j < t_ns.size and t_ns[j] <= q:
             stepper.add_sample(int(t_ns[j]), 0, float(ul[j]))
             stepper.add_sample(int(t_ns[j]), 1, float(ur[j]))

@@ -1,0 +1,147 @@
+"""Online terrain adaptation and the GNSS-outage protocol (offline twin of the node's)."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.tools import scenarios
+from trackdyn_odom.tools.adapt import (AdaptSettings, Adapter, outage_metrics, outage_replay,
+                                       parse_outage)
+from trackdyn_odom.tools.bagio import NS, read_bag
+from trackdyn_odom.tools.calibration import BOUNDS
+from trackdyn_odom.tools.scenario_bags import write_scenario_bag
+
+REPO = Path(__file__).resolve().parents[1]
+WARTHOG = REPO / "test" / "data" / "warthog_drive"
+SWITCH_S = 60.0
+
+
+@pytest.fixture(scope="module")
+def switch_bag(tmp_path_factory, sand):
+    """Truth terrain switched at 60 s: K 0.02 -> 0.05 m, kappa 0.4 -> 0.8."""
+    a = sand.replace({"terrain.lateral_shear_ratio": 0.4, "terrain.shear_modulus_m": 0.02})
+    b = sand.replace({"terrain.lateral_shear_ratio": 0.8, "terrain.shear_modulus_m": 0.05})
+    path = tmp_path_factory.mktemp("switch") / "bag"
+    drive = scenarios.random_steps(180.0, 50.0, seed=1, max_speed_mps=3.0, hold_s=(1.0, 3.0))
+    write_scenario_bag("switch", path, a, "mcap", drive=drive, switch=(SWITCH_S, b))
+    return path, a
+
+
+def test_adaptation_follows_a_terrain_change(switch_bag):
+    path, before = switch_bag
+    data = read_bag(path)
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    outage = first + int(120 * NS)
+    # the window must hold mostly new terrain to follow it: 30 s here, so within 30 s
+    rep = outage_replay(data, before, 100.0, AdaptSettings(window_s=30.0), outage)
+    log = [e for e in rep["log"] if e["model"] == "dynamics"]
+    pre = [e["cost_before"] for e in log if e["t_s"] < SWITCH_S]
+    seen = max(e["cost_before"] for e in log if SWITCH_S <= e["t_s"] < SWITCH_S + 30.0)
+    after = next(e["cost_before"] for e in log if e["t_s"] >= SWITCH_S + 30.0)
+    assert seen > 5.0 * max(pre)                 # the change shows in the window cost
+    assert after < 2.0 * max(pre)                # and is followed within 30 s
+    k = [e for e in log if e["accepted"]][-1]["values"]
+    assert k["terrain.lateral_shear_ratio"] == pytest.approx(0.8, rel=0.1)
+    m = outage_metrics(rep, outage)["models"]
+    assert m["dynamics_adaptive"]["mean_error_m"] < 0.2 * m["dynamics"]["mean_error_m"]
+    assert m["kinematic_adaptive"]["mean_error_m"] < m["kinematic"]["mean_error_m"]
+    # no fit after the outage started: the reference is withheld, the values frozen
+    assert all(e["t_s"] < 120.0 for e in rep["log"])
+
+
+def _feed(adapter: Adapter, data, reference) -> None:
+    for t, side, u in zip(*data.merged_samples()):
+        adapter.buffer.add_sample(int(t), int(side), float(u))
+    for t, (x, y, yaw) in zip(data.truth.t_ns, reference):
+        adapter.buffer.add_reference(int(t), x, y, yaw)
+
+
+@pytest.mark.parametrize("kind", ["nan", "teleport", "frozen"])
+def test_garbage_reference_never_reaches_the_parameters(switch_bag, kind):
+    path, params = switch_bag
+    data = read_bag(path)
+    tr = data.truth
+    ref = np.column_stack([tr.x_m, tr.y_m, tr.yaw_rad])
+    rng = np.random.default_rng(3)
+    if kind == "nan":
+        ref[rng.random(len(ref)) < 0.5] = np.nan
+    elif kind == "teleport":
+        ref[::7, :2] += rng.normal(0.0, 200.0, (len(ref[::7]), 2))
+    else:
+        ref[:] = ref[0]                           # a constant pose while the vehicle drives
+    adapter = Adapter(params, 100.0, AdaptSettings(window_s=60.0))
+    _feed(adapter, data, ref)
+    outcomes = adapter.run_fits(int(data.end_ns))
+    for m, p in adapter.params.items():
+        assert all(math.isfinite(v) for v in p.to_flat().values() if isinstance(v, float))
+    if kind in ("nan", "teleport"):
+        # the bad samples are dropped; what is left is the true reference and may be fitted
+        assert adapter.buffer.rejected_reference >= (len(ref) // 2 if kind == "nan"
+                                                     else len(ref[::7]) // 2)
+    else:
+        assert outcomes and all(not o.accepted for o in outcomes.values())
+        assert "plausible" in outcomes["dynamics"].reason
+        assert all(p == params for p in adapter.params.values())
+    for out in outcomes.values():
+        for n, v in out.values.items():
+            assert BOUNDS[n][0] <= v <= BOUNDS[n][1]
+
+
+def test_parse_outage():
+    assert parse_outage("30") == (30.0, None) and parse_outage("30:90") == (30.0, 90.0)
+    for bad in ("", "x", "-1", "50:20", "nan"):
+        with pytest.raises(ValueError, match="--outage"):
+            parse_outage(bad)
+
+
+def test_replay_adapt_outage_on_a_real_drive(cli_cmd, tmp_path):
+    out = tmp_path / "r.json"
+    res = subprocess.run([*cli_cmd, "replay", str(WARTHOG / "grass_2024_7_29c_seg02"),
+                          "--params", str(REPO / "config" / "warthog.yaml"), "--truth-delay",
+                          "0.2", "--adapt", "--outage", "60", "--output", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    o = json.loads(out.read_text())["outage"]
+    assert o["start_s"] == 60.0 and o["end_s"] > 120.0
+    for m in ("dynamics", "dynamics_adaptive", "kinematic", "kinematic_adaptive"):
+        assert set(o["models"][m]) == {"error_at_30s_m", "error_at_60s_m", "final_error_m",
+                                       "mean_error_m", "mean_error_pct"}
+        assert o["models"][m]["error_at_60s_m"] is not None
+    assert o["adaptation"]["dynamics"]["accepted"] + o["adaptation"]["dynamics"]["rejected"] > 5
+    # --outage without --adapt: the fixed rows only; --adapt without --outage: one line
+    res = subprocess.run([*cli_cmd, "replay", str(WARTHOG / "grass_2024_7_29c_seg02"),
+                          "--outage", "60:90"], capture_output=True, text=True, timeout=300)
+    o = json.loads(res.stdout)["outage"]
+    assert set(o["models"]) == {"dynamics", "kinematic"} and o["models"]["dynamics"][
+        "error_at_60s_m"] is None
+    res = subprocess.run([*cli_cmd, "replay", str(WARTHOG / "grass_2024_7_29c_seg02"),
+                          "--adapt"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "--outage" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_evaluate_outage_reports_fixed_and_adaptive_models(cli_cmd, tmp_path):
+    peer = REPO / "test" / "data" / "peer_tracked"
+    out = tmp_path / "e.json"
+    res = subprocess.run([*cli_cmd, "evaluate", "--params", str(REPO / "config/peer_tracked.yaml"),
+                          "--train", str(peer / "general"), "--test", str(peer / "pivot"),
+                          str(peer / "turn_v1.5_R4"), "--outage", "0.5", "--output", str(out),
+                          "--jobs", "2"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "outage" in res.stdout and "dynamics_adaptive" in res.stdout
+    rep = json.loads(out.read_text())
+    for t in rep["tests"]:
+        o = t["outage"]
+        assert 0 < o["start_s"] < o["end_s"] and o["distance_m"] > 1.0
+        assert set(o["models"]) == {"dynamics", "dynamics_adaptive", "kinematic",
+                                    "kinematic_adaptive"}
+    s = rep["outage_summary"]
+    assert all(math.isfinite(s[m]["mean_error_m"]) for m in s)
+    res = subprocess.run([*cli_cmd, "evaluate", "--train", str(peer / "general"), "--test",
+                          str(peer / "pivot"), "--outage", "1.5"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2 and "--outage" in res.stderr and "Traceback" not in res.stderr

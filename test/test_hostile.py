@@ -1,0 +1,473 @@
+"""Issue 10's hostile inputs, one test per case: bounded work, one clear line, nothing
+half-written. Real subprocesses, real bags, real files; the helpers are shared with
+test_fuzz.py."""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import resource
+import signal
+import subprocess
+import time
+import tracemalloc
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.model.parameters import Parameters
+from trackdyn_odom.tools.bagio import NS, BagWriter, float64, iter_raw, odometry, read_bag
+
+REPO = Path(__file__).resolve().parents[1]
+SAND = REPO / "config" / "sand.yaml"
+T0_NS = 1000 * NS
+
+
+# -- helpers (also used by test_fuzz.py) ------------------------------------------------------
+
+def run_cli(cli_cmd: list[str], *args, timeout_s: float = 120.0, fsize: Optional[int] = None,
+            address_space: Optional[int] = None, stdin: Optional[bytes] = None,
+            env: Optional[dict] = None) -> tuple[subprocess.CompletedProcess, float]:
+    """The command in a subprocess (with optional file-size and memory limits); returns the
+    result and its wall time [s]."""
+    def limits() -> None:
+        if fsize is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+        if address_space is not None:
+            resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
+
+    t0 = time.monotonic()
+    res = subprocess.run([*cli_cmd, *map(str, args)], capture_output=True, timeout=timeout_s,
+                         preexec_fn=limits, input=stdin, env=env)
+    return res, time.monotonic() - t0
+
+
+def text(res: subprocess.CompletedProcess) -> str:
+    return res.stderr.decode("utf-8", "replace")
+
+
+def assert_one_line_error(res: subprocess.CompletedProcess, *words: str) -> str:
+    """Exit 2, one line on stderr naming ``words``, short, no traceback."""
+    err = text(res).strip()
+    assert res.returncode == 2, (res.returncode, err[-2000:])
+    assert "Traceback" not in err, err[-2000:]
+    assert len(err.splitlines()) == 1 and len(err) <= 400, err[:2000]
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def digest(path: Path) -> Optional[str]:
+    """A hash of a file or of a directory tree (names and contents); None if missing."""
+    if not path.exists():
+        return None
+    h = hashlib.sha256()
+    for p in sorted([path] if path.is_file() else path.rglob("*")):
+        h.update(str(p.relative_to(path.parent)).encode())
+        if p.is_file():
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def leftovers(directory: Path) -> list[str]:
+    """Temporary files or directories an atomic writer left behind."""
+    return sorted(p.name for p in directory.iterdir() if p.name.startswith(".")
+                  and (".tmp" in p.name or p.name.endswith(".old")))
+
+
+def read_only_dir(tmp_path: Path) -> Path:
+    """A directory nobody can write to: a chmod 555 one, or /sys where we are root."""
+    if os.geteuid() != 0:
+        d = tmp_path / "ro"
+        d.mkdir()
+        d.chmod(0o555)
+        return d
+    try:
+        probe = Path("/sys") / ".trackdyn-probe"
+        probe.touch()
+        probe.unlink()
+    except OSError:
+        return Path("/sys")
+    pytest.skip("no read-only directory available")
+
+
+def write_bag(path: Path, seconds: float = 12.0, left: Callable[[int], float] = lambda k: 1.0,
+              right: Callable[[int], float] = lambda k: 1.2, truth: bool = True,
+              truth_x: Callable[[int, float], float] = lambda k, s: s,
+              truth_y: Callable[[int, float], float] = lambda k, s: 0.01 * s * s,
+              gap_s: float = 0.0, garbage_every: int = 0, rate_hz: int = 50,
+              truth_dup: bool = False) -> Path:
+    """A small bag: sprocket speeds at ``rate_hz`` and truth at 20 Hz for ``seconds``; with
+    ``gap_s``, a second such stretch after a silence of that length; every
+    ``garbage_every``-th left sample an undecodable payload; with ``truth_dup`` every truth
+    time twice."""
+    with BagWriter(path) as w:
+        for part in range(2 if gap_s else 1):
+            start = T0_NS + part * (int(seconds * NS) + int(gap_s * NS))
+            for k in range(int(seconds * rate_hz)):
+                t = start + k * NS // rate_hz
+                if garbage_every and k % garbage_every == 0:
+                    w.write_raw("/left_sprocket_speed", "std_msgs/msg/Float64", t, b"\x00\x01")
+                else:
+                    w.write("/left_sprocket_speed", "std_msgs/msg/Float64", t, float64(left(k)))
+                w.write("/right_sprocket_speed", "std_msgs/msg/Float64", t, float64(right(k)))
+            for k in range(int(seconds * 20)) if truth else ():
+                t = start + (k // 2 * 2 if truth_dup else k) * NS // 20
+                s = k / 20.0
+                w.write("/ground_truth/odom", "nav_msgs/msg/Odometry", t,
+                        odometry(t, truth_x(k, s), truth_y(k, s), 0.02 * s, 1.0, 0.0, 0.02))
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory) -> Path:
+    return write_bag(tmp_path_factory.mktemp("bags") / "small")
+
+
+# -- time gaps: bounded work -----------------------------------------------------------------
+
+GAP_S = 1000 * 3600.0
+
+
+@pytest.fixture(scope="module")
+def gap_bag(tmp_path_factory) -> Path:
+    return write_bag(tmp_path_factory.mktemp("gap") / "gap1000h", seconds=20.0, gap_s=GAP_S)
+
+
+def test_a_1000_hour_gap_is_prepared_in_constant_time_and_memory(gap_bag):
+    """Before: 5.5 GB and MemoryError (each 10 ms step of the gap materialised)."""
+    from trackdyn_odom.tools.calibration import prepare, run_model
+
+    data = read_bag(gap_bag)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    run = prepare(data)
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert elapsed < 5.0 and peak < 50_000_000, (elapsed, peak)
+    assert run.stale_steps.size == 1                      # the gap: one stale step
+    assert 3900 < run.ul.size < 4100                      # 40 s of fresh steps at 100 Hz
+    rows = run_model(Parameters(), run)
+    s = int(run.stale_steps[0])
+    assert np.all(rows[s, 3:] == 0.0) and np.all(rows[s, :3] == rows[s - 1, :3])   # held
+
+
+@pytest.mark.parametrize("args", [["replay"], ["replay", "--truth-topic", "/none"],
+                                  ["calibrate", "--fit", "kinematic.tread_multiplier",
+                                   "--output", "{tmp}/fit.yaml"]])
+def test_a_1000_hour_gap_replays_and_calibrates_in_seconds(cli_cmd, gap_bag, tmp_path, args):
+    """Before: replay without truth and calibrate died with MemoryError after 27-51 s."""
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    res, elapsed = run_cli(cli_cmd, args[0], gap_bag, *args[1:], timeout_s=120,
+                           address_space=6_000_000_000)
+    assert res.returncode == 0, text(res)[-2000:]
+    assert elapsed < 30.0, elapsed
+    if args[0] == "replay":
+        rep = json.loads(res.stdout)
+        assert rep["stale_steps"] >= int(GAP_S * 100) - 100 and rep["model_steps"] < 5000
+        assert "without fresh inputs" in text(res)
+
+
+# -- atomic outputs ----------------------------------------------------------------------------
+
+def _atomic_case(cli_cmd, tmp_path: Path, target: Path, args: list, limit: int) -> None:
+    """The command fails at a file-size limit: exit 2, the previous output untouched, nothing
+    left behind; without the limit a rerun works."""
+    if target.suffix:
+        target.write_text("previous output\n")
+    before = digest(target)
+    res, _ = run_cli(cli_cmd, *args, fsize=limit, timeout_s=300)
+    assert_one_line_error(res)
+    assert digest(target) == before
+    assert leftovers(target.parent) == []
+    res, _ = run_cli(cli_cmd, *args, timeout_s=300)
+    assert res.returncode == 0, text(res)[-2000:]
+    assert digest(target) != before
+
+
+def test_simulate_output_is_atomic(cli_cmd, tmp_path):
+    out = tmp_path / "traj.csv"
+    _atomic_case(cli_cmd, tmp_path, out, ["simulate", "--output", out], 100_000)
+    assert out.read_text().startswith("t,dyn_x")
+
+
+def test_replay_output_and_plots_are_atomic(cli_cmd, tmp_path, small_bag):
+    out = tmp_path / "report.json"
+    _atomic_case(cli_cmd, tmp_path, out, ["replay", small_bag, "--output", out], 300)
+    json.loads(out.read_text())
+    plots = tmp_path / "plots"
+    res, _ = run_cli(cli_cmd, "replay", small_bag, "--plots", plots)
+    assert res.returncode == 0, text(res)
+    before = digest(plots)
+    res, _ = run_cli(cli_cmd, "replay", small_bag, "--plots", plots, fsize=20_000)
+    assert_one_line_error(res, "cannot write the plots")        # before: a 0-byte PNG
+    # every figure is the old one or a whole new one: never empty or cut off
+    assert leftovers(plots) == [] and before is not None
+    for png in plots.iterdir():
+        data = png.read_bytes()
+        assert len(data) > 10_000 and data[:8] == b"\x89PNG\r\n\x1a\n"
+        assert data[-8:] == b"IEND\xaeB`\x82", png.name
+
+
+def test_calibrate_output_is_atomic(cli_cmd, tmp_path, small_bag):
+    out = tmp_path / "fitted.yaml"
+    _atomic_case(cli_cmd, tmp_path, out, ["calibrate", small_bag, "--fit",
+                                          "kinematic.tread_multiplier", "--output", out], 500)
+
+
+def test_scenario_bag_is_atomic_and_a_rerun_works(cli_cmd, tmp_path):
+    """Before: a failed scenario left a bag that blocked the rerun ('exists already')."""
+    bag = tmp_path / "circle"
+    res, _ = run_cli(cli_cmd, "scenario", "circle", "--output", bag, fsize=50_000)
+    assert_one_line_error(res, "cannot write", str(bag))
+    assert not bag.exists() and leftovers(tmp_path) == []
+    res, _ = run_cli(cli_cmd, "scenario", "circle", "--output", bag)
+    assert res.returncode == 0, text(res)
+    assert read_bag(bag).truth is not None
+    res, _ = run_cli(cli_cmd, "scenario", "circle", "--output", bag)
+    assert_one_line_error(res, "exists already")
+
+
+# -- hostile YAML ------------------------------------------------------------------------------
+
+def _bomb(levels: int, width: int, leaf: str = "x") -> str:
+    lines = [f"a0: &a0 [{', '.join([leaf] * width)}]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * width)}]" for i in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+HOSTILE_YAML = {
+    "alias_bomb": (_bomb(10, 9) + "trackdyn_odom:\n  ros__parameters:\n    vehicle: "
+                   "{mass_kg: *a9}\n", "aliases expand"),
+    "bomb_in_message": (_bomb(9, 4, "x" * 16) + "trackdyn_odom:\n  ros__parameters:\n    "
+                        "bogus: *a8\n", "aliases expand"),
+    "deep_nesting": ("trackdyn_odom:\n  ros__parameters:\n    x: " + "[" * 50000 + "]" * 50000
+                     + "\n", "nested deeper"),
+    "deep_mapping": ("trackdyn_odom:\n  ros__parameters:\n    x: " + "{a: " * 3000 + "1"
+                     + "}" * 3000 + "\n", "nested deeper"),
+    "recursive_alias": ("a: &a [*a]\ntrackdyn_odom:\n  ros__parameters: {}\n", "recursive"),
+    "duplicate_key": ("trackdyn_odom:\n  ros__parameters:\n    vehicle:\n      mass_kg: 13000\n"
+                      "      mass_kg: 1300\n", "duplicate key 'mass_kg'"),
+    "nested_and_dotted": ("trackdyn_odom:\n  ros__parameters:\n    vehicle.mass_kg: 13000\n"
+                          "    vehicle: {mass_kg: 1300}\n", "given twice"),
+    "oversize": ("trackdyn_odom:\n  ros__parameters: {}\n" + "# pad\n" * 200_000, "larger than"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_YAML))
+def test_hostile_yaml_is_refused_with_one_line(cli_cmd, tmp_path, name):
+    """Before: 107 s and 5.2 GB, a 226 MB line, RecursionError, or silently accepted."""
+    body, words = HOSTILE_YAML[name]
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(body)
+    res, elapsed = run_cli(cli_cmd, "simulate", "--params", path, timeout_s=60,
+                           address_space=3_000_000_000)
+    assert_one_line_error(res, str(path), words)
+    assert elapsed < 15.0
+
+
+@pytest.mark.parametrize("raw, words", [(bytes(range(256)) * 4, "not UTF-8"),
+                                         ("trackdyn_odom:\n  ros__parameters: {}\n# Gel\xe4nde\n"
+                                          .encode("latin-1"), "not UTF-8 text (byte 0xe4")])
+def test_non_utf8_yaml_is_refused(cli_cmd, tmp_path, raw, words):
+    path = tmp_path / "p.yaml"
+    path.write_bytes(raw)
+    res, _ = run_cli(cli_cmd, "simulate", "--params", path)
+    assert_one_line_error(res, str(path), words)
+
+
+def test_a_bag_whose_metadata_is_an_alias_bomb_is_refused(cli_cmd, tmp_path, small_bag):
+    import shutil
+
+    bag = tmp_path / "bomb"
+    shutil.copytree(small_bag, bag)
+    meta = bag / "metadata.yaml"
+    meta.write_text(_bomb(10, 9) + meta.read_text())
+    res, elapsed = run_cli(cli_cmd, "replay", bag, timeout_s=60, address_space=3_000_000_000)
+    assert_one_line_error(res, "metadata.yaml", "aliases expand")
+    assert elapsed < 15.0
+
+
+# -- hostile CSVs and arguments ----------------------------------------------------------------
+
+HOSTILE_CSV = {
+    "latin1": ("t,u_l,u_r\n0,1,1\n1,1,1 # \xe9\n".encode("latin-1"), "line 3: not UTF-8"),
+    "binary": (bytes(range(256)) * 8, "not UTF-8"),
+    "huge_field": (b"t,u_l,u_r\n0,1," + b"1" * 131073 + b"\n", "field larger than"),
+    "long_number": (b"t,u_l,u_r\n0,1,1\n1," + b"9" * 5000 + b",1\n", "5000 characters"),
+    "t_1e308": (b"t,u_l,u_r\n0,1,1\n1e308,1,1\n", "beyond"),
+    "span_1e7_s": (b"t,u_l,u_r\n0,1,1\n1e7,1,1\n", "more than 10000000"),
+    "speed_1e308": (b"t,u_l,u_r\n0,1e308,1\n10,1,1\n", "faster than max_track_speed_mps"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_CSV))
+def test_hostile_csv_exits_2_with_one_line(cli_cmd, tmp_path, name):
+    raw, words = HOSTILE_CSV[name]
+    path = tmp_path / f"{name}.csv"
+    path.write_bytes(raw)
+    out = tmp_path / "out.csv"
+    res, elapsed = run_cli(cli_cmd, "simulate", "--input", path, "--output", out,
+                           address_space=3_000_000_000)
+    assert_one_line_error(res, words)
+    assert elapsed < 15.0 and not out.exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["simulate", "--rate", "inf"], "--rate inf"), (["simulate", "--rate", "1e9"], "--rate"),
+    (["demo", "--rate", "0"], "--rate 0"), (["bench", "--hours", "inf"], "--hours"),
+    (["evaluate", "--train", "x", "--test", "y", "--jobs", "100000"], "--jobs"),
+    (["calibrate", "x", "--output", "o.yaml", "--settle-s", "nan"], "--settle-s"),
+    (["calibrate", "x", "--output", "o.yaml", "--fit", ","], "no parameter names"),
+    (["play", "x", "--clock-hz", "1e12"], "--clock-hz"),
+    (["record", "x", "--duration", "inf"], "--duration"),
+])
+def test_absurd_options_are_refused_before_any_work(cli_cmd, tmp_path, args, words):
+    res, elapsed = run_cli(cli_cmd, *args, timeout_s=60, env=dict(os.environ))
+    assert_one_line_error(res, words)
+    assert elapsed < 15.0
+
+
+@pytest.mark.parametrize("command", ["bench", "scenario", "record", "demo", "replay --plots",
+                                     "simulate", "evaluate"])
+def test_unwritable_or_missing_output_directories_are_refused_up_front(cli_cmd, tmp_path,
+                                                                       small_bag, command):
+    ro = read_only_dir(tmp_path)
+    for where in (ro / "out", ro / "missing" / "out"):
+        args = {"bench": ["bench", "--output", f"{where}.json"],
+                "scenario": ["scenario", "circle", "--output", where],
+                "record": ["record", where, "--duration", "1"],
+                "demo": ["demo", "--output", where],
+                "replay --plots": ["replay", small_bag, "--plots", where],
+                "simulate": ["simulate", "--output", f"{where}.csv"],
+                "evaluate": ["evaluate", "--train", small_bag, "--test", small_bag,
+                             "--output", f"{where}.json"]}[command]
+        res, elapsed = run_cli(cli_cmd, *args, timeout_s=60)
+        assert_one_line_error(res, "cannot write")
+        assert elapsed < 15.0                              # before the work, not after
+
+
+# -- data checks -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("command", ["replay", "calibrate"])
+@pytest.mark.parametrize("kind, words", [
+    ("left_nan", "no usable left sprocket speed"),
+    ("truth_nan", "truth poses on /ground_truth/odom are not finite"),
+])
+def test_unusable_data_is_refused_not_filled_in(cli_cmd, tmp_path, command, kind, words):
+    """Before: the NaN side ran as 0 m/s (replay exit 0, calibrate a fitted phi with a tiny
+    sigma); NaN truth gave invalid JSON and a TypeError, or a scipy traceback."""
+    bag = write_bag(tmp_path / kind, left=(lambda k: math.nan) if kind == "left_nan"
+                    else (lambda k: 1.0),
+                    truth_x=(lambda k, s: math.nan if k == 40 else s) if kind == "truth_nan"
+                    else (lambda k, s: s))
+    out = tmp_path / "out"
+    args = ["--output", out] if command == "calibrate" else []
+    res, _ = run_cli(cli_cmd, command, bag, *args)
+    assert_one_line_error(res, words, str(bag))
+    assert not out.exists()
+
+
+def test_garbage_payloads_and_dropped_samples_are_counted(cli_cmd, tmp_path):
+    bag = write_bag(tmp_path / "garbage", garbage_every=10,
+                    right=lambda k: math.inf if k % 7 == 0 else 1.2)
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    assert res.returncode == 0, text(res)
+    rep = json.loads(res.stdout)
+    assert rep["skipped_messages"] == 60 and rep["dropped_samples"] == 86
+    assert "60 messages could not be decoded" in text(res)
+    assert "86 sprocket samples were dropped" in text(res)
+
+
+def _strict_json(raw: str):
+    def refuse(token: str):
+        raise ValueError(f"invalid JSON token {token}")
+    return json.loads(raw, parse_constant=refuse)
+
+
+def test_replay_json_has_no_nan_tokens(cli_cmd, tmp_path):
+    """A truth that never moves: the distance is 0 and the percentage has no value."""
+    bag = write_bag(tmp_path / "still", truth_x=lambda k, s: 0.0, truth_y=lambda k, s: 0.0)
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    assert res.returncode == 0, text(res)
+    rep = _strict_json(res.stdout.decode())
+    dyn = rep["models"]["dynamics"]
+    assert dyn["mean_position_error_pct"] is None
+    assert "zero length" in dyn["null_reasons"]["mean_position_error_pct"]
+
+
+def test_json_text_replaces_non_finite_numbers_and_says_why():
+    from trackdyn_odom.tools.files import json_text
+
+    out = _strict_json(json_text({"a": [1.0, math.nan], "b": {"c": math.inf}}))
+    assert out["a"] == [1.0, None] and out["b"]["c"] is None
+    assert set(out["null_reasons"]) == {"a[1]", "b.c"}
+
+
+# -- play and record ---------------------------------------------------------------------------
+
+def test_play_refuses_unknown_topics_and_skips_garbage(cli_cmd, tmp_path):
+    bag = write_bag(tmp_path / "g", seconds=1.0, garbage_every=5, truth=False)
+    res, _ = run_cli(cli_cmd, "play", bag, "--topics", "/nothing")
+    assert_one_line_error(res, "no topic /nothing")            # before: played every topic
+    res, _ = run_cli(cli_cmd, "play", bag, "--rate", "5")
+    assert res.returncode == 0 and "Traceback" not in text(res), text(res)
+    assert "10 undecodable skipped" in res.stdout.decode()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_play_and_record_stop_on_a_signal_with_status_0(cli_cmd, tmp_path, sig):
+    """Before: a traceback (publisher's context is invalid) and exit 1."""
+    bag = write_bag(tmp_path / "long", seconds=60.0, truth=False)
+    rec_bag = tmp_path / "recorded"
+    player = subprocess.Popen([*cli_cmd, "play", str(bag)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE)
+    recorder = subprocess.Popen([*cli_cmd, "record", str(rec_bag), "--topics",
+                                 "left_sprocket_speed:std_msgs/msg/Float64"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(6.0)
+    for p in (player, recorder):
+        p.send_signal(sig)
+    outs = []
+    for p in (player, recorder):
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 0, err.decode()[-2000:]
+        assert b"Traceback" not in err
+        outs.append(out.decode())
+    assert "(interrupted)" in outs[0]
+    # the recording is a finished bag with what was played
+    recorded = sum(1 for _ in iter_raw(rec_bag))
+    assert recorded > 50 and f"recorded {recorded} messages" in outs[1]
+    assert leftovers(tmp_path) == []
+
+
+def test_record_of_an_unknown_type_leaves_no_bag(cli_cmd, tmp_path):
+    bag = tmp_path / "rec"
+    res, _ = run_cli(cli_cmd, "record", bag, "--topics", "x:foo/msg/Bar", "--duration", "1")
+    assert_one_line_error(res, "unknown message type 'foo/msg/Bar'")
+    assert not bag.exists() and leftovers(tmp_path) == []
+
+
+# -- a trace of nothing left half-written by a kill ---------------------------------------------
+
+def test_a_killed_writer_leaves_the_previous_file(cli_cmd, tmp_path):
+    """SIGKILL in the middle of writing a long CSV: the target keeps its old content (the
+    hidden temporary file is all that remains)."""
+    src = tmp_path / "long.csv"
+    src.write_text("t,u_l,u_r\n0,1,1\n20000,1,1.2\n")        # 2 million steps
+    out = tmp_path / "out.csv"
+    out.write_text("previous\n")
+    p = subprocess.Popen([*cli_cmd, "simulate", "--input", str(src), "--output", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any(f.name.startswith(".out.csv.")
+                                                  for f in tmp_path.iterdir()):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    p.kill()
+    p.communicate(timeout=30)
+    assert out.read_text() == "previous\n"

@@ -1,0 +1,123 @@
+"""The propagated pose covariance: the textbook recursion, its growth, and honest 95 % ellipses
+on held-out Warthog drives after calibration."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.model.covariance import (CHI2_2D_95, COV_MAX, PoseCovariance,
+                                            inside_ellipse_95)
+from trackdyn_odom.model.models import KinematicModel
+from trackdyn_odom.model.parameters import NodeSettings
+from trackdyn_odom.model.stepping import NS, FixedRateStepper
+
+REPO = Path(__file__).resolve().parents[1]
+DRIVES = REPO / "test" / "data" / "warthog_drive"
+
+
+def reference(rows, pose0, p0, density, dt, half_tread):
+    """P <- F P F^T + G S G^T dt, written out with matrices."""
+    p = p0.copy()
+    prev = np.asarray(pose0, dtype=float)
+    out = []
+    for r in rows:
+        d = r[:2] - prev[:2]
+        f = np.eye(3)
+        f[0, 2], f[1, 2] = -d[1], d[0]
+        thm = 0.5 * (prev[2] + r[2])
+        g = np.zeros((3, 3))
+        g[:2, :2] = [[math.cos(thm), -math.sin(thm)], [math.sin(thm), math.cos(thm)]]
+        g[2, 2] = 1.0
+        moving = abs(r[3]) + abs(r[4]) + half_tread * abs(r[5]) >= 0.01
+        p = f @ p @ f.T + (g @ np.diag(density) @ g.T * dt if moving else 0.0)
+        out.append(p.copy())
+        prev = r[:3]
+    return np.array(out)
+
+
+def test_the_kernel_is_the_textbook_recursion(sand):
+    rng = np.random.default_rng(3)
+    n = 400
+    ul = np.repeat(rng.uniform(-3, 3, n // 20), 20)
+    ur = np.repeat(rng.uniform(-3, 3, n // 20), 20)
+    ul[100:140] = ur[100:140] = 0.0                       # a standstill
+    rows = KinematicModel(sand.replace({"kinematic.icr_longitudinal_m": 0.3,
+                                        "kinematic.model": "icr"}), 100.0).run(ul, ur)
+    var = [0.02, 0.005, 1e6, 1e6, 1e6, 0.003]
+    cov = PoseCovariance([1e-4, 2e-4, 1e6, 1e6, 1e6, 1e-3], var, 0.7, 0.01, 0.82)
+    got = cov.history(rows)
+    want = reference(rows, (0, 0, 0), np.diag([1e-4, 2e-4, 1e-3]),
+                     2 * 0.7 * np.array([0.02, 0.005, 0.003]), 0.01, 0.82)
+    assert np.allclose(got, want, rtol=1e-10, atol=1e-15)
+    assert np.array_equal(got[139], got[100])              # no growth while standing
+    assert np.all(np.linalg.eigvalsh(got) > 0)
+
+
+def stepper_drive(sand, rate_hz, seconds, ul, ur, **cfg):
+    st = FixedRateStepper(sand, rate_hz, 0.5, NodeSettings(**cfg))
+    t = np.arange(int(seconds * 50)) / 50.0
+    for ti in t:
+        st.add_sample(int(ti * NS), 0, ul)
+        st.add_sample(int(ti * NS), 1, ur)
+    st.advance_to(int(seconds * NS))
+    return st
+
+
+def test_it_grows_with_distance_and_turning_not_with_the_step_rate(sand):
+    short = stepper_drive(sand, 100.0, 10.0, 2.0, 2.0).kinematic_cov.matrix
+    long = stepper_drive(sand, 100.0, 20.0, 2.0, 2.0).kinematic_cov.matrix
+    # heading uncertainty makes the lateral variance grow faster than the distance
+    assert long[1, 1] > 4.0 * short[1, 1] and long[0, 0] > 1.9 * short[0, 0]
+    turning = stepper_drive(sand, 100.0, 20.0, 1.5, 2.5).kinematic_cov.matrix
+    assert turning[0, 0] + turning[1, 1] != pytest.approx(long[0, 0] + long[1, 1], rel=0.05)
+    fine = stepper_drive(sand, 400.0, 20.0, 2.0, 2.0).kinematic_cov.matrix
+    assert fine == pytest.approx(long, rel=0.02)             # a density, not a per-step noise
+    parked = stepper_drive(sand, 100.0, 20.0, 0.0, 0.0).kinematic_cov.matrix
+    assert np.allclose(parked, np.diag([1e-6, 1e-6, 1e-6]))  # standing still: no drift
+    held = stepper_drive(sand, 100.0, 1e4, 30.0, -30.0, twist_covariance_diagonal=[1e6] * 6,
+                         kinematic_twist_covariance_diagonal=[1e6] * 6,
+                         kinematic_twist_error_correlation_s=3600.0)
+    assert np.all(np.isfinite(held.kinematic_cov.matrix))
+    assert np.diag(held.kinematic_cov.matrix).max() <= COV_MAX * (1 + 1e-12)
+
+
+def test_the_95_percent_ellipse():
+    rng = np.random.default_rng(0)
+    cov = np.array([[4.0, 1.5], [1.5, 1.0]])
+    err = rng.multivariate_normal([0, 0], cov, 200_000)
+    frac = inside_ellipse_95(err, np.broadcast_to(cov, (err.shape[0], 2, 2))).mean()
+    assert frac == pytest.approx(0.95, abs=0.003)
+    assert CHI2_2D_95 == pytest.approx(5.991, abs=1e-3)
+
+
+def test_calibrated_ellipses_are_honest_on_the_other_day(tmp_path, cli_cmd):
+    """Calibrate on the 2024-07-18 drives, replay the 2024-07-29 ones: the fraction of truth
+    positions inside the published 95 % ellipse, over all test bags, is in [0.8, 0.99] for
+    both models (neither overconfident nor useless)."""
+    out = tmp_path / "w18.yaml"
+    train = sorted(str(p) for p in DRIVES.glob("grass_2024_7_18*"))
+    res = subprocess.run([*cli_cmd, "calibrate", *train, "--params",
+                          str(REPO / "config" / "warthog.yaml"), "--truth-delay", "0.2",
+                          "--output", str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "twist_error_correlation_s" in out.read_text()
+    inside = {"dynamics": 0.0, "kinematic": 0.0}
+    total = 0
+    for bag in sorted(DRIVES.glob("grass_2024_7_29*")):
+        rep = tmp_path / f"{bag.name}.json"
+        res = subprocess.run([*cli_cmd, "replay", str(bag), "--params", str(out),
+                              "--truth-delay", "0.2", "--output", str(rep)],
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        report = json.loads(rep.read_text())
+        n = report["truth_samples"]
+        total += n
+        for model in inside:
+            inside[model] += n * report["models"][model]["position_coverage_95"]
+    for model, count in inside.items():
+        assert 0.8 <= count / total <= 0.99, (model, count / total)

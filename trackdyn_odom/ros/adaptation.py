@@ -1,0 +1,133 @@
+"""The node's online calibration: reference input, worker process, switch-in, service.
+
+With ``adapt: true`` the node subscribes to ``reference_topic`` (nav_msgs/Odometry from a
+GNSS/INS driver or a lidar localiser; pose in any fixed frame) and keeps the window of
+:class:`trackdyn_odom.tools.adapt.Adapter`. Fits run in one worker *process* (spawned, so
+that it shares no DDS threads with the node, and the numba kernels never hold the node's
+GIL): the stepping timer only hands over a window and, when a result is back, switches
+accepted sets in at the next step boundary. A reference older than ``reference_timeout_s``
+freezes the adaptation (no new fits; the values in use stay). ``~/save_parameters``
+(std_srvs/Trigger) writes the current set as a complete parameter file to
+``adapt_output_path``, which the node loads as it is.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Any, Callable, Optional
+
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from ..model.parameters import NodeSettings, Parameters
+from ..model.stepping import NS, FixedRateStepper
+from ..tools.adapt import AdaptSettings, Adapter, refit_models
+from ..tools.paramfile import write_parameter_file
+
+__all__ = ["OnlineAdaptation"]
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class OnlineAdaptation:
+    """Reference subscription, adaptation window, worker and ``~/save_parameters``."""
+
+    def __init__(self, node: Node, params: Parameters, cfg: NodeSettings,
+                 stepper: FixedRateStepper, now_ns: Callable[[], int]) -> None:
+        self._node = node
+        self._cfg = cfg
+        self._stepper = stepper
+        self._now_ns = now_ns
+        self.adapter = Adapter(params, cfg.rate_hz, AdaptSettings.from_node(cfg))
+        self._last_ref_ns: Optional[int] = None
+        self._future: Optional[Future] = None
+        self._pool: Optional[ProcessPoolExecutor] = None
+        self.frozen = True
+        node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10)
+        node.create_service(Trigger, "~/save_parameters", self._on_save)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_sample(self, t_ns: int, side: int, u_mps: float) -> None:
+        self.adapter.buffer.add_sample(t_ns, side, u_mps)
+
+    def _on_reference(self, msg: Odometry) -> None:
+        t_ns = self._now_ns()      # the samples' clock: a reference's own stamps may differ
+        p = msg.pose.pose
+        if self.adapter.buffer.add_reference(t_ns, p.position.x, p.position.y,
+                                             _yaw(p.orientation)):
+            self._last_ref_ns = t_ns
+
+    # -- stepping timer ----------------------------------------------------------------------
+    def step(self, now_ns: int) -> None:
+        """Called by the stepping timer after each advance: switch in finished fits, start a
+        due one. Never waits for a fit."""
+        if self._future is not None and self._future.done():
+            future, self._future = self._future, None
+            try:
+                outcomes = future.result()
+            except Exception as exc:          # a failed worker: keep the values, say so once
+                self._node.get_logger().warning(f"adaptation fit failed: {exc}")
+                outcomes = {}
+            self.adapter.apply(outcomes, now_ns)
+            for model, out in outcomes.items():
+                if out.accepted:
+                    target = self._stepper.dynamics if model == "dynamics" \
+                        else self._stepper.kinematic
+                    target.set_parameters(out.params)
+        timeout_ns = int(self._cfg.reference_timeout_s * NS)
+        self.frozen = self._last_ref_ns is None or now_ns - self._last_ref_ns > timeout_ns
+        if self.frozen or self._future is not None or not self.adapter.due(now_ns):
+            return
+        window = self.adapter.take_window(now_ns)
+        if window is None:
+            return
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1,
+                                             mp_context=multiprocessing.get_context("spawn"))
+        self._future = self._pool.submit(refit_models, window, dict(self.adapter.params),
+                                         self._cfg.rate_hz, self.adapter.settings)
+
+    # -- diagnostics, service, shutdown ------------------------------------------------------
+    def diagnostics(self, now_ns: int) -> dict[str, str]:
+        out = {"adapt_state": "frozen (no fresh reference)" if self.frozen else "adapting"}
+        for model in self.adapter.params:
+            last = self.adapter.last[model]
+            since = self.adapter.last_accept_ns[model]
+            out[f"adapt_{model}_accepted"] = str(self.adapter.accepted[model])
+            out[f"adapt_{model}_rejected"] = str(self.adapter.rejected[model])
+            out[f"adapt_{model}_since_accept_s"] = "never" if since is None \
+                else f"{(now_ns - since) / NS:.1f}"
+            if last is not None:
+                out[f"adapt_{model}_window_cost"] = f"{last.cost_before:.4g}"
+                out[f"adapt_{model}_last"] = last.reason
+            for name, value in self.adapter.params[model].to_flat().items():
+                if name in (last.values if last is not None else {}):
+                    out[name] = f"{value:.6g}"
+        out["reference_rejected"] = str(self.adapter.buffer.rejected_reference)
+        return out
+
+    def _on_save(self, request: Trigger.Request, response: Trigger.Response):
+        path = self._cfg.adapt_output_path
+        header = (f"Adapted online by the trackdyn_odom node "
+                  f"{self._node.get_fully_qualified_name()}: {self.adapter.accepted} accepted "
+                  f"fits, {self.adapter.rejected} rejected.")
+        extras: dict[str, Any] = {k: v for k, v in self._cfg.as_dict().items() if v is not None}
+        try:
+            write_parameter_file(path, self.adapter.merged(), header, extras)
+        except OSError as exc:
+            response.success = False
+            response.message = f"cannot write {path}: {exc.strerror}"
+            return response
+        response.success = True
+        response.message = f"wrote {path}"
+        self._node.get_logger().info(response.message)
+        return response
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None

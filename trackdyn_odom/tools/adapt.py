@@ -1,0 +1,450 @@
+"""Online calibration while a position reference is available, and its offline twin.
+
+The vehicles this package serves have GNSS/INS or lidar localisation most of the time and need
+odometry when it drops out; terrain changes from field to field. While a reference is there,
+the last ``window_s`` seconds of sprocket samples and reference poses are kept and, every
+``period_s``, the calibrated set is re-fitted on that window with :func:`calibration.calibrate`
+(the same residuals and parameters as ``calibrate``), warm-started from the values in use.
+
+A new set is accepted only if it lowers the window's cost — on the part of the window it was
+fitted to *and* on its most recent ``validate_fraction``, which the fit never saw (in-window
+cost alone always falls: a short, noisy window would be chased) — is well conditioned (every
+fitted parameter excited, finite uncertainty; a parameter the window does not determine keeps
+its current value) and lies inside its fit range; else the old set stays and the rejection is
+counted with its reason. The reference never moves the
+odometry: accepted sets switch in at a step boundary and the pose carries on (fusing is
+robot_localization's job). A reference that is not plausible — non-finite, jumping faster than
+the vehicle can move, or travelling a path that the wheel speeds cannot explain — is dropped
+or makes its window unusable, so garbage never reaches the parameters.
+
+:class:`Adapter` is the engine shared by the node (a worker process, so the fit never blocks
+the stepping timer) and :func:`outage_replay`, the offline twin behind ``replay --adapt
+--outage`` and ``evaluate --outage``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from ..model.models import DynamicsModel, KinematicModel
+from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
+from ..model.stepping import NS
+from .bagio import BagData, BagError, Samples, Truth
+from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
+                          model_at_truth, objective_cost, prepare)
+from .evaluation import path_length
+
+__all__ = ["AdaptSettings", "Adapter", "Outcome", "WindowBuffer", "outage_replay",
+           "outage_metrics", "outage_report", "parse_outage", "refit", "refit_models"]
+
+
+def _node_default(name: str) -> Any:
+    return NODE_SPEC_BY_NAME[name].default
+
+
+@dataclass(frozen=True)
+class AdaptSettings:
+    """How the online fit runs; window, period and speed limit are the node's parameters
+    (:meth:`from_node`), the rest fixed choices of this module."""
+
+    window_s: float = _node_default("adapt_window_s")      # data the fit sees
+    period_s: float = _node_default("adapt_period_s")      # time between fits
+    min_window_s: float = 10.0        # no fit on less reference than this
+    settle_s: float = 3.0             # the window's model starts at rest: skip its start
+    max_evaluations: int = 40         # model runs per fit (bounds the CPU per period)
+    objective: str = "rates"          # calibration.OBJECTIVES
+    max_speed_mps: float = _node_default("max_track_speed_mps")   # faster reference: garbage
+    validate_fraction: float = 0.3    # the window's most recent part, held out of the fit
+    dynamics_fit: tuple[str, ...] = DEFAULT_FIT
+    kinematic_fit: Optional[tuple[str, ...]] = None   # default: the baseline's own set
+
+    @classmethod
+    def from_node(cls, cfg: NodeSettings) -> "AdaptSettings":
+        """The settings the node parameters give (the node and the offline twin alike)."""
+        return cls(window_s=cfg.adapt_window_s, period_s=cfg.adapt_period_s,
+                   max_speed_mps=cfg.max_track_speed_mps)
+
+
+@dataclass
+class Outcome:
+    """One refit of one model: accepted or not, why, and the window cost before and after."""
+
+    model: str
+    accepted: bool
+    reason: str
+    params: Parameters
+    cost_before: float = math.nan
+    cost_after: float = math.nan
+    values: dict[str, float] = field(default_factory=dict)
+
+
+class WindowBuffer:
+    """The last ``window_s`` of sprocket samples [m/s] and reference poses, at int64 ns."""
+
+    def __init__(self, window_s: float, max_speed_mps: float = 30.0) -> None:
+        self.window_ns = int(window_s * NS)
+        self.max_speed_mps = max_speed_mps
+        self._samples: tuple[deque, deque] = (deque(), deque())
+        self._ref: deque = deque()
+        self.rejected_reference = 0
+
+    def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
+        if math.isfinite(u_mps):
+            self._samples[side].append((int(t_ns), float(u_mps)))
+            self._trim(int(t_ns))
+
+    def add_reference(self, t_ns: int, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """Add a reference pose; False (and counted) if it is not plausible."""
+        t_ns = int(t_ns)
+        if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(yaw_rad)):
+            self.rejected_reference += 1
+            return False
+        if self._ref:
+            t0, x0, y0, _ = self._ref[-1]
+            dt = (t_ns - t0) / NS
+            if dt <= 0 or math.hypot(x_m - x0, y_m - y0) > self.max_speed_mps * dt + 0.5:
+                self.rejected_reference += 1          # out of order, or a teleport
+                return False
+        self._ref.append((t_ns, float(x_m), float(y_m), float(yaw_rad)))
+        self._trim(t_ns)
+        return True
+
+    def _trim(self, now_ns: int) -> None:
+        start = now_ns - self.window_ns
+        for q in (*self._samples, self._ref):
+            while q and q[0][0] < start:
+                q.popleft()
+
+    def clear_reference(self) -> None:
+        self._ref.clear()
+
+    def reference_span_s(self) -> float:
+        return (self._ref[-1][0] - self._ref[0][0]) / NS if len(self._ref) > 1 else 0.0
+
+    def bagdata(self) -> Optional[BagData]:
+        """The window as a bag (the reference as truth), or None without data on both sides."""
+        if not (self._samples[0] and self._samples[1] and len(self._ref) >= 10):
+            return None
+        sides = [Samples(np.array([t for t, _ in q], dtype=np.int64),
+                         np.array([u for _, u in q])) for q in self._samples]
+        ref = np.array([r[1:] for r in self._ref])
+        truth = Truth(np.array([r[0] for r in self._ref], dtype=np.int64), ref[:, 0],
+                      ref[:, 1], ref[:, 2], None)
+        start = min(int(sides[0].t_ns[0]), int(sides[1].t_ns[0]), int(truth.t_ns[0]))
+        end = max(int(sides[0].t_ns[-1]), int(sides[1].t_ns[-1]), int(truth.t_ns[-1]))
+        return BagData(Path("<window>"), sides[0], sides[1], truth, {}, start, end)
+
+
+def _fit_names(model: str, params: Parameters, settings: AdaptSettings) -> list[str]:
+    if model == "dynamics":
+        return list(settings.dynamics_fit)
+    return list(settings.kinematic_fit or KINEMATIC_FIT[params.kinematic.model])
+
+
+def _plausible(window: BagData, params: Parameters) -> Optional[str]:
+    """Why the window's reference cannot be what these wheel speeds did, or None."""
+    truth = window.truth
+    assert truth is not None
+    ref_m = path_length(truth.x_m, truth.y_m)
+    t = np.arange(window.start_ns, window.end_ns, NS // 20, dtype=np.int64)
+    held = [s.u_mps[np.clip(np.searchsorted(s.t_ns, t, side="right") - 1, 0, None)]
+            for s in (window.left, window.right)]
+    wheel_m = float(np.sum(np.abs(0.5 * (held[0] + held[1]))) * 0.05)
+    if wheel_m < 1.0 and ref_m < 1.0:
+        return "the vehicle hardly moved"
+    if not (0.4 * wheel_m <= ref_m <= 2.5 * wheel_m + 1.0):
+        return (f"reference path {ref_m:.1f} m against {wheel_m:.1f} m of track travel: "
+                "not plausible")
+    return None
+
+
+def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
+          settings: AdaptSettings) -> Outcome:
+    """Re-fit ``model``'s calibrated set on one window, warm-started from ``current``."""
+    reason = _plausible(window, current)
+    if reason is not None:
+        return Outcome(model, False, reason, current)
+    try:
+        run = prepare(window, rate_hz, settings.settle_s)
+    except BagError:
+        return Outcome(model, False, "too little reference in the window", current)
+    split = run.t_s[0] + (1.0 - settings.validate_fraction) * (run.t_s[-1] - run.t_s[0])
+    fit_part, held_out = _part(run, run.t_s < split), _part(run, run.t_s >= split)
+    if fit_part.idx.size < 10 or held_out.idx.size < 5:
+        return Outcome(model, False, "too little reference in the window", current)
+    run = fit_part
+    names = _fit_names(model, current, settings)
+    held: list[str] = []
+    for _ in range(2):
+        # a window that does not determine a parameter (not excited, or pushed onto its fit
+        # bound) keeps that parameter's current value; the others are fitted again without it
+        try:
+            fit: FitResult = calibrate([run], current, names, rate_hz, settings.objective,
+                                       settings.max_evaluations)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            return Outcome(model, False, f"fit failed: {exc}", current)
+        weak = [n for n, v, s in zip(fit.names, fit.values, fit.sigma)
+                if not math.isfinite(s) or _on_bound(n, v)
+                or any(w.startswith(n + ":") and "excite" in w for w in fit.warnings)]
+        if not weak or len(weak) == len(names):
+            break
+        held += weak
+        names = [n for n in names if n not in weak]
+    values = {n: float(v) for n, v in zip(fit.names, fit.values)}
+    out = Outcome(model, False, "", current, fit.cost_before, fit.cost_after, values)
+    kept = f" ({', '.join(held)} kept)" if held else ""
+    kind = "dynamics" if model == "dynamics" else "kinematic"
+    if not (math.isfinite(fit.cost_after) and fit.cost_after < fit.cost_before * (1 - 1e-3)):
+        out.reason = "does not lower the window cost" + kept
+    elif not (objective_cost(fit.params, [held_out], rate_hz, kind, settings.objective)
+              < objective_cost(current, [held_out], rate_hz, kind, settings.objective)):
+        out.reason = "does not lower the cost of the window's recent, held-out part" + kept
+    elif weak:
+        out.reason = f"ill-conditioned: {', '.join(weak)} not determined by the window"
+    elif not all(math.isfinite(v) and BOUNDS[n][0] <= v <= BOUNDS[n][1]
+                 for n, v in values.items()):
+        out.reason = "a value outside its fit range"
+    else:
+        out.accepted, out.reason, out.params = True, "accepted" + kept, fit.params
+    return out
+
+
+def _part(run: Run, keep: np.ndarray) -> Run:
+    """The run compared at a subset of its truth samples (the model still runs all steps)."""
+    return dataclasses.replace(run, idx=run.idx[keep], t_s=run.t_s[keep], x=run.x[keep],
+                               y=run.y[keep], yaw=run.yaw[keep], omega=run.omega[keep],
+                               speed=run.speed[keep])
+
+
+def _on_bound(name: str, value: float) -> bool:
+    lo, hi = BOUNDS[name]
+    return value - lo < 1e-3 * (hi - lo) or hi - value < 1e-3 * (hi - lo)
+
+
+def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
+                 settings: AdaptSettings) -> dict[str, Outcome]:
+    """:func:`refit` of every model (a module-level function: the node runs it in a worker
+    process, so that the fit never blocks its stepping timer)."""
+    return {m: refit(window, p, m, rate_hz, settings) for m, p in params.items()}
+
+
+class Adapter:
+    """Per-model online calibration state: current set, counters, last outcome."""
+
+    def __init__(self, params: Parameters, rate_hz: float, settings: AdaptSettings,
+                 models: Sequence[str] = ("dynamics", "kinematic")) -> None:
+        self.settings = settings
+        self.rate_hz = rate_hz
+        self.buffer = WindowBuffer(settings.window_s, settings.max_speed_mps)
+        self.params = {m: params for m in models}
+        self.accepted = {m: 0 for m in models}
+        self.rejected = {m: 0 for m in models}
+        self.last: dict[str, Optional[Outcome]] = {m: None for m in models}
+        self.last_accept_ns: dict[str, Optional[int]] = {m: None for m in models}
+        self.next_fit_ns: Optional[int] = None
+
+    def due(self, now_ns: int) -> bool:
+        """A fit is due: a period has passed and the window holds enough reference."""
+        if self.next_fit_ns is None:
+            self.next_fit_ns = now_ns + int(self.settings.period_s * NS)
+            return False
+        return now_ns >= self.next_fit_ns and \
+            self.buffer.reference_span_s() >= self.settings.min_window_s
+
+    def take_window(self, now_ns: int) -> Optional[BagData]:
+        """The window to fit now (None without enough data); schedules the next fit."""
+        self.next_fit_ns = now_ns + int(self.settings.period_s * NS)
+        return self.buffer.bagdata()
+
+    def run_fits(self, now_ns: int) -> dict[str, Outcome]:
+        """Fit every model on the current window (synchronously) and apply the outcomes."""
+        window = self.take_window(now_ns)
+        if window is None:
+            return {}
+        outcomes = refit_models(window, self.params, self.rate_hz, self.settings)
+        self.apply(outcomes, now_ns)
+        return outcomes
+
+    def merged(self) -> Parameters:
+        """The current set: the dynamics model's parameters with the baseline's section."""
+        dyn = self.params.get("dynamics")
+        kin = self.params.get("kinematic")
+        if dyn is None or kin is None:
+            only = dyn if dyn is not None else kin
+            assert only is not None
+            return only
+        return dyn.replace({f"kinematic.{k}": v for k, v in vars(kin.kinematic).items()})
+
+    def apply(self, outcomes: dict[str, Outcome], now_ns: int) -> None:
+        for m, out in outcomes.items():
+            self.last[m] = out
+            if out.accepted:
+                self.params[m] = out.params
+                self.accepted[m] += 1
+                self.last_accept_ns[m] = now_ns
+            else:
+                self.rejected[m] += 1
+
+
+# -- offline twin ------------------------------------------------------------------------------
+
+def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: AdaptSettings,
+                  outage_start_ns: int, outage_end_ns: Optional[int] = None,
+                  adapt: bool = True) -> dict[str, Any]:
+    """Replay a bag with its truth as the reference until ``outage_start_ns``, then withheld.
+
+    Returns the rows (x, y, theta, vx, vy, omega) of each model at the truth samples
+    (``dynamics``, ``kinematic`` with the fixed set; with ``adapt`` also
+    ``dynamics_adaptive``, ``kinematic_adaptive``), the truth arrays and the adaptation log.
+    The adaptive models run the same steps, switching to each accepted set at the step
+    boundary of the fit's time (as the node does, less the fit's own latency).
+    """
+    if data.truth is None:
+        raise BagError(f"{data.path}: no ground truth: an outage needs a reference")
+    run = prepare(data, rate_hz, settle_s=0.0)
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    dt_ns = int(round(NS / rate_hz))
+    t_start = first - first % dt_ns
+    rows = {"dynamics": model_at_truth(fixed, run, rate_hz, "dynamics"),
+            "kinematic": model_at_truth(fixed, run, rate_hz, "kinematic")}
+    log: list[dict[str, Any]] = []
+    if adapt:
+        adapter = Adapter(fixed, rate_hz, settings)
+        t_l, u_l = data.left.t_ns, data.left.u_mps
+        t_r, u_r = data.right.t_ns, data.right.u_mps
+        tr = data.truth
+        models: dict[str, DynamicsModel | KinematicModel] = {
+            "dynamics": DynamicsModel(fixed, rate_hz), "kinematic": KinematicModel(fixed, rate_hz)}
+        outs = {m: np.empty((run.ul.size, 6)) for m in models}
+        period_ns = int(settings.period_s * NS)
+        step = 0
+        t_fit = t_start + period_ns
+        il = ir = it = 0
+        while step < run.ul.size:
+            # steps up to the next fit time (or the end)
+            stop = min(run.ul.size, max(step + 1, (t_fit - t_start) // dt_ns))
+            for m, model in models.items():
+                outs[m][step:stop] = model.run(run.ul[step:stop], run.ur[step:stop])
+            step = stop
+            now = t_start + step * dt_ns
+            while il < t_l.size and t_l[il] <= now:
+                adapter.buffer.add_sample(int(t_l[il]), 0, float(u_l[il]))
+                il += 1
+            while ir < t_r.size and t_r[ir] <= now:
+                adapter.buffer.add_sample(int(t_r[ir]), 1, float(u_r[ir]))
+                ir += 1
+            while it < tr.t_ns.size and tr.t_ns[it] <= now:
+                if tr.t_ns[it] < outage_start_ns:          # withheld during the outage
+                    adapter.buffer.add_reference(int(tr.t_ns[it]), float(tr.x_m[it]),
+                                                 float(tr.y_m[it]), float(tr.yaw_rad[it]))
+                it += 1
+            if now >= t_fit:
+                t_fit += period_ns
+                if now < outage_start_ns and \
+                        adapter.buffer.reference_span_s() >= settings.min_window_s:
+                    outcomes = adapter.run_fits(now)
+                    for m, out in outcomes.items():
+                        if out.accepted:
+                            models[m].set_parameters(out.params)
+                        log.append({"t_s": round((now - first) / NS, 2), "model": m,
+                                    "accepted": out.accepted, "reason": out.reason,
+                                    "cost_before": _num(out.cost_before),
+                                    "cost_after": _num(out.cost_after),
+                                    "values": {k: float(f"{v:.6g}")
+                                               for k, v in out.values.items()}})
+        rows["dynamics_adaptive"] = outs["dynamics"][run.idx]
+        rows["kinematic_adaptive"] = outs["kinematic"][run.idx]
+    return {"rows": rows, "run": run, "log": log, "first_ns": first, "t_start_ns": t_start}
+
+
+def _num(v: float) -> Optional[float]:
+    return float(f"{v:.6g}") if math.isfinite(v) else None
+
+
+def outage_metrics(replayed: dict[str, Any], outage_start_ns: int,
+                   outage_end_ns: Optional[int] = None) -> dict[str, Any]:
+    """Errors over the outage, every model re-anchored on the truth pose at its start.
+
+    Per model: ``error_at_30s_m``, ``error_at_60s_m`` (None where the outage is shorter),
+    ``final_error_m``, ``mean_error_m`` and ``mean_error_pct`` (of the truth's path over the
+    outage). Raises BagError when the outage holds fewer than 2 truth samples.
+    """
+    run = replayed["run"]
+    t = run.t_s                                   # seconds from the step grid's start
+    origin = replayed["t_start_ns"]
+    t0 = (outage_start_ns - origin) / NS
+    t1 = (outage_end_ns - origin) / NS if outage_end_ns is not None else t[-1] + 1.0
+    sel = np.nonzero((t >= t0) & (t <= t1))[0]
+    if sel.size < 2:
+        raise BagError("the outage holds fewer than 2 ground-truth samples")
+    a = sel[0]
+    tx, ty, tth = run.x[sel], run.y[sel], run.yaw[sel]
+    dist = path_length(tx, ty)
+    out: dict[str, Any] = {}
+    for m, rows in replayed["rows"].items():
+        r = rows[sel]
+        # re-anchor: the model's motion since the outage start, placed on the truth pose there
+        c0, s0 = math.cos(r[0, 2]), math.sin(r[0, 2])
+        dx, dy = r[:, 0] - r[0, 0], r[:, 1] - r[0, 1]
+        lx, ly = c0 * dx + s0 * dy, -s0 * dx + c0 * dy
+        c, s = math.cos(tth[0]), math.sin(tth[0])
+        x, y = tx[0] + c * lx - s * ly, ty[0] + s * lx + c * ly
+        err = np.hypot(x - tx, y - ty)
+        elapsed = t[sel] - t[a]
+
+        def at(seconds: float) -> Optional[float]:
+            if elapsed[-1] < seconds:
+                return None
+            return round(float(np.interp(seconds, elapsed, err)), 4)
+
+        out[m] = {"error_at_30s_m": at(30.0), "error_at_60s_m": at(60.0),
+                  "final_error_m": round(float(err[-1]), 4),
+                  "mean_error_m": round(float(err.mean()), 4),
+                  "mean_error_pct": round(100.0 * float(err.mean()) / dist, 3)
+                  if dist > 0 else None}
+    shift = (origin - replayed["first_ns"]) / NS  # to seconds from the first sample
+    return {"start_s": round(t0 + shift, 3), "end_s": round(float(t[sel[-1]]) + shift, 3),
+            "distance_m": round(dist, 2), "models": out}
+
+
+def parse_outage(text: str) -> tuple[float, Optional[float]]:
+    """``--outage START_S[:END_S]`` (seconds from the first sample) -> (start, end or None)."""
+    start, sep, end = text.partition(":")
+    try:
+        a = float(start)
+        b = float(end) if sep and end.strip() else None
+    except ValueError:
+        raise ValueError(f"--outage {text!r}: expected START_S or START_S:END_S") from None
+    if not (math.isfinite(a) and a >= 0 and (b is None or (math.isfinite(b) and b > a))):
+        raise ValueError(f"--outage {text!r}: need 0 <= START_S < END_S")
+    return a, b
+
+
+def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: AdaptSettings,
+                  start_s: float, end_s: Optional[float] = None,
+                  adapt: bool = True) -> dict[str, Any]:
+    """The ``outage`` block of ``replay --outage`` (and of each ``evaluate --outage`` test):
+    ``start_s``, ``end_s``, ``distance_m``, ``models`` (see :func:`outage_metrics`) and, with
+    ``adapt``, ``adaptation`` (fits accepted and rejected per model, the final values, and the
+    log of every fit)."""
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    start_ns = first + int(round(start_s * NS))
+    end_ns = first + int(round(end_s * NS)) if end_s is not None else None
+    replayed = outage_replay(data, params, rate_hz, settings, start_ns, end_ns, adapt)
+    out = outage_metrics(replayed, start_ns, end_ns)
+    if adapt:
+        log = replayed["log"]
+        out["adaptation"] = {
+            m: {"accepted": sum(1 for e in log if e["model"] == m and e["accepted"]),
+                "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]),
+                "values": next((e["values"] for e in reversed(log)
+                                if e["model"] == m and e["accepted"]), {})}
+            for m in ("dynamics", "kinematic")}
+        out["adaptation"]["log"] = log
+    return out
