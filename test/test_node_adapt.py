@@ -86,9 +86,21 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         h.settle()
         values = {v.key: v.value for v in h.got.diagnostics[-1].status[0].values}
         assert values["adapt_state"] == "adapting"
-        assert int(values["adapt_dynamics_accepted"]) >= 2
+        assert int(values["adapt_dynamics_accepted"]) >= 1     # 1 Hz, may trail the count
         assert "terrain.lateral_shear_ratio" in values
-        # ~/save_parameters writes a complete parameter file
+        # reference lost: the adaptation freezes, the values stay
+        drive.reference = False
+        drive.run(3.0)
+        deadline = time.monotonic() + 60.0           # a fit already handed over may land
+        while h.node._adapt._future is not None and time.monotonic() < deadline:
+            drive.run(0.5)
+        counts = (dict(adapter.accepted), dict(adapter.rejected))
+        kappa = adapter.params["dynamics"].terrain.lateral_shear_ratio
+        drive.run(15.0)
+        assert h.node._adapt.frozen
+        assert (dict(adapter.accepted), dict(adapter.rejected)) == counts
+        assert adapter.params["dynamics"].terrain.lateral_shear_ratio == kappa
+        # ~/save_parameters writes the current set as a complete parameter file
         client = h.tester.create_client(Trigger, "/trackdyn_odom/save_parameters")
         assert client.wait_for_service(timeout_sec=10.0)
         future = client.call_async(Trigger.Request())
@@ -97,14 +109,6 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         saved, extras = load(out, extra_keys=NODE_KEYS)
         assert extras["adapt"] is True
         assert saved.terrain.lateral_shear_ratio == pytest.approx(kappa, rel=1e-5)
-        # reference lost: the adaptation freezes, the values stay
-        drive.reference = False
-        drive.run(3.0)
-        counts = (dict(adapter.accepted), dict(adapter.rejected))
-        drive.run(15.0)
-        assert h.node._adapt.frozen
-        assert (dict(adapter.accepted), dict(adapter.rejected)) == counts
-        assert adapter.params["dynamics"].terrain.lateral_shear_ratio == kappa
     finally:
         h.close()
     # the node starts from the saved file as it is

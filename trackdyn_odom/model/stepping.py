@@ -27,6 +27,7 @@ Time is an integer count of nanoseconds on one clock (the node clock, wall or si
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -115,6 +116,12 @@ class FixedRateStepper:
     def pending_samples(self) -> int:
         """Samples waiting for their steps."""
         return len(self._events)
+
+    def has_samples_between(self, start_ns: int, end_ns: int) -> bool:
+        """A pending sample is stamped in (start_ns, end_ns]: the clock moved with data there
+        (a late burst of /clock ticks under load), it did not jump over the interval."""
+        i = bisect.bisect_right(self._events, start_ns, key=lambda e: e[0])
+        return i < len(self._events) and self._events[i][0] <= end_ns
 
     def input_age_s(self, now_ns: int) -> tuple[Optional[float], Optional[float]]:
         """Age [s] of the last sample of each track at ``now_ns`` (None: never received)."""

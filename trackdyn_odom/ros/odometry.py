@@ -291,8 +291,11 @@ class OdometryNode(Node):
         wall = time.monotonic()
         last = self._last_timer
         self._last_timer = (now, wall)
+        # a jump, not a burst of late /clock ticks under load: no sample was stamped inside
+        # the gap (a burst carries the samples that arrived with its ticks)
         if last is not None and now - last[0] > self._timeout_ns and \
-                now - last[0] > JUMP_SPEEDUP * (wall - last[1]) * NS:
+                now - last[0] > JUMP_SPEEDUP * (wall - last[1]) * NS and \
+                not self.stepper.has_samples_between(last[0], now - self._timeout_ns):
             self.jumps += 1
             res = self.stepper.jump_forward(now)
             log.warning(f"clock jumped forward by {(now - last[0]) / NS:.3f} s: "
