@@ -56,3 +56,42 @@ def test_first_step_after_an_outage_does_not_average_in_old_speeds(sand):
     st.advance_to(feed(st, restart, restart + 3.0, 1.0, 1.0))
     assert st.dynamics.pose[2] == pytest.approx(heading, abs=1e-9)
     assert math.hypot(st.dynamics.pose[0] - x, st.dynamics.pose[1] - y) > 2.0   # drove on
+
+
+WARM_CHECK = r"""
+import numba
+from numba.core.registry import CPUDispatcher
+import trackdyn_odom.model as model_pkg
+import sys
+from trackdyn_odom.model.parameters import Parameters
+from trackdyn_odom.model.stepping import NS, FixedRateStepper
+
+st = FixedRateStepper(Parameters(), 100.0, 0.5)
+st.warm_up()
+mods = [m for n, m in sys.modules.items() if n.startswith("trackdyn_odom.model")]
+kernels = {f"{m.__name__}.{k}": v for m in mods for k, v in vars(m).items()
+           if isinstance(v, CPUDispatcher)}
+before = {k: len(v.signatures) for k, v in kernels.items()}
+for k in range(200):
+    st.add_sample(k * NS // 100, 0, 1.0)
+    st.add_sample(k * NS // 100, 1, 1.4)
+res = st.advance_to(2 * NS)
+assert res.steps > 150, res
+after = {k: len(v.signatures) for k, v in kernels.items()}
+print([k for k in kernels if after[k] != before[k]])
+"""
+
+
+def test_warm_up_loads_every_kernel_a_step_uses(tmp_path):
+    # a kernel first compiled inside a control cycle stalls the node for seconds on a cold
+    # cache (inputs lost, the demo's dynamics error x8): warm_up must load all of them
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TRACKDYN_ODOM_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("NUMBA_CACHE_DIR", None)
+    res = subprocess.run([sys.executable, "-c", WARM_CHECK], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]", f"compiled during the first step: {res.stdout}"

@@ -84,9 +84,10 @@ class FixedRateStepper:
         self.total_steps = 0
 
     def warm_up(self) -> None:
-        """Load (or compile) the numba kernels now rather than in the first control cycle."""
-        self.dynamics.run(np.zeros(1), np.zeros(1))
-        self.kinematic.run(np.zeros(1), np.zeros(1))
+        """Load (or compile) every numba kernel a step uses now rather than in the first
+        control cycle (a cold cache compiles for seconds: inputs would be lost meanwhile)."""
+        self.dynamics_cov.propagate(self.dynamics.run(np.zeros(1), np.zeros(1)))
+        self.kinematic_cov.propagate(self.kinematic.run(np.zeros(1), np.zeros(1)))
         self.reset()
 
     # -- inputs --------------------------------------------------------------------------
