@@ -156,6 +156,27 @@ def test_a_1000_hour_gap_is_prepared_in_constant_time_and_memory(gap_bag):
     assert np.all(rows[s, 3:] == 0.0) and np.all(rows[s, :3] == rows[s - 1, :3])   # held
 
 
+def test_outage_replay_stops_the_adaptive_models_in_an_input_gap(gap_bag):
+    """The adaptive twin steps the same rows as the fixed models: stopped in the gap (not
+    stepped through it with the held speeds), one fit after the gap, not one per period."""
+    from trackdyn_odom.tools.adapt import AdaptSettings, outage_replay
+
+    data = read_bag(gap_bag)
+    end = int(data.truth.t_ns[-1]) + NS
+    rep = outage_replay(data, Parameters(), 100.0, AdaptSettings(min_window_s=1e9), end)
+    rows = rep["rows"]
+    assert not rep["log"]                       # no fit: adaptive = fixed, row for row
+    for m in ("dynamics", "kinematic"):
+        assert np.array_equal(rows[f"{m}_adaptive"], rows[m]), m
+    t0 = time.perf_counter()
+    settings = AdaptSettings(window_s=15.0, period_s=5.0, max_evaluations=5)
+    rep = outage_replay(data, Parameters(), 100.0, settings, end)
+    assert time.perf_counter() - t0 < 60.0
+    fits = {e["t_s"] for e in rep["log"]}
+    assert 2 <= len(fits) <= 2 * (40 / 5 + 2), sorted(fits)     # 40 s of driving, a fit per 5 s
+    assert all(np.isfinite(r).all() for r in rep["rows"].values())
+
+
 @pytest.mark.parametrize("args", [["replay"], ["replay", "--truth-topic", "/none"],
                                   ["calibrate", "--fit", "kinematic.tread_multiplier",
                                    "--output", "{tmp}/fit.yaml"]])

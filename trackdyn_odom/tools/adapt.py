@@ -37,7 +37,7 @@ from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
 from ..model.stepping import NS
 from .bagio import BagData, BagError, Samples, Truth
 from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
-                          model_at_truth, objective_cost, prepare)
+                          model_at_truth, objective_cost, prepare, run_rows)
 from .evaluation import path_length
 
 __all__ = ["AdaptSettings", "Adapter", "Outcome", "WindowBuffer", "outage_replay",
@@ -310,7 +310,7 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
     run = prepare(data, rate_hz, settle_s=0.0)
     first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
     dt_ns = int(round(NS / rate_hz))
-    t_start = first - first % dt_ns
+    t_start = run.t_start_ns
     rows = {"dynamics": model_at_truth(fixed, run, rate_hz, "dynamics"),
             "kinematic": model_at_truth(fixed, run, rate_hz, "kinematic")}
     log: list[dict[str, Any]] = []
@@ -323,16 +323,18 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
             "dynamics": DynamicsModel(fixed, rate_hz), "kinematic": KinematicModel(fixed, rate_hz)}
         outs = {m: np.empty((run.ul.size, 6)) for m in models}
         period_ns = int(settings.period_s * NS)
-        step = 0
+        n = run.ul.size
+        row = 0
         t_fit = t_start + period_ns
         il = ir = it = 0
-        while step < run.ul.size:
-            # steps up to the next fit time (or the end)
-            stop = min(run.ul.size, max(step + 1, (t_fit - t_start) // dt_ns))
+        while row < n:
+            # rows up to the next fit time (or the end); a stale row stands for its interval
+            fit_step = (t_fit - t_start) // dt_ns
+            stop = min(n, max(row + 1, int(np.searchsorted(run.starts[:-1], fit_step))))
             for m, model in models.items():
-                outs[m][step:stop] = model.run(run.ul[step:stop], run.ur[step:stop])
-            step = stop
-            now = t_start + step * dt_ns
+                run_rows(model, run, row, stop, outs[m])
+            row = stop
+            now = t_start + int(run.starts[row]) * dt_ns
             while il < t_l.size and t_l[il] <= now:
                 adapter.buffer.add_sample(int(t_l[il]), 0, float(u_l[il]))
                 il += 1
@@ -345,7 +347,8 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
                                                  float(tr.y_m[it]), float(tr.yaw_rad[it]))
                 it += 1
             if now >= t_fit:
-                t_fit += period_ns
+                # the next fit time after now (one fit, not one per period, after a gap)
+                t_fit += period_ns * ((now - t_fit) // period_ns + 1)
                 if now < outage_start_ns and \
                         adapter.buffer.reference_span_s() >= settings.min_window_s:
                     outcomes = adapter.run_fits(now)

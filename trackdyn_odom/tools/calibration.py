@@ -90,6 +90,10 @@ class Run:
     #: steps (rows) that stand for a whole stale interval: the model stops there (pose held,
     #: twist zero) instead of stepping; empty for a bag without outages
     stale_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: step (on the clock's dt grid, counted from ``t_start_ns``) at which each row starts,
+    #: and one more entry: the steps in the run (a stale row stands for several steps)
+    starts: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))
+    t_start_ns: int = 0        # clock time of step 0 [ns]
 
 
 #: most steps with fresh inputs one bag may give calibration: 24 h at 100 Hz (its arrays and
@@ -150,11 +154,11 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0,
     if fresh_steps == 0:
         raise BagError(f"{data.path}: no step with fresh samples of both tracks (each side "
                        f"within input_timeout_s = {cfg.input_timeout_s:g} s of the other)")
-    starts_a = np.asarray(starts, dtype=np.int64)
+    starts_a = np.asarray(starts + [step], dtype=np.int64)
     stale_a = np.asarray(stale, dtype=np.int64)
     # truth sample -> the state after the step ending at its time -> the entry holding it
     g = (tr.t_ns - t_start) // st.dt_ns - 1
-    row = np.searchsorted(starts_a, g, side="right") - 1
+    row = np.searchsorted(starts_a[:-1], g, side="right") - 1
     in_run = (g >= 0) & (g < step) & (row >= 0)
     row = np.clip(row, 0, len(starts) - 1)
     is_stale = np.isin(row, stale_a)
@@ -177,7 +181,7 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0,
     speed = np.hypot(vx, vy)
     return Run(str(data.path), np.asarray(ul), np.asarray(ur), row[keep].astype(np.int64),
                t_s[keep], tr.x_m[keep], tr.y_m[keep], yaw[keep], omega[keep], speed[keep],
-               float(np.mean(np.abs(omega[keep]))), stale_a)
+               float(np.mean(np.abs(omega[keep]))), stale_a, starts_a, t_start)
 
 
 def model_of(name: str) -> str:
@@ -194,16 +198,22 @@ def run_model(params: Parameters, run: Run, rate_hz: float = 100.0,
     if run.stale_steps.size == 0:
         return m.run(run.ul, run.ur)
     out = np.empty((run.ul.size, 6))
-    a = 0
-    for s in run.stale_steps:
+    run_rows(m, run, 0, run.ul.size, out)
+    return out
+
+
+def run_rows(m: DynamicsModel | KinematicModel, run: Run, a: int, b: int,
+             out: np.ndarray) -> None:
+    """Step ``m`` over the run's rows ``a:b`` into ``out[a:b]`` (k, 6), stopping it at the
+    stale rows (pose held, twist zero) as the node does."""
+    for s in run.stale_steps[(run.stale_steps >= a) & (run.stale_steps < b)]:
         if s > a:
             out[a:s] = m.run(run.ul[a:s], run.ur[a:s])
         m.stop()
         out[s] = m.pose + m.twist
         a = int(s) + 1
-    if a < run.ul.size:
-        out[a:] = m.run(run.ul[a:], run.ur[a:])
-    return out
+    if a < b:
+        out[a:b] = m.run(run.ul[a:b], run.ur[a:b])
 
 
 def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0,
