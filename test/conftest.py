@@ -35,3 +35,34 @@ def _ros_domain():
     if "ROS_DOMAIN_ID" not in os.environ:
         os.environ["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)
     yield
+
+
+@pytest.fixture(scope="module")
+def context():
+    """An rclpy context of its own per test module, on this session's ROS domain."""
+    import rclpy
+
+    from roshelpers import new_context
+
+    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def harness(context):
+    """``harness(start_clock=True, name="tester", namespace=None, **parameters)``: a node
+    under test on simulated time (test/roshelpers.py), closed after the test."""
+    from roshelpers import SimHarness
+
+    made = []
+
+    def make(start_clock=True, name="tester", namespace=None, **overrides):
+        h = SimHarness(context, overrides, name=name, namespace=namespace,
+                       start_clock=start_clock)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()

@@ -18,31 +18,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from roshelpers import SimHarness, new_context, pose_of
+from roshelpers import SimHarness, pose_of
 from trackdyn_odom.tools.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
-
-
-@pytest.fixture
-def harness(context):
-    made = []
-
-    def make(**overrides):
-        h = SimHarness(context, overrides)
-        made.append(h)
-        return h
-
-    yield make
-    for h in made:
-        h.close()
 
 
 def smooth_circle(seconds=20.0, hz=50.0):

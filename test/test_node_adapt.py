@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import time
@@ -10,23 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
 
-from roshelpers import SimHarness, new_context
+from roshelpers import SimHarness
 from trackdyn_odom.model.models import DynamicsModel
 from trackdyn_odom.model.parameters import NODE_KEYS
 from trackdyn_odom.tools.paramfile import load
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 class Drive:

@@ -1,41 +1,18 @@
 """The live node on simulated time: clock jumps both ways, no /clock, a /clock that stops."""
 from __future__ import annotations
 
-import os
 import time
 import tracemalloc
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 
-from roshelpers import SimHarness, new_context, pose_of
+from roshelpers import SimHarness, pose_of
 
 NS = 1_000_000_000
 YEAR_NS = 365 * 24 * 3600 * NS
 EPOCH_NS = 1_721_335_345_470_057_245          # a real bag's first stamp (2024-07-18)
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
-
-
-@pytest.fixture
-def harness(context):
-    made = []
-
-    def make(start_clock=True, **overrides):
-        h = SimHarness(context, overrides, start_clock=start_clock)
-        made.append(h)
-        return h
-
-    yield make
-    for h in made:
-        h.close()
 
 
 def drive_straight(h: SimHarness, t0_s: float, seconds: float, u=(1.0, 1.2), hz=50.0,

@@ -2,39 +2,16 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from roshelpers import SimHarness, new_context, pose_of
+from roshelpers import SimHarness, pose_of
 from trackdyn_odom.tools.simulate import simulate
 
 NS = 1_000_000_000
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
-
-
-@pytest.fixture
-def make(context):
-    made = []
-
-    def build(namespace=None, name="tester", **overrides):
-        h = SimHarness(context, overrides, name=name, namespace=namespace)
-        made.append(h)
-        return h
-
-    yield build
-    for h in made:
-        h.close()
 
 
 def joint_publisher(h: SimHarness):
@@ -58,10 +35,10 @@ def send_joints(h: SimHarness, pub, stamp_ns: int = 0, velocity=None, position=N
 JOINTS = {"input": "joint_states", "left_joint": "sprocket_l", "right_joint": "sprocket_r"}
 
 
-def test_two_namespaced_nodes_have_their_own_diagnostics(make):
-    a = make(namespace="/ugv1", name="tester1", hardware_id="warthog-17",
+def test_two_namespaced_nodes_have_their_own_diagnostics(harness):
+    a = harness(namespace="/ugv1", name="tester1", hardware_id="warthog-17",
              expected_input_rate_hz=50.0, diagnostics_period_s=0.2)
-    b = make(namespace="/ugv2", name="tester2", diagnostics_period_s=0.2)
+    b = harness(namespace="/ugv2", name="tester2", diagnostics_period_s=0.2)
 
     def spin_both(seconds):
         for _ in range(int(seconds / 0.02)):
@@ -107,13 +84,13 @@ def test_two_namespaced_nodes_have_their_own_diagnostics(make):
     assert any("dropped" in s.message for s in warned)
 
 
-def test_header_stamps_time_joint_states(make, sand):
+def test_header_stamps_time_joint_states(harness, sand):
     """use_header_stamp: a sample acts from its stamp, not from its arrival; stamps further
     than input_timeout_s from the node clock are dropped."""
     r = sand.vehicle.sprocket_radius_m
     results = {}
     for use in (True, False):
-        h = make(use_header_stamp=use, **JOINTS, name=f"stamp_tester_{use}")
+        h = harness(use_header_stamp=use, **JOINTS, name=f"stamp_tester_{use}")
         pub = joint_publisher(h)
         for k in range(51):                       # standing, fresh, up to 1.0 s
             h.set_clock(k * 20_000_000)
@@ -132,11 +109,11 @@ def test_header_stamps_time_joint_states(make, sand):
     assert results[False] == pytest.approx(2.0 * 0.5, abs=0.03)      # from arrival at 1.0 s
 
 
-def test_positions_are_differentiated_through_wraps_and_a_reset(make, sand):
+def test_positions_are_differentiated_through_wraps_and_a_reset(harness, sand):
     """input_field: position: the left driver wraps into ±π, the right one counts up and is
     reset to 0 once; the odometry is that of the speeds, less the one interval of the reset."""
     r = sand.vehicle.sprocket_radius_m
-    h = make(input_field="position", **JOINTS, name="position_tester")
+    h = harness(input_field="position", **JOINTS, name="position_tester")
     pub = joint_publisher(h)
     hz, seconds = 50.0, 4.0
     t = np.arange(int(seconds * hz) + 1) / hz
@@ -161,13 +138,13 @@ def test_positions_are_differentiated_through_wraps_and_a_reset(make, sand):
     assert h.node._dropped == 0
 
 
-def test_mirrored_motor_sign_and_publish_rate(make):
+def test_mirrored_motor_sign_and_publish_rate(harness):
     """right_sign: -1 takes a mirrored motor's negative speed as forward; publish_rate_hz
     publishes 4x less often with the same trajectory."""
     poses, counts = [], []
     for sign, rate in ((1, None), (-1, 25.0)):
         extra = {"right_sign": sign} | ({"publish_rate_hz": rate} if rate else {})
-        h = make(name=f"sign_tester_{sign + 1}", **extra)
+        h = harness(name=f"sign_tester_{sign + 1}", **extra)
         t = np.arange(150) / 50.0
         h.drive(t, np.full(150, 1.0), np.full(150, 1.2 * sign), clock_hz=100.0, until_s=3.0)
         h.settle()

@@ -5,25 +5,16 @@ publish a non-finite value, never take more than 50 ms for a timer cycle, and ke
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
-import rclpy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from roshelpers import SimHarness, new_context
+from roshelpers import SimHarness
 
 NS = 1_000_000_000
 BAD = (math.nan, math.inf, -math.inf, 1e308, -1e308, 31.0, -1e-320, 0.0, 5e-324)
-
-
-@pytest.fixture(scope="module")
-def context():
-    ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 def finite(msg) -> bool:
