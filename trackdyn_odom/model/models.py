@@ -111,8 +111,17 @@ def _inputs(u_l_mps, u_r_mps) -> tuple[np.ndarray, np.ndarray]:
 class _FixedRateModel:
     """Shared stepping interface; subclasses provide ``_kernel(ul, ur, out)`` and a state."""
 
-    dt_s: float
-    _empty: np.ndarray
+    def __init__(self, params: Parameters, rate_hz: float, n_state: int) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
+        self.params = params
+        self.dt_s = 1.0 / rate_hz
+        self._state = np.zeros(n_state)
+        self._empty = np.empty((0, 6))
+
+    def reset(self) -> None:
+        """Back to the origin, at rest (heading 0; the dynamics model: static loads)."""
+        self._state[:] = 0.0
 
     def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:
         raise NotImplementedError
@@ -149,18 +158,9 @@ class DynamicsModel(_FixedRateModel):
     """
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0) -> None:
-        if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
-        self.params = params
-        self.dt_s = 1.0 / rate_hz
+        super().__init__(params, rate_hz, dyn.N_STATE)
         self._const = pack_constants(params)
         self._xw, self._xp, self._wp = quadrature(params)
-        self._state = np.zeros(dyn.N_STATE)
-        self._empty = np.empty((0, 6))
-
-    def reset(self) -> None:
-        """Back to the origin, at rest, heading 0, static loads."""
-        self._state[:] = 0.0
 
     def set_parameters(self, params: Parameters) -> None:
         """Switch to new parameters at the current step boundary; the state (pose, twist,
@@ -232,16 +232,8 @@ class KinematicModel(_FixedRateModel):
     parameters: differential drive with multipliers or ICR) with the same interface."""
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0) -> None:
-        if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ValueError(f"rate_hz = {rate_hz!r}: must be a positive number")
-        self.params = params
-        self.dt_s = 1.0 / rate_hz
+        super().__init__(params, rate_hz, kin.N_KSTATE)
         self._coef = pack_kinematic(params)
-        self._state = np.zeros(kin.N_KSTATE)
-        self._empty = np.empty((0, 6))
-
-    def reset(self) -> None:
-        self._state[:] = 0.0
 
     def set_parameters(self, params: Parameters) -> None:
         """Switch to new parameters at the current step boundary; the pose carries on."""

@@ -218,8 +218,7 @@ def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .evaluation import _relative
-    from .files import atomic_file
+    from .evaluation import _relative, save_figure
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -238,14 +237,7 @@ def write_plots(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
         ax.set(xlabel="x [m]", ylabel="y [m]", title=f"{name}: held-out trajectory")
         ax.axis("equal")
         ax.legend(fontsize=8)
-        path = out / f"{name}_trajectory.png"
-        fig.tight_layout()
-        try:
-            with atomic_file(path) as tmp:       # no 0-byte or half-written PNG on failure
-                fig.savefig(tmp, dpi=100, format="png")
-        finally:
-            plt.close(fig)
-        files.append(path)
+        files.append(save_figure(fig, out / f"{name}_trajectory.png", dpi=100))
     return files
 
 

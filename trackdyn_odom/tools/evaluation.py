@@ -244,6 +244,20 @@ def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_spee
     return out
 
 
+def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
+    """Write a matplotlib figure as a PNG at ``path`` and close it; written beside the target
+    and renamed, so a failure leaves no 0-byte or half-written PNG."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    try:
+        with atomic_file(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
+    return path
+
+
 def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
                 kinematic_label: str = "kinematic") -> list[Path]:
     """PNG figures like the paper's Figures 7-12; returns their paths. ``kinematic_label``
@@ -259,14 +273,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
     files = []
 
     def save(fig, name):
-        path = out / name
-        fig.tight_layout()
-        try:
-            with atomic_file(path) as tmp:       # no 0-byte or half-written PNG on failure
-                fig.savefig(tmp, dpi=110, format="png")
-        finally:
-            plt.close(fig)
-        files.append(path)
+        files.append(save_figure(fig, out / name))
 
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for samples, label in ((data.left, "left track"), (data.right, "right track")):
