@@ -124,9 +124,33 @@ class SimHarness:
         """The key/values of the node's last diagnostic status."""
         return {kv.key: kv.value for kv in self.got.diagnostics[-1].status[0].values}
 
-    def settle(self) -> None:
-        """Let the last odometry messages arrive."""
-        for _ in range(20):
+    def diagnostics_when(self, cond: Callable[[dict[str, str]], bool],
+                         timeout_s: float = 5.0) -> dict[str, str]:
+        """The key/values of the first diagnostic status (already received or still to come)
+        that satisfies ``cond``: diagnostics run on the steady clock, so the last one may
+        predate what a test just did."""
+        self.spin_until(lambda: bool(self.got.diagnostics) and cond(self.diagnostics_values()),
+                        timeout_s, what="a diagnostic status")
+        return self.diagnostics_values()
+
+    def settle(self, timeout_s: float = 5.0) -> None:
+        """Let the last odometry messages arrive: until the newest ones received carry the
+        stamp the node published last (at most ``timeout_s``), then a few more spins."""
+        def arrived() -> bool:
+            t = self.node.last_published_ns
+            if t is None:
+                return True
+            for msgs in (self.got.odom, self.got.odom_kinematic):
+                if not msgs:
+                    return False
+                s = msgs[-1].header.stamp
+                if s.sec * 1_000_000_000 + s.nanosec != t:
+                    return False
+            return True
+        deadline = time.monotonic() + timeout_s
+        while not arrived() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        for _ in range(5):
             self.executor.spin_once(timeout_sec=0.01)
 
     def close(self) -> None:

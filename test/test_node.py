@@ -132,8 +132,8 @@ def test_stale_input_holds_pose_and_inflates_covariance(harness):
     assert fresh.pose.covariance[0] < back.pose.covariance[0] < held.pose.covariance[0]
     assert back.twist.covariance[0] == running.twist.covariance[0]
     assert abs(back.pose.pose.position.x - x_held) > 0.5
-    diag = {kv.key: kv.value for kv in h.got.diagnostics[-1].status[0].values}
-    assert float(diag["left_input_age_s"]) < 0.5
+    h.diagnostics_when(lambda d: d["left_input_age_s"] != "never"
+                       and float(d["left_input_age_s"]) < 0.5)
 
 
 def test_nan_inf_and_implausible_inputs_are_dropped(harness):

@@ -87,6 +87,7 @@ class OdometryNode(Node):
         self._step_count_window = 0
         self._cycle_max_window_s = 0.0
         self.max_cycle_s = 0.0             # longest timer callback so far (diagnostics)
+        self.last_published_ns: Optional[int] = None     # stamp of the last odometry sent
         self.jumps = 0                     # clock jumps seen (diagnostics)
         self.joint_messages = 0            # JointState messages received
         self._waiting_logged = False
@@ -381,6 +382,7 @@ class OdometryNode(Node):
             tf.transform.translation.y = y
             tf.transform.rotation.z, tf.transform.rotation.w = _quaternion_z(th)
             self._pub_tf.publish(self._tf_msg)
+        self.last_published_ns = st.time_ns
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
         self.stepper.reset()
