@@ -75,9 +75,9 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         # diagnostics report the adaptation
         drive.run(1.5)
         h.settle()
-        values = {v.key: v.value for v in h.got.diagnostics[-1].status[0].values}
+        # (1 Hz on the steady clock: the next status may still show an earlier count)
+        values = h.diagnostics_when(lambda d: int(d.get("adapt_dynamics_accepted", 0)) >= 1)
         assert values["adapt_state"] == "adapting"
-        assert int(values["adapt_dynamics_accepted"]) >= 1     # 1 Hz, may trail the count
         assert "terrain.lateral_shear_ratio" in values
         # reference lost: the adaptation freezes, the values stay
         drive.reference = False
