@@ -126,16 +126,20 @@ class SimHarness:
 
     def diagnostics_when(self, cond: Callable[[dict[str, str]], bool],
                          timeout_s: float = 5.0) -> dict[str, str]:
-        """The key/values of the first diagnostic status (already received or still to come)
-        that satisfies ``cond``: diagnostics run on the steady clock, so the last one may
-        predate what a test just did."""
-        self.spin_until(lambda: bool(self.got.diagnostics) and cond(self.diagnostics_values()),
-                        timeout_s, what="a diagnostic status")
+        """The key/values of the newest diagnostic status once it satisfies ``cond``:
+        diagnostics run on the steady clock, so the newest one may predate what a test just
+        did. Raises TimeoutError with the last values seen."""
+        deadline = time.monotonic() + timeout_s
+        while not (self.got.diagnostics and cond(self.diagnostics_values())):
+            if time.monotonic() > deadline:
+                last = self.diagnostics_values() if self.got.diagnostics else None
+                raise TimeoutError(f"no diagnostic status satisfied the condition; last: {last}")
+            self.executor.spin_once(timeout_sec=0.01)
         return self.diagnostics_values()
 
     def settle(self, timeout_s: float = 5.0) -> None:
         """Let the last odometry messages arrive: until the newest ones received carry the
-        stamp the node published last (at most ``timeout_s``), then a few more spins."""
+        stamp the node published last (TimeoutError after ``timeout_s``)."""
         def arrived() -> bool:
             t = self.node.last_published_ns
             if t is None:
@@ -147,11 +151,10 @@ class SimHarness:
                 if s.sec * 1_000_000_000 + s.nanosec != t:
                     return False
             return True
-        deadline = time.monotonic() + timeout_s
-        while not arrived() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-        for _ in range(5):
-            self.executor.spin_once(timeout_sec=0.01)
+        for _ in range(2):          # a timer call during the first wait publishes once more
+            self.spin_until(arrived, timeout_s, what="the node's last odometry")
+            for _ in range(5):
+                self.executor.spin_once(timeout_sec=0.01)
 
     def close(self) -> None:
         self.executor.shutdown()

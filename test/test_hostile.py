@@ -177,6 +177,19 @@ def test_outage_replay_stops_the_adaptive_models_in_an_input_gap(gap_bag):
     assert all(np.isfinite(r).all() for r in rep["rows"].values())
 
 
+def test_outage_replay_fits_a_period_apart_across_a_gap(tmp_path):
+    """A gap ending just before a period boundary: the fit at its end, the next one a period
+    later (as the node schedules them), not a second one at the boundary."""
+    from trackdyn_odom.tools.adapt import AdaptSettings, outage_replay
+
+    data = read_bag(write_bag(tmp_path / "gap", seconds=20.0, gap_s=9.97))
+    settings = AdaptSettings(window_s=15.0, period_s=5.0, max_evaluations=5)
+    rep = outage_replay(data, Parameters(), 100.0, settings, int(data.truth.t_ns[-1]) + NS)
+    fits = sorted({e["t_s"] for e in rep["log"]})
+    assert len(fits) >= 4 and 29.9 < fits[3] < 30.0, fits       # 10, 15, 20, at the gap's end
+    assert min(np.diff(fits)) >= 5.0 - 0.011, fits
+
+
 @pytest.mark.parametrize("args", [["replay"], ["replay", "--truth-topic", "/none"],
                                   ["calibrate", "--fit", "kinematic.tread_multiplier",
                                    "--output", "{tmp}/fit.yaml"]])

@@ -132,7 +132,7 @@ def test_stale_input_holds_pose_and_inflates_covariance(harness):
     assert fresh.pose.covariance[0] < back.pose.covariance[0] < held.pose.covariance[0]
     assert back.twist.covariance[0] == running.twist.covariance[0]
     assert abs(back.pose.pose.position.x - x_held) > 0.5
-    h.diagnostics_when(lambda d: d["left_input_age_s"] != "never"
+    h.diagnostics_when(lambda d: d.get("left_input_age_s", "never") != "never"
                        and float(d["left_input_age_s"]) < 0.5)
 
 

@@ -59,10 +59,8 @@ def test_first_step_after_an_outage_does_not_average_in_old_speeds(sand):
 
 
 WARM_CHECK = r"""
-import numba
-from numba.core.registry import CPUDispatcher
-import trackdyn_odom.model as model_pkg
 import sys
+from numba.core.registry import CPUDispatcher
 from trackdyn_odom.model.parameters import Parameters
 from trackdyn_odom.model.stepping import NS, FixedRateStepper
 
@@ -71,6 +69,8 @@ st.warm_up()
 mods = [m for n, m in sys.modules.items() if n.startswith("trackdyn_odom.model")]
 kernels = {f"{m.__name__}.{k}": v for m in mods for k, v in vars(m).items()
            if isinstance(v, CPUDispatcher)}
+for name in ("covariance.propagate_kernel", "dynamics.dynamics_run", "kinematics.kinematic_run"):
+    assert f"trackdyn_odom.model.{name}" in kernels, (name, sorted(kernels))
 before = {k: len(v.signatures) for k, v in kernels.items()}
 for k in range(200):
     st.add_sample(k * NS // 100, 0, 1.0)
@@ -82,16 +82,14 @@ print([k for k in kernels if after[k] != before[k]])
 """
 
 
-def test_warm_up_loads_every_kernel_a_step_uses(tmp_path):
+def test_warm_up_loads_every_kernel_a_step_uses():
     # a kernel first compiled inside a control cycle stalls the node for seconds on a cold
-    # cache (inputs lost, the demo's dynamics error x8): warm_up must load all of them
-    import os
+    # cache (inputs lost, the demo's dynamics error x8): warm_up must load all of them. A fresh
+    # interpreter: a kernel gains its signature when first called, compiled or from the cache
     import subprocess
     import sys
 
-    env = dict(os.environ, TRACKDYN_ODOM_CACHE_DIR=str(tmp_path / "cache"))
-    env.pop("NUMBA_CACHE_DIR", None)
-    res = subprocess.run([sys.executable, "-c", WARM_CHECK], env=env, capture_output=True,
-                         text=True, timeout=600)
+    res = subprocess.run([sys.executable, "-c", WARM_CHECK], capture_output=True, text=True,
+                         timeout=600)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]", f"compiled during the first step: {res.stdout}"

@@ -120,7 +120,8 @@ class _FixedRateModel:
         self._empty = np.empty((0, 6))
 
     def reset(self) -> None:
-        """Back to the origin, at rest (heading 0; the dynamics model: static loads)."""
+        """Back to the origin, at rest, heading 0 (and every other state, e.g. the loads,
+        to its initial value)."""
         self._state[:] = 0.0
 
     def _kernel(self, ul: np.ndarray, ur: np.ndarray, out: np.ndarray) -> None:

@@ -322,7 +322,7 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
         models: dict[str, DynamicsModel | KinematicModel] = {
             "dynamics": DynamicsModel(fixed, rate_hz), "kinematic": KinematicModel(fixed, rate_hz)}
         outs = {m: np.empty((run.ul.size, 6)) for m in models}
-        period_ns = int(settings.period_s * NS)
+        period_ns = max(dt_ns, int(settings.period_s * NS))
         n = run.ul.size
         row = 0
         t_fit = t_start + period_ns
@@ -347,20 +347,25 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
                                                  float(tr.y_m[it]), float(tr.yaw_rad[it]))
                 it += 1
             if now >= t_fit:
-                # the next fit time after now (one fit, not one per period, after a gap)
-                t_fit += period_ns * ((now - t_fit) // period_ns + 1)
                 if now < outage_start_ns and \
                         adapter.buffer.reference_span_s() >= settings.min_window_s:
+                    # as the node (Adapter.take_window): the next fit a period after this one
+                    t_fit = now + period_ns
                     outcomes = adapter.run_fits(now)
-                    for m, out in outcomes.items():
-                        if out.accepted:
-                            models[m].set_parameters(out.params)
-                        log.append({"t_s": round((now - first) / NS, 2), "model": m,
-                                    "accepted": out.accepted, "reason": out.reason,
-                                    "cost_before": _num(out.cost_before),
-                                    "cost_after": _num(out.cost_after),
-                                    "values": {k: float(f"{v:.6g}")
-                                               for k, v in out.values.items()}})
+                else:
+                    # nothing to fit: look again at the next period boundary (one look after
+                    # a gap, not one per period it spans)
+                    t_fit += period_ns * ((now - t_fit) // period_ns + 1)
+                    outcomes = {}
+                for m, out in outcomes.items():
+                    if out.accepted:
+                        models[m].set_parameters(out.params)
+                    log.append({"t_s": round((now - first) / NS, 2), "model": m,
+                                "accepted": out.accepted, "reason": out.reason,
+                                "cost_before": _num(out.cost_before),
+                                "cost_after": _num(out.cost_after),
+                                "values": {k: float(f"{v:.6g}")
+                                           for k, v in out.values.items()}})
         rows["dynamics_adaptive"] = outs["dynamics"][run.idx]
         rows["kinematic_adaptive"] = outs["kinematic"][run.idx]
     return {"rows": rows, "run": run, "log": log, "first_ns": first, "t_start_ns": t_start}

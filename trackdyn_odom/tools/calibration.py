@@ -91,9 +91,17 @@ class Run:
     #: twist zero) instead of stepping; empty for a bag without outages
     stale_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     #: step (on the clock's dt grid, counted from ``t_start_ns``) at which each row starts,
-    #: and one more entry: the steps in the run (a stale row stands for several steps)
-    starts: np.ndarray = field(default_factory=lambda: np.zeros(1, np.int64))
+    #: and one more entry: the steps in the run (a stale row stands for several steps);
+    #: default: one step per row
+    starts: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     t_start_ns: int = 0        # clock time of step 0 [ns]
+
+    def __post_init__(self) -> None:
+        if self.starts.size == 0:
+            self.starts = np.arange(self.ul.size + 1, dtype=np.int64)
+        elif self.starts.size != self.ul.size + 1:
+            raise ValueError(f"Run.starts has {self.starts.size} entries for {self.ul.size} "
+                             "rows (one per row and the total)")
 
 
 #: most steps with fresh inputs one bag may give calibration: 24 h at 100 Hz (its arrays and
@@ -206,7 +214,8 @@ def run_rows(m: DynamicsModel | KinematicModel, run: Run, a: int, b: int,
              out: np.ndarray) -> None:
     """Step ``m`` over the run's rows ``a:b`` into ``out[a:b]`` (k, 6), stopping it at the
     stale rows (pose held, twist zero) as the node does."""
-    for s in run.stale_steps[(run.stale_steps >= a) & (run.stale_steps < b)]:
+    stale = run.stale_steps
+    for s in stale[np.searchsorted(stale, a):np.searchsorted(stale, b)]:
         if s > a:
             out[a:s] = m.run(run.ul[a:s], run.ur[a:s])
         m.stop()

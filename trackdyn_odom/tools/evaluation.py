@@ -249,8 +249,8 @@ def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     and renamed, so a failure leaves no 0-byte or half-written PNG."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
     try:
+        fig.tight_layout()
         with atomic_file(path) as tmp:
             fig.savefig(tmp, dpi=dpi, format="png")
     finally:
