@@ -2,6 +2,7 @@
 (player -> node on sim time -> recorder), decoded by a reader we did not write (mcap-ros2)."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools.bagio import read_bag
+from trackdyn_odom.tools.bagio import Truth, read_bag
 from trackdyn_odom.tools.evaluation import replay, report
 from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
 
@@ -131,16 +132,41 @@ def test_bad_bags_exit_2_with_one_line(cli_cmd, bags, tmp_path, kind):
 
 # -- the live node, replayed from bags -------------------------------------------------------
 
-def _play_through_node(cli_cmd, bag: Path, out: Path, rate: float) -> None:
+TIMEOUT_S = 2.0
+
+
+def _wait_subscribed(context, counts: dict[str, int], procs, timeout_s: float = 120.0) -> None:
+    """Until the graph shows ``counts[topic]`` subscribers of each topic: the node and the
+    recorder are up (their start-up is CPU-heavy) before the player starts at 5x."""
+    from rclpy.node import Node
+
+    probe = Node("bag_test_probe", context=context)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not all(probe.count_subscribers(t) >= n for t, n in counts.items()):
+            assert all(p.poll() is None for p in procs), "a process exited during start-up"
+            assert time.monotonic() < deadline, {t: probe.count_subscribers(t) for t in counts}
+            time.sleep(0.05)
+    finally:
+        probe.destroy_node()
+
+
+def _play_through_node(cli_cmd, bag: Path, out: Path, rate: float, context) -> None:
     """Node process on sim time, recorder process, player process."""
     domain = os.environ["ROS_DOMAIN_ID"]
     env = dict(os.environ, ROS_DOMAIN_ID=domain)
+    # input_timeout_s: 0.5 s of bag time is 0.1 s of wall time at 5x, which a loaded 2-core
+    # machine can stall the node for: a stall is not an input outage in this plumbing test
     node = subprocess.Popen([*cli_cmd, "node", "--ros-args", "--params-file", str(SAND), "-p",
-                             "use_sim_time:=true"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                             "use_sim_time:=true", "-p", f"input_timeout_s:={TIMEOUT_S}"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rec = subprocess.Popen([*cli_cmd, "record", str(out), "--topics", "odom", "odom_kinematic"],
                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        # node: /clock, both sprockets; recorder: /clock, odom, odom_kinematic
+        _wait_subscribed(context, {"/clock": 2, "/left_sprocket_speed": 1,
+                                   "/right_sprocket_speed": 1, "/odom": 1,
+                                   "/odom_kinematic": 1}, (node, rec))
         play = subprocess.run([*cli_cmd, "play", str(bag), "--rate", str(rate),
                                "--wait-for", "left_sprocket_speed"], env=env,
                               capture_output=True, text=True, timeout=900)
@@ -174,26 +200,27 @@ def _mcap_odometry(bag: Path, topic: str) -> np.ndarray:
 @pytest.mark.parametrize("name, rate", [("circle", 5.0), ("general", 5.0),
                                         ("braked_turn", 6.0)])
 def test_node_replayed_from_bag_agrees_with_offline_replay(cli_cmd, bags, tmp_path, sand,
-                                                           name, rate):
+                                                           name, rate, context):
     out = tmp_path / f"{name}_recorded"
-    _play_through_node(cli_cmd, bags[name], out, rate)
-    live = _mcap_odometry(out, "/odom")
-    live_kin = _mcap_odometry(out, "/odom_kinematic")
-    assert len(live) > 0.8 * 100 * (read_bag(bags[name]).end_ns
-                                     - read_bag(bags[name]).start_ns) / 1e9 / 2.5
+    _play_through_node(cli_cmd, bags[name], out, rate, context)
     data = read_bag(bags[name])
-    off = replay(data, sand)
-    t_off = off.t_ns / 1e9
-    dist = np.hypot(*np.diff(off.dynamics[:, :2], axis=0).T).sum()
-    for arr, ref in ((live, off.dynamics), (live_kin, off.kinematic)):
-        # compare at the offline times, using the node's message with the same stamp
-        idx = np.clip(np.searchsorted(arr[:, 0], t_off - 1e-6), 0, len(arr) - 1)
-        matched = np.abs(arr[idx, 0] - t_off) < 1e-6
-        assert matched.mean() > 0.9
-        err = np.hypot(*(arr[idx[matched], 1:3] - ref[matched, :2]).T)
-        assert err.max() < 0.01 * dist, (name, err.max(), dist)
-    # and the final pose
-    assert np.hypot(*(live[-1, 1:3] - off.dynamics[-1, :2])) < 0.01 * dist
+    duration_s = (data.end_ns - data.start_ns) / 1e9
+    for topic, model in (("/odom", "dynamics"), ("/odom_kinematic", "kinematic")):
+        live = _mcap_odometry(out, topic)
+        # one message per /clock tick the node's timer sees (40 Hz of bag time); under load
+        # two ticks can land in one executor wake-up and give one message: most, not all
+        assert len(live) > 0.5 * 40 * duration_s, (topic, len(live))
+        # the offline replay queried at the node's own stamps: every message is compared
+        stamps = np.round(live[:, 0] * 1e9).astype(np.int64)
+        assert stamps[-1] > data.end_ns - 1_000_000_000      # it ran to the end of the bag
+        z = np.zeros(stamps.size)
+        off = replay(dataclasses.replace(data, truth=Truth(stamps, z, z, z, None)), sand,
+                     input_timeout_s=TIMEOUT_S)
+        assert np.array_equal(off.t_ns, stamps)          # the node steps on the same grid
+        ref = getattr(off, model)
+        dist = np.hypot(*np.diff(ref[:, :2], axis=0).T).sum()
+        err = np.hypot(*(live[:, 1:3] - ref[:, :2]).T)
+        assert err.max() < 0.01 * dist, (name, topic, err.max(), dist)
 
 
 def test_demo_runs_the_node_and_reports(cli_cmd, tmp_path):

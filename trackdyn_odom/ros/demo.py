@@ -98,6 +98,12 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
+        # the recorder matched to the node's publishers before the first message is played
+        deadline = time.monotonic() + 120.0
+        while not all(rec.node.count_publishers(t) > 0 for t in ("/odom", "/odom_kinematic")):
+            if node.poll() is not None or time.monotonic() > deadline:
+                break                  # play() reports a dead node; a slow one records late
+            time.sleep(0.05)
         # a node that dies (bad parameters) ends the playback at once, not after the timeout
         info = play(bag, rate=rate, clock_hz=40.0, wait_for="/left_sprocket_speed",
                     wait_timeout_s=120.0, context=ctx, stop=lambda: node.poll() is not None)
