@@ -156,9 +156,11 @@ def _play_through_node(cli_cmd, bag: Path, out: Path, rate: float, context) -> N
     domain = os.environ["ROS_DOMAIN_ID"]
     env = dict(os.environ, ROS_DOMAIN_ID=domain)
     # input_timeout_s: 0.5 s of bag time is 0.1 s of wall time at 5x, which a loaded 2-core
-    # machine can stall the node for: a stall is not an input outage in this plumbing test
+    # machine can stall the node for: a stall is not an input outage in this plumbing test;
+    # and a queue deep enough that the inputs of such a stall wait instead of being lost
     node = subprocess.Popen([*cli_cmd, "node", "--ros-args", "--params-file", str(SAND), "-p",
-                             "use_sim_time:=true", "-p", f"input_timeout_s:={TIMEOUT_S}"],
+                             "use_sim_time:=true", "-p", f"input_timeout_s:={TIMEOUT_S}",
+                             "-p", "input_queue_size:=2000"],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rec = subprocess.Popen([*cli_cmd, "record", str(out), "--topics", "odom", "odom_kinematic"],
                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

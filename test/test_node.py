@@ -394,3 +394,11 @@ def test_odom_kinematic_is_the_configured_baseline(harness, sand, overrides):
     assert np.hypot(*(node_kin[:2] - traj.kinematic[-1, :2])) < 0.01 * traj.distance_m()
     plain = simulate(sand, np.r_[t, end], np.r_[ul, ul[-1]], np.r_[ur, ur[-1]])
     assert abs(node_kin[2] - plain.kinematic[-1, 2]) > 0.05     # it is not the plain baseline
+
+
+def test_input_queue_size_sets_the_depth_of_the_input_subscriptions(harness):
+    h = harness(input_queue_size=123)
+    subs = {s.topic_name: s.qos_profile for s in h.node.subscriptions}
+    for topic in ("/left_sprocket_speed", "/right_sprocket_speed"):
+        assert subs[topic].depth == 123
+        assert subs[topic].reliability == ReliabilityPolicy.BEST_EFFORT     # any publisher

@@ -310,6 +310,11 @@ class NodeSettings(_Checked):
     right_joint: str = _p("right_sprocket_joint", "–", "JointState name of the right sprocket")
     use_header_stamp: bool = _p(False, "–", "JointState inputs: time a sample by its "
                                 "`header.stamp` (when non-zero) instead of its arrival")
+    input_queue_size: int = _p(10, "–", "depth of each input subscription (best effort, as "
+                               "robot_localization's `queue_size`): inputs that arrive while "
+                               "the node is busy wait here, beyond it the oldest are lost; "
+                               "raise it for fast inputs or bags played faster than real time",
+                               ge=1, le=10000)
     left_sign: int = _p(1, "–", "1 or -1: multiplies the left input (a mirrored motor)", ge=-1,
                         le=1)
     right_sign: int = _p(1, "–", "1 or -1: multiplies the right input (a mirrored motor)",

@@ -79,8 +79,11 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
     from .player import Recorder, play
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    # played faster than real time: a queue deep enough for 1 s of the node being busy
+    depth = min(10000, max(10, int(100 * rate)))
     node = subprocess.Popen([sys.executable, "-m", "trackdyn_odom.cli", "node", "--ros-args",
-                             "--params-file", str(params_file), "-p", "use_sim_time:=true"],
+                             "--params-file", str(params_file), "-p", "use_sim_time:=true",
+                             "-p", f"input_queue_size:={depth}"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     ctx = rclpy.Context()

@@ -17,7 +17,7 @@ from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -122,16 +122,20 @@ class OdometryNode(Node):
         self._pub_tf: Optional[Publisher] = None
         if cfg.publish_tf:
             self._setup_tf(pub_events)
+        # the sensor-data profile (best effort, volatile) with the configured depth
+        sensor = qos_profile_sensor_data
+        input_qos = QoSProfile(history=sensor.history, depth=cfg.input_queue_size,
+                               reliability=sensor.reliability, durability=sensor.durability)
         if cfg.input == "joint_states":
             self._diff = tuple(PositionDifferentiator(self._max_speed / radius,
                                                       self._timeout_ns) for _ in range(2))
             self.create_subscription(JointState, "joint_states", self._on_joints,
-                                     qos_profile_sensor_data, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events)
         else:
             self.create_subscription(Float64, "left_sprocket_speed", self._on_left,
-                                     qos_profile_sensor_data, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events)
             self.create_subscription(Float64, "right_sprocket_speed", self._on_right,
-                                     qos_profile_sensor_data, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(1.0 / cfg.publish_hz, self._on_timer)
         # steady clock: diagnostics (and the /clock watch) go on when simulated time stops
