@@ -9,8 +9,8 @@ Topics (REP-103/105; pose in ``odom_frame``, twist in ``base_frame``):
 
 * in: ``left_sprocket_speed``, ``right_sprocket_speed`` (std_msgs/Float64, ``input_unit`` m/s
   or rad/s) or, with ``input: joint_states``, ``joint_states`` (sensor_msgs/JointState, joints
-  ``left_joint``/``right_joint``, velocity [rad/s] or position [rad]); sensor-data QoS, so
-  reliable and best-effort publishers both connect;
+  ``left_joint``/``right_joint``, velocity [rad/s] or position [rad]); sensor-data QoS (best
+  effort, depth ``input_queue_size``), so reliable and best-effort publishers both connect;
 * out: ``odom`` (dynamics model), ``odom_kinematic`` (baseline), nav_msgs/Odometry with the
   propagated pose covariance; ``/tf`` (tf2_msgs/TFMessage, with ``publish_tf``);
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status named after the node);
