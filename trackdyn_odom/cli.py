@@ -274,7 +274,8 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
             "joints": (node_cfg.left_joint, node_cfg.right_joint),
             "sprocket_radius_m": params.vehicle.sprocket_radius_m,
             "input_unit": node_cfg.input_unit,
-            "truth_stamp": getattr(args, "truth_stamp", "header")}
+            "truth_stamp": getattr(args, "truth_stamp", "header"),
+            "imu_topic": getattr(args, "imu_topic", "/imu/data")}
 
 
 def _truth_delay(args: argparse.Namespace):
@@ -300,10 +301,13 @@ def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bo
 
 
 def _add_objective_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--objective", choices=("rates", "trajectory"), default="rates",
+    p.add_argument("--objective", choices=("auto", "rates", "trajectory"), default="auto",
                    help="residuals the fit minimises: 'rates' (yaw rate, speed, 5 s window "
-                        "drift; default) or 'trajectory' (20 s window drift and heading "
-                        "change; for truth with noisy rates, e.g. lidar/ICP)")
+                        "drift) or 'trajectory' (20 s window drift and heading change; for "
+                        "truth with noisy rates, e.g. lidar/ICP); 'auto' (default) chooses "
+                        "between them by cross-validation over the train bags. Either way the "
+                        "shrinkage towards the start values is cross-validated and a fit that "
+                        "is worse than the start on held-out bags is refused")
 
 
 def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
@@ -316,11 +320,15 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth-stamp", choices=("header", "log"), default="header",
                    help="time of a truth pose: its header.stamp where set (default), or its "
                         "log time")
-    p.add_argument("--truth-delay", default="0", metavar="S|auto",
+    p.add_argument("--truth-delay", default="auto", metavar="S|auto|kinematic",
                    help="the truth's lag behind the sprocket speeds [s], removed before "
-                        "residuals and metrics; 'auto' estimates it per bag by aligning the "
-                        "truth yaw rate with the kinematic one (for lidar/ICP or GNSS/INS "
-                        "truth; default 0)")
+                        "residuals and metrics; 'auto' (default) estimates it per bag from the "
+                        "bag's gyro (--imu-topic), which measures the truth's latency alone, "
+                        "and uses 0 in a bag without one; 'kinematic' aligns the truth yaw "
+                        "rate with the kinematic one (latency plus the vehicle's response)")
+    p.add_argument("--imu-topic", default="/imu/data",
+                   help="sensor_msgs/Imu topic of the bag's gyro, used where the bag has it "
+                        "(default /imu/data)")
 
 
 def _table(rep: dict) -> str:
@@ -456,8 +464,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
     from .tools.bagio import BagError
-    from .tools.calibration import (_check_fit_names, calibrate_models, models_report,
-                                    noise_parameters, prepare)
+    from .tools.calibration import _check_fit_names, models_report, prepare
+    from .tools.crossval import cv_report
     from .tools.evaluation import input_warnings
     from .tools.paramfile import write_parameter_file
 
@@ -471,27 +479,36 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         if not fit:
             raise CliError(f"--fit {_one_line(repr(args.fit))}: no parameter names")
         _check_fit_names(fit)               # before the bags are read
-    runs, delays = [], []
+    datas, delays = [], []
     for bag in args.bags:
         data, delay = _read_bag(args, bag, params, node_cfg)
         delays.append(f"  {bag}: truth delay {delay['truth_delay_s']} s "
                       f"({delay['truth_delay_source']})")
         try:
-            runs.append(prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg))
+            prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg)    # one line if unusable
         except BagError as exc:
             raise CliError(str(exc)) from None
+        datas.append(data)
         for line in input_warnings(data, None, node_cfg.max_track_speed_mps):
             print(f"{PROG} calibrate: warning: {bag}: {line}", file=sys.stderr)
-    fitted, fits = calibrate_models(runs, params, fit, node_cfg.rate_hz, args.objective)
-    noise, noise_lines = noise_parameters(fitted, runs, list(fits), node_cfg.rate_hz)
-    report = "\n".join(delays + [models_report(fits)] + noise_lines)
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .tools.crossval import calibrate_bags
+
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
+                                         node_cfg, args.objective, pool.map)
+    fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
+    noise = {k: v for c in choices.values() for k, v in c.noise.items()}
+    report = "\n".join(delays + cv_report(datas, choices)
+                       + ([models_report(fits)] if fits else []))
     print(report)
-    header = (f"Fitted by trackdyn-odom calibrate on {len(runs)} bag(s):\n"
+    header = (f"Fitted by trackdyn-odom calibrate on {len(datas)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)
               + f"base parameters: {args.params or 'bundled sand.yaml'}\n" + report)
     extras = {k: v for k, v in node_cfg.as_dict().items()
               if k not in ("input",) and v is not None} if args.keep_node else {}
-    extras.update(noise)                 # the twist noise of the fitted models, always
+    extras.update(noise)                 # the twist noise of the calibrated models, always
     try:
         write_parameter_file(args.output, fitted, header, extras)
     except OSError as exc:

@@ -35,6 +35,12 @@ BAGS: tuple[str, ...] = (
     "peer_tracked/turn_v1.5_R4",
     "peer_tracked/pivot",
     "peer_tracked/stop_and_go",
+    "marmotte_boreal/marmotte_boreal_run1_part1",
+    "marmotte_boreal/marmotte_boreal_run1_part2",
+    "marmotte_boreal/marmotte_boreal_run2_part1",
+    "marmotte_boreal/marmotte_boreal_run3_part1",
+    "marmotte_boreal/marmotte_boreal_run3_part2",
+    "marmotte_boreal/marmotte_boreal_run3_part3",
 )
 
 #: Topics left out of the copies.

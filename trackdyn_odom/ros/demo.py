@@ -28,7 +28,8 @@ from typing import Optional
 import numpy as np
 
 from ..tools.bagio import NS, BagError, iter_raw, read_bag, typestore
-from ..tools.calibration import calibrate_models, models_report, prepare
+from ..tools.calibration import models_report
+from ..tools.crossval import calibrate_bags, cv_report
 from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_metrics,
                                 write_plots)
 from ..tools.evaluate import model_parameters
@@ -167,11 +168,15 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
     if data.truth is None:
         raise BagError(f"{test_bag}: no ground truth: the demo compares the node with it")
     print(f"1/3 calibrating both models on {train_bag.name} ({base_file.name} as the start)...")
-    fitted, fits = calibrate_models([prepare(read_bag(train_bag))], base)
+    train_data = read_bag(train_bag)
+    fitted, choices = calibrate_bags([train_data], base)       # what `calibrate` does
     calibrated = work / "calibrated.yaml"
-    report = models_report(fits)
+    fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
+    report = "\n".join(cv_report([train_data], choices)
+                       + ([models_report(fits)] if fits else []))
+    noise = {k: v for c in choices.values() for k, v in c.noise.items()}
     write_parameter_file(calibrated, fitted, f"trackdyn-odom demo: calibrated on {train_bag}\n"
-                         + report)
+                         + report, noise)
     print("\n".join("    " + line for line in report.splitlines()[:5]))
     print(f"2/3 playing the held-out {test_bag.name} at {rate:g}x through the node "
           "(simulated time, /clock at 40 Hz)...")

@@ -191,6 +191,9 @@ class BagData:
     start_ns: int
     end_ns: int
     skipped_messages: int = 0      # payloads that could not be decoded (skipped)
+    #: the gyro's yaw rate [rad/s] about the vehicle's z axis as logged (sensor_msgs/Imu
+    #: angular_velocity.z, finite samples only) at its log times, if the bag has the IMU topic
+    gyro: Optional[Samples] = None
 
     def merged_samples(self, max_speed_mps: float = math.inf):
         """Both tracks' samples in time order (left first at equal times), without the ones
@@ -263,14 +266,16 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
              truth_topic: Optional[str] = "/ground_truth/odom", joints: tuple[str, str] = (
                  "left_sprocket_joint", "right_sprocket_joint"),
              sprocket_radius_m: float = 1.0, input_unit: str = "mps",
-             progress: bool = False, truth_stamp: str = "header") -> BagData:
+             progress: bool = False, truth_stamp: str = "header",
+             imu_topic: Optional[str] = "/imu/data") -> BagData:
     """Read the sprocket speeds (Float64 topics, or one JointState topic for both sides) and the
     ground truth (nav_msgs/Odometry or geometry_msgs/PoseStamped) of a bag.
 
     Float64 values are scaled by ``sprocket_radius_m`` when ``input_unit`` is 'radps';
     JointState velocities are rad/s and always scaled. ``truth_stamp`` 'header' times a truth
     message by its ``header.stamp`` when that is set (the time the pose refers to), 'log' by its
-    log time. Raises BagError with one line.
+    log time. ``imu_topic`` (sensor_msgs/Imu) is read where the bag has it: its z angular
+    velocity (:attr:`BagData.gyro`, log times, like the speeds). Raises BagError with one line.
     """
     if truth_stamp not in ("header", "log"):
         raise BagError(f"--truth-stamp {truth_stamp!r}: must be header or log")
@@ -278,7 +283,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
     reader = _open_reader(path)
     try:
         return _read(reader, path, input_topics, truth_topic, joints, sprocket_radius_m,
-                     input_unit, progress, truth_stamp == "header")
+                     input_unit, progress, truth_stamp == "header", imu_topic)
     except BagError:
         raise
     except Exception as exc:
@@ -292,7 +297,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
 
 
 def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress,
-          header_stamps=True):
+          header_stamps=True, imu_topic=None):
     topics = {c.topic: c.msgtype for c in reader.connections}
     if not topics or reader.message_count == 0:
         raise BagError(f"{path}: the bag is empty")
@@ -312,7 +317,10 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
                                              "geometry_msgs/msg/PoseStamped"):
         raise BagError(f"{path}: truth topic {tt} is {topics[tt]}, expected "
                        "nav_msgs/msg/Odometry or geometry_msgs/msg/PoseStamped")
-    wanted = {lt, rt} | ({tt} if tt else set())
+    it = _norm(imu_topic) if imu_topic else None
+    if it is not None and topics.get(it) != "sensor_msgs/msg/Imu":
+        it = None                   # no gyro in this bag (or not an Imu): read without it
+    wanted = {lt, rt} | ({tt} if tt else set()) | ({it} if it else set())
     conns = [c for c in reader.connections if c.topic in wanted]
     scale = radius if input_unit == "radps" else 1.0
     side_t: list[list[int]] = [[], []]
@@ -325,10 +333,22 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     unpack = struct.Struct("<d").unpack_from
     truth_t: list[int] = []     # kept apart: epoch stamps (~1.7e18 ns) do not fit a float64
     skipped = 0
+    gyro_t: list[int] = []
+    gyro_w: list[float] = []
     for conn, t_ns, raw in reader.messages(connections=conns):
         done += 1
         if show and done % 5000 == 0:
             print(f"\rreading {path.name}: {100 * done / total:5.1f} %", end="", file=sys.stderr)
+        if conn.topic == it:
+            try:
+                w = float(ts.deserialize_cdr(raw, conn.msgtype).angular_velocity.z)
+            except Exception:
+                skipped += 1
+                continue
+            if math.isfinite(w):
+                gyro_t.append(t_ns)
+                gyro_w.append(w)
+            continue
         try:
             _decode(conn, t_ns, raw, tt, lt, joints, scale, radius, header_stamps, ts, unpack,
                     side_t, side_u, truth_rows, truth_t)
@@ -343,8 +363,9 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     truth = _truth(path, tt, truth_t, truth_rows) if truth_rows else None
     left = Samples(np.array(side_t[0], dtype=np.int64), np.array(side_u[0]))
     right = Samples(np.array(side_t[1], dtype=np.int64), np.array(side_u[1]))
+    gyro = Samples(np.array(gyro_t, dtype=np.int64), np.array(gyro_w)) if gyro_t else None
     return BagData(path, left, right, truth, topics, int(reader.start_time),
-                   int(reader.end_time), skipped)
+                   int(reader.end_time), skipped, gyro)
 
 
 #: truth coordinates beyond this are refused as absurd (UTM northings are ~1e7 m)

@@ -357,7 +357,7 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     models = {model_of(n) for n in names}
     if len(models) > 1:
         raise ParameterError("--fit: kinematic.* and dynamics parameters are fitted one model "
-                             "at a time (calibrate_models fits both)")
+                             "at a time (crossval.calibrate_bags fits both)")
     model = models.pop()
     lb = np.array([BOUNDS[n][0] for n in names])
     ub = np.array([BOUNDS[n][1] for n in names])
@@ -438,25 +438,6 @@ def default_fit(base: Parameters) -> tuple[str, ...]:
     return DEFAULT_FIT + KINEMATIC_FIT[base.kinematic.model]
 
 
-def calibrate_models(runs: Sequence[Run], base: Parameters, fit: Optional[Sequence[str]] = None,
-                     rate_hz: float = 100.0, objective: str = "rates"
-                     ) -> tuple[Parameters, dict[str, FitResult]]:
-    """Fit each model named by ``fit`` (default: both, :func:`default_fit`) on the same runs.
-
-    Returns the parameters with every fitted value applied, and the fit of each model.
-    """
-    names = list(default_fit(base) if fit is None else fit)
-    _check_fit_names(names)
-    fits: dict[str, FitResult] = {}
-    merged: dict[str, float] = {}
-    for model in MODELS:
-        mine = [n for n in names if model_of(n) == model]
-        if mine:
-            fits[model] = calibrate(runs, base, mine, rate_hz, objective)
-            merged.update(zip(mine, fits[model].values))
-    return base.replace(merged), fits
-
-
 #: node parameters of each model's twist noise, written by ``calibrate``
 NOISE_KEYS = {"dynamics": ("twist_covariance_diagonal", "twist_error_correlation_s"),
               "kinematic": ("kinematic_twist_covariance_diagonal",
@@ -474,37 +455,36 @@ class TwistNoise:
     samples: int
 
 
-def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
-                model: str = "dynamics") -> TwistNoise:
-    """The twist covariance diagonal and error correlation time that make the model's 95 %
-    position ellipse honest on ``runs``.
-
-    The variances are the mean squares of the residuals of v_x, v_y (against the truth's
-    velocity in its own body frame) and ω. Their shape fixes the shape of the propagated
-    covariance; its size grows linearly with τ (:mod:`trackdyn_odom.model.covariance`, P
-    started at 0), so τ follows in closed form: the squared Mahalanobis distances of the truth
-    positions under the τ = 1/2 covariance, divided by 2τ, must have their 95 % quantile at the
-    χ² 95 % value. Errors are those ``replay`` scores: each run aligned at its first compared
-    sample.
-    """
-    from ..model.covariance import CHI2_2D_95, PoseCovariance, mahalanobis2
-
-    res_vx, res_vy, res_w, d2 = [], [], [], []
-    full_rows = []
+def twist_variance(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                   model: str = "dynamics") -> list[float]:
+    """The twist covariance diagonal (v_x, v_y, v_z, ω_x, ω_y, ω_z) [(m/s)², (rad/s)²]: the
+    mean squares of the model's residuals of v_x, v_y (against the truth's velocity in its own
+    body frame) and ω on ``runs``; the axes a planar model does not estimate get 1e6."""
+    res_vx, res_vy, res_w = [], [], []
     for run in runs:
-        full = run_model(params, run, rate_hz, model)
-        full_rows.append(full)
-        m = full[run.idx]
+        m = model_at_truth(params, run, rate_hz, model)
         vxw, vyw = np.gradient(run.x, run.t_s), np.gradient(run.y, run.t_s)
         c, s = np.cos(run.yaw), np.sin(run.yaw)
         res_vx.append(m[:, 3] - (c * vxw + s * vyw))
         res_vy.append(m[:, 4] - (-s * vxw + c * vyw))
         res_w.append(m[:, 5] - run.omega)
     variance = [max(1e-8, float(np.mean(np.concatenate(r) ** 2))) for r in (res_vx, res_vy)]
-    variance += [_UNOBSERVED] * 3 + [max(1e-8, float(np.mean(np.concatenate(res_w) ** 2)))]
-    dt_s = 1.0 / rate_hz
-    for run, full in zip(runs, full_rows):
-        cov = PoseCovariance([0.0] * 6, variance, 0.5, dt_s,
+    return variance + [_UNOBSERVED] * 3 + [max(1e-8, float(np.mean(np.concatenate(res_w) ** 2)))]
+
+
+def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
+                rate_hz: float = 100.0, model: str = "dynamics") -> list[np.ndarray]:
+    """Per run, the squared Mahalanobis distances of the truth positions (after the first)
+    under the covariance propagated with twist noise ``variance`` and τ = 1/2, both tracks
+    aligned at the run's first compared sample, as ``replay`` scores them. The covariance
+    grows linearly with τ (:mod:`trackdyn_odom.model.covariance`, P started at 0), so the
+    distances at another τ are these × 1/(2τ)."""
+    from ..model.covariance import PoseCovariance, mahalanobis2
+
+    d2 = []
+    for run in runs:
+        full = run_model(params, run, rate_hz, model)
+        cov = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
                              0.5 * params.vehicle.tread_m).history(full)[run.idx]
         m = full[run.idx]
         cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
@@ -515,29 +495,26 @@ def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
                         -sm * mx + cm * my - (-st * tx + ct * ty)], axis=1)
         rot = np.array([[cm, sm], [-sm, cm]])
         d2.append(mahalanobis2(err[1:], (rot @ cov[:, :2, :2] @ rot.T)[1:]))
+    return d2
+
+
+def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                model: str = "dynamics") -> TwistNoise:
+    """The twist covariance diagonal and error correlation time that make the model's 95 %
+    position ellipse honest on ``runs`` (in-sample; :mod:`.crossval` chooses τ held out).
+
+    The variances are :func:`twist_variance`. Their shape fixes the shape of the propagated
+    covariance; its size grows linearly with τ, so τ follows in closed form: the squared
+    Mahalanobis distances of the truth positions under the τ = 1/2 covariance
+    (:func:`held_out_d2`), divided by 2τ, must have their 95 % quantile at the χ² 95 % value.
+    """
+    from ..model.covariance import CHI2_2D_95
+
+    variance = twist_variance(params, runs, rate_hz, model)
+    d2 = held_out_d2(params, runs, variance, rate_hz, model)
     q95 = float(np.quantile(np.concatenate(d2), 0.95)) if d2 else CHI2_2D_95
     tau = min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95))) if math.isfinite(q95) else 3600.0
-    return TwistNoise(model, variance, tau, int(sum(len(r) for r in res_w)))
-
-
-def noise_parameters(fitted: Parameters, runs: Sequence[Run],
-                     models: Sequence[str] = MODELS, rate_hz: float = 100.0
-                     ) -> tuple[dict[str, object], list[str]]:
-    """Node parameters of each model's twist noise (:data:`NOISE_KEYS`) after a fit, and the
-    report lines for them."""
-    values: dict[str, object] = {}
-    lines = ["twist noise from the post-fit residuals (node parameters; 95 % position ellipse "
-             "honest on these bags):"]
-    for model in models:
-        noise = twist_noise(fitted, runs, rate_hz, model)
-        cov_key, tau_key = NOISE_KEYS[model]
-        values[cov_key] = [float(f"{v:.4g}") for v in noise.variance]
-        values[tau_key] = float(f"{noise.correlation_s:.4g}")
-        sd = [math.sqrt(v) for v in noise.variance]
-        lines.append(f"  {model}: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, "
-                     f"omega {math.degrees(sd[5]):.2f} deg/s, correlation time "
-                     f"{noise.correlation_s:.3g} s")
-    return values, lines
+    return TwistNoise(model, variance, tau, int(sum(r.idx.size for r in runs)))
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),

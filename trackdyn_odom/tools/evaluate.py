@@ -4,15 +4,19 @@ The comparison a user needs before replacing diff_drive_controller: on bags the 
 
 * ``dynamics`` — the steering dynamics model, calibrated (:data:`calibration.DEFAULT_FIT` or
   ``--fit``);
+* ``dynamics_uncalibrated`` — the dynamics model with the start parameters (``--params``);
 * ``kinematic_uncalibrated`` — the plain kinematic model (multipliers 1, tread B);
 * ``kinematic`` — diff_drive_controller's model with its tread and left/right multipliers
   calibrated;
 * ``icr`` — ICR kinematics (Martínez et al. 2005) with y_l, y_r, x_v calibrated.
 
-All fits use the same residuals (:mod:`.calibration`) on the same train bags; the test bags are
-replayed with the node's stepping and compared with the paper's metrics, each trajectory
-aligned at the first truth sample (:func:`.evaluation.trajectory_metrics`). Bags are read,
-shifted by their truth delay and replayed in a process pool (``jobs``).
+All fits use the same residuals (:mod:`.calibration`) on the same train bags and the same
+cross-validated choice of objective, shrinkage and twist noise, with a refusal where no fit
+beats the start values on held-out folds (:mod:`.crossval`); the test bags are replayed with
+the node's stepping and compared with the paper's metrics, each trajectory aligned at the first
+truth sample (:func:`.evaluation.trajectory_metrics`), and the position coverage of each
+calibrated model's 95 % ellipse. Bags are read, shifted by their truth delay (by default
+estimated from the bag's gyro) and fitted and replayed in a process pool (``jobs``).
 """
 from __future__ import annotations
 
@@ -27,21 +31,22 @@ import numpy as np
 
 from ..model.parameters import KinematicOptions, NodeSettings, Parameters
 from .bagio import NS, BagData, read_bag
-from .calibration import (DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
-                          model_at_truth, prepare)
+from ..model.covariance import PoseCovariance
+from .calibration import DEFAULT_FIT, KINEMATIC_FIT, prepare, run_model
+from .crossval import OBJECTIVES, CVChoice, ModelSpec, cross_validate, folds_note, prepare_folds
 from .evaluation import TruthTrack, trajectory_metrics
-from .latency import resolve_truth_delay
+from .latency import DelaySetting, resolve_truth_delay
 
 __all__ = ["MODELS", "OUTAGE_MODELS", "EvalOptions", "evaluate", "table"]
 
 #: the compared models, in table order, and which kernel each one runs
-MODELS = {"dynamics": "dynamics", "kinematic_uncalibrated": "kinematic", "kinematic": "kinematic",
-          "icr": "kinematic"}
+MODELS = {"dynamics": "dynamics", "dynamics_uncalibrated": "dynamics",
+          "kinematic_uncalibrated": "kinematic", "kinematic": "kinematic", "icr": "kinematic"}
 OUTAGE_MODELS = ("dynamics", "dynamics_adaptive", "kinematic", "kinematic_adaptive")
 OUTAGE_KEYS = ("mean_error_m", "mean_error_pct", "final_error_m", "error_at_30s_m",
                "error_at_60s_m")
 SUMMARY_KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error_deg_s",
-                "mean_heading_error_deg", "final_position_error_m")
+                "mean_heading_error_deg", "final_position_error_m", "position_coverage_95")
 
 
 @dataclass
@@ -50,9 +55,10 @@ class EvalOptions:
 
     rate_hz: float = 100.0
     settle_s: float = 5.0
-    truth_delay_s: Optional[float] = 0.0          # None: estimate per bag ('auto')
+    truth_delay_s: Optional[DelaySetting] = "auto"   # seconds, 'auto' or 'kinematic'
+
     dynamics_fit: Sequence[str] = DEFAULT_FIT
-    objective: str = "rates"                      # calibration.OBJECTIVES
+    objective: str = "auto"                       # 'auto' (cross-validated) or one objective
     outage_fraction: Optional[float] = None       # GNSS-outage protocol per test bag
     adapt: Optional[Any] = None                   # adapt.AdaptSettings (default: the node's)
     read_args: dict[str, Any] = field(default_factory=dict)   # read_bag keyword arguments
@@ -64,33 +70,40 @@ def _load(path: str, opts: EvalOptions) -> tuple[BagData, dict[str, Any]]:
     return resolve_truth_delay(data, opts.truth_delay_s)
 
 
-def _prepare(path: str, opts: EvalOptions, settle_s: float) -> tuple[Run, dict[str, Any]]:
-    data, delay = _load(path, opts)
-    return prepare(data, opts.rate_hz, settle_s, opts.settings), delay
-
-
 def model_parameters(base: Parameters) -> dict[str, Parameters]:
     """The starting parameters of each compared model (kinematic section per model)."""
     plain = base.replace({f"kinematic.{k}": v for k, v in vars(KinematicOptions()).items()})
-    return {"dynamics": base, "kinematic_uncalibrated": plain,
+    return {"dynamics": base, "dynamics_uncalibrated": base, "kinematic_uncalibrated": plain,
             "kinematic": plain.replace({"kinematic.model": "differential"}),
             "icr": plain.replace({"kinematic.model": "icr"})}
 
 
-def _fit(model: str, runs: list[Run], start: Parameters, opts: EvalOptions) -> FitResult:
-    names = opts.dynamics_fit if model == "dynamics" else KINEMATIC_FIT[start.kinematic.model]
-    return calibrate(runs, start, list(names), opts.rate_hz, opts.objective)
+def _noise_of(choice: Optional[CVChoice]
+              ) -> Optional[tuple[list[float], float]]:
+    """(twist variance, correlation time) of a calibrated model, None for the uncalibrated."""
+    return None if choice is None else (list(choice.variance), choice.correlation_s)
 
 
-def _test(path: str, params: dict[str, Parameters], opts: EvalOptions) -> dict[str, Any]:
+def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
+          noise: dict[str, Optional[tuple[list[float], float]]]) -> dict[str, Any]:
     data, delay = _load(path, opts)
     # truth in an input outage is compared too, with the held pose the node publishes
     run = prepare(data, opts.rate_hz, 0.0, opts.settings, stale_samples=True)
     truth = TruthTrack.of(run.x, run.y, run.yaw, run.omega)
-    rows = {m: model_at_truth(params[m], run, opts.rate_hz, kind) for m, kind in MODELS.items()}
+    metrics: dict[str, Any] = {}
+    rows = {}
+    for m, kind in MODELS.items():
+        full = run_model(params[m], run, opts.rate_hz, kind)
+        rows[m] = full[run.idx]
+        cov = None
+        if noise.get(m) is not None:
+            variance, tau_s = noise[m]  # type: ignore[misc]
+            cov = PoseCovariance([0.0] * 6, variance, tau_s, 1.0 / opts.rate_hz,
+                                 0.5 * params[m].vehicle.tread_m).history(full)[run.idx]
+        metrics[m] = trajectory_metrics(truth, rows[m], cov)
     out = {"bag": path, "distance_m": round(truth.distance_m, 2),
            "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
-           "models": {m: trajectory_metrics(truth, r) for m, r in rows.items()},
+           "models": metrics,
            "_rows": {m: r.tolist() for m, r in rows.items()},
            "_truth": [truth.x_m.tolist(), truth.y_m.tolist()]}
     if opts.outage_fraction is not None:
@@ -127,22 +140,31 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
 
     try:
         progress(f"reading {len(train)} train bag(s)")
-        prepared = run_all(_prepare, train, [opts] * len(train), [opts.settle_s] * len(train))
-        runs = [r for r, _ in prepared]
+        loaded = run_all(_load, train, [opts] * len(train))
+        fit_folds, eval_folds, fit_all = prepare_folds(
+            [d for d, _ in loaded], opts.rate_hz, opts.settle_s, opts.settings, run_all)
         starts = model_parameters(base)
-        fitted_models = [m for m in MODELS if m != "kinematic_uncalibrated"]
-        progress(f"calibrating {', '.join(fitted_models)} on {len(runs)} bag(s)")
-        fits = dict(zip(fitted_models, run_all(_fit, fitted_models, [runs] * 3,
-                                               [starts[m] for m in fitted_models],
-                                               [opts] * 3)))
+        specs = {"dynamics": ModelSpec("dynamics", starts["dynamics"],
+                                       tuple(opts.dynamics_fit)),
+                 "kinematic": ModelSpec("kinematic", starts["kinematic"],
+                                        KINEMATIC_FIT["differential"]),
+                 "icr": ModelSpec("kinematic", starts["icr"], KINEMATIC_FIT["icr"])}
+        objectives = OBJECTIVES if opts.objective == "auto" else (opts.objective,)
+        progress(f"calibrating {', '.join(specs)}: {folds_note([d for d, _ in loaded])}")
+        choices = cross_validate(fit_folds, eval_folds, fit_all, specs, opts.rate_hz,
+                                 run_all, objectives)
+        for m, c in choices.items():
+            progress(c.line(m))
         params = dict(starts)
-        params.update({m: f.params for m, f in fits.items()})
+        params.update({m: c.params for m, c in choices.items()})
+        noise = {m: _noise_of(choices.get(m)) for m in MODELS}
         progress(f"replaying {len(test)} test bag(s)")
-        tests = run_all(_test, test, [params] * len(test), [opts] * len(test))
+        tests = run_all(_test, test, [params] * len(test), [opts] * len(test),
+                        [noise] * len(test))
     finally:
         if pool:
             pool.shutdown()
-    summary = {m: {k: _mean([t["models"][m][k] for t in tests]) for k in SUMMARY_KEYS}
+    summary = {m: {k: _mean([t["models"][m].get(k) for t in tests]) for k in SUMMARY_KEYS}
                for m in MODELS}
     extra: dict[str, Any] = {}
     if opts.outage_fraction is not None:
@@ -150,11 +172,18 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
             m: {k: _mean([t["outage"]["models"][m][k] for t in tests]) for k in OUTAGE_KEYS}
             for m in OUTAGE_MODELS}
     return {
-        "train": [{"bag": b, **d} for b, (_, d) in zip(train, prepared)],
-        "fitted": {m: {n: float(f"{v:.6g}") for n, v in zip(f.names, f.values)}
-                   for m, f in fits.items()},
-        "fit_residuals": {m: {"before": f.before, "after": f.after, "warnings": f.warnings}
-                          for m, f in fits.items()},
+        "train": [{"bag": b, **d} for b, (_, d) in zip(train, loaded)],
+        "folds": folds_note([d for d, _ in loaded]),
+        "calibration": {m: {"objective": c.objective, "shrink": c.shrink, "refused": c.refused,
+                            "held_out_pct": {k: round(v, 3) for k, v in c.scores.items()},
+                            "held_out_coverage_95": None if c.coverage_cv is None
+                            else round(c.coverage_cv, 4), "noise": c.noise, "note": c.line(m)}
+                        for m, c in choices.items()},
+        "fitted": {m: {n: float(f"{c.params.get(n):.6g}") for n in specs[m].names}
+                   for m, c in choices.items() if not c.refused},
+        "fit_residuals": {m: {"before": c.fit.before, "after": c.fit.after,
+                              "warnings": c.fit.warnings}
+                          for m, c in choices.items() if c.fit is not None},
         "tests": tests,
         "summary": summary,
         **extra,
@@ -172,7 +201,7 @@ def public(report: dict[str, Any]) -> dict[str, Any]:
 
 COLUMNS = (("pos %", "mean_position_error_pct", 7, 2), ("yaw °/s", "mean_yaw_rate_error_deg_s",
                                                         8, 2),
-           ("final m", "final_position_error_m", 8, 2))
+           ("final m", "final_position_error_m", 8, 2), ("cov95", "position_coverage_95", 6, 2))
 
 
 def table(report: dict[str, Any]) -> str:

@@ -1,22 +1,28 @@
 """Ground-truth latency: estimate how much a bag's truth lags its sprocket speeds, and undo it.
 
 Lidar/ICP and GNSS/INS poses are logged after the motion they describe (the DRIVE Warthog bags:
-0.05-0.4 s), so a model fed with on-time wheel speeds looks early against them. The estimate
-aligns the truth yaw rate with the kinematic yaw rate (u_r - u_l)/B, which leads it by the lag
-(the tread only scales it, so it plays no part):
-both are resampled on a 100 Hz grid and the normalised cross-correlation is maximised over lags
-in [0, ``max_delay_s``], refined by a parabola through the best three lags. A bag that hardly
-turns has no usable yaw signal: the estimate is then None (the caller uses 0 and says so).
+0.05-0.4 s; the marmotte drives: 0.1-0.3 s), so a model fed with on-time wheel speeds looks
+early against them. The estimate aligns the truth yaw rate with a reference yaw rate on the
+sprocket speeds' clock: both are resampled on a 100 Hz grid and the normalised
+cross-correlation is maximised over lags in [0, ``max_delay_s``], refined by a parabola through
+the best three lags. A bag that hardly turns has no usable yaw signal: the estimate is then None
+(the caller uses 0 and says so).
 
-What it measures is the lag of the truth behind the *commanded* turning, which includes the
-vehicle's own yaw response (inertia, slip build-up): on a simulator that logs truth on time it
-finds that response (0.3-0.6 s on the bundled tracked-simulator runs), not a latency. So it is
-for truth sources known to lag (lidar/ICP, GNSS/INS); the default everywhere is no shift.
+Which reference (``auto``, the default of every command):
+
+* the bag's **gyro** (sensor_msgs/Imu, logged with the sprocket speeds): the gyro measures the
+  same rotation as the truth, so the lag between the two is the truth's latency and nothing
+  else. This is what ``auto`` uses wherever the bag has one.
+* without a gyro, there is no signal on the speeds' clock that measures the rotation itself:
+  the kinematic yaw rate (u_r - u_l)/B leads the truth by the latency *plus the vehicle's own
+  yaw response* (inertia, slip build-up; 0.3-0.6 s on the tracked-simulator runs, whose truth
+  is on time). That estimate is biased towards the kinematic model, so ``auto`` does not use
+  it: it keeps 0 and says so, and ``kinematic`` asks for it explicitly.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -56,24 +62,41 @@ def _longest_stretch(data: BagData, start: int, end: int) -> tuple[int, int]:
     return a, min(int(t[last[k]]), a + int(MAX_SPAN_S * NS))
 
 
-def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0) -> Optional[float]:
-    """The truth's lag behind the sprocket speeds [s] (>= 0), or None if it cannot be told."""
+REFERENCES = ("gyro", "kinematic")
+
+
+def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0,
+                           reference: str = "gyro") -> Optional[float]:
+    """The truth's lag behind the sprocket speeds [s] (>= 0), or None if it cannot be told
+    (no truth, no gyro for ``reference`` 'gyro', too little turning, weak correlation).
+
+    ``reference``: 'gyro' aligns the truth yaw rate with the bag's gyro (the truth's latency
+    alone), 'kinematic' with (u_r - u_l) (latency plus the vehicle's yaw response).
+    """
     if data.truth is None or data.truth.t_ns.size < 10:
         return None
     tr = data.truth
     ok_l, ok_r = np.isfinite(data.left.u_mps), np.isfinite(data.right.u_mps)
     if ok_l.sum() < 2 or ok_r.sum() < 2:
         return None
+    gyro = data.gyro if reference == "gyro" else None
+    if reference == "gyro" and (gyro is None or gyro.t_ns.size < 10):
+        return None
     start = max(int(data.left.t_ns[0]), int(data.right.t_ns[0]), int(tr.t_ns[0]))
     end = min(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]), int(tr.t_ns[-1]))
+    if gyro is not None:
+        start, end = max(start, int(gyro.t_ns[0])), min(end, int(gyro.t_ns[-1]))
     start, end = _longest_stretch(data, start, end)
     step_ns = int(NS / GRID_HZ)
     lags = int(round(max_delay_s * GRID_HZ))
     if end - start < 4 * lags * step_ns:
         return None
     grid = np.arange(start, end, step_ns, dtype=np.int64)
-    w_kin = (_held(data.right.t_ns[ok_r], data.right.u_mps[ok_r], grid)
-             - _held(data.left.t_ns[ok_l], data.left.u_mps[ok_l], grid))
+    if gyro is not None:
+        w_kin = np.interp((grid - start) / NS, (gyro.t_ns - start) / NS, gyro.u_mps)
+    else:
+        w_kin = (_held(data.right.t_ns[ok_r], data.right.u_mps[ok_r], grid)
+                 - _held(data.left.t_ns[ok_l], data.left.u_mps[ok_l], grid))
     w_truth = tr.yaw_rate_radps()
     finite = np.isfinite(w_truth)
     if finite.sum() < 10:
@@ -108,32 +131,47 @@ def shift_truth(data: BagData, delay_s: float) -> BagData:
     return dataclasses.replace(data, truth=shifted)
 
 
-def resolve_truth_delay(data: BagData, setting: Optional[float]) -> tuple[BagData, dict]:
-    """Apply ``--truth-delay`` (seconds, or None for auto) to a bag.
+#: a ``--truth-delay`` setting: seconds, or the reference to estimate it from
+DelaySetting = Union[float, str]
+
+
+def resolve_truth_delay(data: BagData, setting: Optional[DelaySetting]
+                        ) -> tuple[BagData, dict]:
+    """Apply ``--truth-delay`` to a bag: seconds, 'auto' (or None: the gyro where the bag has
+    one, else 0) or 'kinematic' (the kinematic yaw rate; see the module docstring).
 
     Returns the shifted bag and ``{"truth_delay_s", "truth_delay_source"}`` for reports:
-    source 'given', 'auto', or 'auto: not determined (no turning), 0 used'.
+    source 'given', 'gyro', 'kinematic', or why 0 was used.
     """
     if data.truth is None:
         return data, {"truth_delay_s": None, "truth_delay_source": "no truth"}
-    if setting is not None:
-        delay, source = setting, "given"
+    if isinstance(setting, (int, float)):
+        delay, source = float(setting), "given"
     else:
-        estimate = estimate_truth_delay_s(data)
-        delay, source = (estimate, "auto") if estimate is not None else \
-            (0.0, "auto: not determined (too little turning), 0 used")
+        reference = "kinematic" if setting == "kinematic" else "gyro"
+        estimate = estimate_truth_delay_s(data, reference=reference)
+        if estimate is not None:
+            delay, source = estimate, reference
+        elif reference == "gyro" and data.gyro is None:
+            delay, source = 0.0, "no gyro in the bag: not estimated, 0 used (give it with " \
+                "--truth-delay S)"
+        else:
+            delay, source = 0.0, f"{reference}: not determined (too little turning), 0 used"
     return shift_truth(data, delay), {"truth_delay_s": round(delay, 3),
                                       "truth_delay_source": source}
 
 
-def parse_truth_delay(text: str) -> Optional[float]:
-    """``--truth-delay`` value: seconds (>= 0, at most 5), or None for 'auto'."""
-    if text.strip().lower() == "auto":
-        return None
+def parse_truth_delay(text: str) -> DelaySetting:
+    """``--truth-delay`` value: seconds (>= 0, at most 5), 'auto' or 'kinematic'."""
+    word = text.strip().lower()
+    if word in ("auto", "kinematic"):
+        return word
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"--truth-delay {text!r}: expected seconds or 'auto'") from None
+        raise ValueError(f"--truth-delay {text!r}: expected seconds, 'auto' or "
+                         "'kinematic'") from None
     if not (0.0 <= value <= 5.0):
-        raise ValueError(f"--truth-delay {text!r}: must be between 0 and 5 s, or 'auto'")
+        raise ValueError(f"--truth-delay {text!r}: must be between 0 and 5 s, 'auto' or "
+                         "'kinematic'")
     return value

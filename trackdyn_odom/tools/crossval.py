@@ -1,0 +1,310 @@
+"""Cross-validated calibration: the fit that ``calibrate`` and ``evaluate`` make with no flags.
+
+A least-squares fit always lowers the residuals of the bags it is fitted on; on the real
+tracked drives (marmotte, snow) it made every model *worse* on drives it had not seen, and its
+95 % ellipse was overconfident away from them. So the fit is chosen by what it does on bags it
+did not see, among the train bags themselves:
+
+* **Folds.** Each train bag is one fold (leave one bag out), at most :data:`MAX_FOLDS` folds
+  (bags dealt round-robin into them). A single train bag is cut into MAX_FOLDS pieces in
+  time, each piece one fold: the fit of the others is scored on it.
+* **Candidates.** For each fold and each objective of :data:`OBJECTIVES` the model is fitted
+  on the other folds; each fit is scored at the shrinkages of :data:`SHRINKS`
+  (start + s (fit - start), s = 1 the fit itself) and so is the start (s = 0), by the mean
+  position error in % of distance on the held-out fold (the metric of ``evaluate``: each
+  held-out bag replayed whole, aligned at its first truth sample).
+* **Choice.** The candidate with the lowest mean held-out error over the folds wins; it is
+  refitted on all train bags and shrunk as chosen. Where the start wins, the fit is
+  **refused** (one line says so, with both figures) and the start values are kept: a
+  calibration never makes the held-out error worse than the train bags can tell.
+* **Noise.** The twist variances are the chosen fit's residuals on all train bags; the error
+  correlation time τ (which sets the ellipse's size) is chosen so that the 95 % ellipses of
+  the *held-out* folds, each with its own fold's fit and variances, contain 95 % of their
+  truth samples: cross-validated, not fitted to the bags it is scored on.
+
+The cost is (folds × objectives) fits per model instead of one, run through the caller's
+``map_fn`` (a process pool in ``evaluate`` and ``calibrate``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Optional, Sequence
+
+import numpy as np
+
+from ..model.covariance import CHI2_2D_95
+from ..model.parameters import NodeSettings, Parameters
+from .bagio import BagData, BagError
+from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, default_fit, held_out_d2,
+                          model_of, prepare, run_model, twist_variance)
+from .evaluation import TruthTrack, trajectory_metrics
+
+__all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
+           "choose", "cross_validate", "cv_report", "fold_pieces", "folds_note",
+           "held_out_error_pct", "prepare_folds", "split_in_time"]
+
+MAX_FOLDS = 3
+#: objectives tried (calibration.OBJECTIVES)
+OBJECTIVES = ("rates", "trajectory")
+#: shrinkages of a fit towards its start tried (0, the start itself, is always a candidate)
+SHRINKS = (0.5, 1.0)
+MapFn = Callable[..., Iterable[Any]]
+
+
+def split_in_time(data: BagData, parts: int) -> list[BagData]:
+    """``data`` cut into ``parts`` pieces of equal duration (samples, truth and gyro)."""
+    t0 = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    t1 = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]))
+    edges = [t0 + (t1 - t0) * k // parts for k in range(parts)] + [t1 + 1]
+    out = []
+    for k in range(parts):
+        a, b = edges[k], edges[k + 1]
+
+        def cut(s):
+            if s is None:
+                return None
+            keep = (s.t_ns >= a) & (s.t_ns < b)
+            return dataclasses.replace(s, **{f.name: getattr(s, f.name)[keep]
+                                             for f in dataclasses.fields(s)
+                                             if isinstance(getattr(s, f.name), np.ndarray)})
+        out.append(dataclasses.replace(
+            data, path=data.path.with_name(f"{data.path.name}.part{k + 1}of{parts}"),
+            left=cut(data.left), right=cut(data.right), truth=cut(data.truth),
+            gyro=cut(data.gyro), start_ns=a, end_ns=b - 1))
+    return out
+
+
+def fold_pieces(datas: Sequence[BagData]) -> list[list[BagData]]:
+    """The folds of a set of train bags: one bag a fold (at most MAX_FOLDS, round-robin), or
+    a single bag cut into MAX_FOLDS pieces in time."""
+    if len(datas) == 1:
+        return [[piece] for piece in split_in_time(datas[0], MAX_FOLDS)]
+    n = min(MAX_FOLDS, len(datas))
+    return [list(datas[k::n]) for k in range(n)]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A model to calibrate: its kernel ('dynamics' or 'kinematic'), start and fitted names."""
+
+    kernel: str
+    start: Parameters
+    names: tuple[str, ...]
+
+
+@dataclass
+class CVChoice:
+    """The cross-validated choice for one model."""
+
+    kernel: str                       # 'dynamics' or 'kinematic'
+    objective: Optional[str]          # None: the fit was refused, start values kept
+    shrink: float
+    scores: dict[str, float]          # candidate label -> mean held-out error [% of distance]
+    refused: bool
+    fit: Optional[FitResult]          # the final fit on all train bags (None when refused)
+    params: Parameters                # what the model runs with
+    variance: list[float] = field(default_factory=list)   # twist covariance diagonal
+    correlation_s: float = 0.0        # twist error correlation time τ [s]
+    coverage_cv: Optional[float] = None   # held-out 95 % coverage with the chosen τ
+
+    @property
+    def noise(self) -> dict[str, object]:
+        """The twist noise as node parameters (:data:`calibration.NOISE_KEYS`)."""
+        cov_key, tau_key = NOISE_KEYS[self.kernel]
+        return {cov_key: [float(f"{v:.4g}") for v in self.variance],
+                tau_key: float(f"{self.correlation_s:.4g}")}
+
+    def line(self, model: str) -> str:
+        best = min(self.scores.values())
+        start = self.scores["start"]
+        if self.refused:
+            return (f"{model}: fit refused: on held-out folds every fit was worse than the "
+                    f"start values ({start:.2f} % of distance with the start values); start "
+                    "values kept")
+        return (f"{model}: objective {self.objective}, shrinkage {self.shrink:g} chosen by "
+                f"cross-validation ({best:.2f} % of distance held out, {start:.2f} % with the "
+                "start values)")
+
+
+def _shrunk(start: Parameters, fit: FitResult, s: float) -> Parameters:
+    return start.replace({n: float(x0 + s * (x - x0))
+                          for n, x0, x in zip(fit.names, fit.initial, fit.values)})
+
+
+def held_out_error_pct(params: Parameters, runs: Sequence[Run], kernel: str,
+                       rate_hz: float) -> float:
+    """Mean over ``runs`` (prepared with every truth sample) of the mean position error [% of
+    distance], each aligned at its first truth sample; runs whose truth does not move count
+    as nothing."""
+    errs = []
+    for run in runs:
+        truth = TruthTrack.of(run.x, run.y, run.yaw, run.omega)
+        rows = run_model(params, run, rate_hz, kernel)[run.idx]
+        pct = trajectory_metrics(truth, rows)["mean_position_error_pct"]
+        if pct is not None:
+            errs.append(pct)
+    return float(np.mean(errs)) if errs else math.nan
+
+
+def choose(means: dict[str, float]) -> tuple[Optional[str], float]:
+    """The candidate with the lowest mean held-out error: (objective, shrinkage), or
+    (None, 0.0) where the start values ('start') are best or tie: the fit is refused."""
+    best = min(means, key=lambda label: (means[label], label != "start"))
+    if best == "start" or not math.isfinite(means[best]):
+        return None, 0.0
+    obj, s = best.split("@")
+    return obj, float(s)
+
+
+def _fit_job(args: tuple) -> FitResult:
+    runs, spec, objective, rate_hz = args
+    return calibrate(runs, spec.start, list(spec.names), rate_hz, objective)
+
+
+def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
+                   fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
+                   map_fn: MapFn = map,
+                   objectives: Sequence[str] = OBJECTIVES) -> dict[str, CVChoice]:
+    """Choose, fit and size the noise of each model by cross-validation over the folds.
+
+    ``fit_folds[k]`` / ``eval_folds[k]``: fold k's runs prepared for fitting (settling time,
+    no stale samples) and for scoring (every truth sample); ``fit_all``: all train runs for
+    the final fit. Returns each model's :class:`CVChoice`.
+    """
+    k_folds = len(fit_folds)
+    if k_folds < 2:
+        raise BagError("cross-validation needs at least two folds")
+    jobs = []
+    for name, spec in models.items():
+        for k in range(k_folds):
+            train = [r for j in range(k_folds) if j != k for r in fit_folds[j]]
+            for obj in objectives:
+                jobs.append((name, k, obj, (train, spec, obj, rate_hz)))
+    results = list(map_fn(_fit_job, [j[3] for j in jobs]))
+    fold_fits: dict[tuple[str, int, str], FitResult] = {
+        (name, k, obj): res for (name, k, obj, _), res in zip(jobs, results)}
+    choices: dict[str, CVChoice] = {}
+    final_jobs = []
+    for name, spec in models.items():
+        scores: dict[str, list[float]] = {"start": []}
+        for k in range(k_folds):
+            scores["start"].append(held_out_error_pct(spec.start, eval_folds[k], spec.kernel,
+                                                      rate_hz))
+            for obj in objectives:
+                for s in SHRINKS:
+                    p = _shrunk(spec.start, fold_fits[(name, k, obj)], s)
+                    scores.setdefault(f"{obj}@{s:g}", []).append(
+                        held_out_error_pct(p, eval_folds[k], spec.kernel, rate_hz))
+        means = {label: float(np.nanmean(v)) if np.isfinite(v).any() else math.inf
+                 for label, v in scores.items()}
+        chosen, shrink = choose(means)
+        choices[name] = CVChoice(spec.kernel, chosen, shrink, means, chosen is None, None,
+                                 spec.start)
+        if chosen is not None:
+            final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz)))
+    for (name, _), res in zip(final_jobs, map_fn(_fit_job, [j[1] for j in final_jobs])):
+        c = choices[name]
+        c.fit = res
+        c.params = _shrunk(models[name].start, res, c.shrink)
+    for name, spec in models.items():
+        c = choices[name]
+        fold_params = []
+        for k in range(k_folds):
+            if c.refused:
+                fold_params.append(spec.start)
+            else:
+                fold_params.append(_shrunk(spec.start, fold_fits[(name, k, c.objective or "")],
+                                           c.shrink))
+        c.variance, c.correlation_s, c.coverage_cv = _cv_noise(
+            c.params, fold_params, fit_folds, eval_folds, fit_all, spec.kernel, rate_hz)
+    return choices
+
+
+def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
+              fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
+              fit_all: Sequence[Run], kernel: str, rate_hz: float
+              ) -> tuple[list[float], float, float]:
+    """Twist noise: (variances from ``params`` on all train runs, τ from the held-out folds
+    (each with its fold's parameters and variances), the held-out coverage with that τ)."""
+    d2 = []
+    for k, p in enumerate(fold_params):
+        train = [r for j in range(len(fit_folds)) if j != k for r in fit_folds[j]]
+        d2 += held_out_d2(p, eval_folds[k], twist_variance(p, train, rate_hz, kernel),
+                          rate_hz, kernel)
+    pooled = np.concatenate(d2) if d2 else np.zeros(0)
+    pooled = pooled[np.isfinite(pooled)]
+    q95 = float(np.quantile(pooled, 0.95)) if pooled.size else CHI2_2D_95
+    tau = min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95)))
+    coverage = float(np.mean(pooled * 0.5 / tau <= CHI2_2D_95)) if pooled.size else math.nan
+    return twist_variance(params, fit_all, rate_hz, kernel), tau, coverage
+
+
+def folds_note(datas: Sequence[BagData]) -> str:
+    """How the folds were made, for reports."""
+    if len(datas) == 1:
+        return f"1 train bag: cross-validated over {MAX_FOLDS} pieces of it in time"
+    n = min(MAX_FOLDS, len(datas))
+    return f"{len(datas)} train bags in {n} folds (leave one fold out)"
+
+
+def _prepare_job(args: tuple) -> tuple[Run, Run]:
+    data, rate_hz, settle_s, settings = args
+    return (prepare(data, rate_hz, settle_s, settings),
+            prepare(data, rate_hz, 0.0, settings, stale_samples=True))
+
+
+def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
+                  settings: Optional[NodeSettings] = None, map_fn: MapFn = map
+                  ) -> tuple[list[list[Run]], list[list[Run]], list[Run]]:
+    """The train bags as folds (:func:`fold_pieces`): runs for fitting and for scoring per
+    fold, and all train bags' fitting runs (whole bags, for the final fit)."""
+    folds = fold_pieces(datas)
+    pieces = [d for fold in folds for d in fold]
+    prepared = list(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings) for d in pieces]))
+    fit_folds, eval_folds, k = [], [], 0
+    for fold in folds:
+        fit_folds.append([prepared[k + i][0] for i in range(len(fold))])
+        eval_folds.append([prepared[k + i][1] for i in range(len(fold))])
+        k += len(fold)
+    # the final fit: the whole bag when the folds are its halves, else every fold's bags
+    fit_all = [prepare(datas[0], rate_hz, settle_s, settings)] if len(datas) == 1 else \
+        [r for fold in fit_folds for r in fold]
+    return fit_folds, eval_folds, fit_all
+
+
+def calibrate_bags(datas: Sequence[BagData], base: Parameters,
+                   fit: Optional[Sequence[str]] = None, rate_hz: float = 100.0,
+                   settle_s: float = 5.0, settings: Optional[NodeSettings] = None,
+                   objective: str = "auto", map_fn: MapFn = map
+                   ) -> tuple[Parameters, dict[str, CVChoice]]:
+    """What ``calibrate`` fits: the dynamics model (its ``fit`` names) and the configured
+    kinematic baseline (the ``kinematic.*`` names), cross-validated over the train bags;
+    ``fit`` None: :func:`calibration.default_fit`. ``objective`` 'auto' tries every one of
+    :data:`OBJECTIVES`. Returns the parameters with each model's chosen values, and the
+    choices (keyed 'dynamics', 'kinematic')."""
+    names = list(default_fit(base) if fit is None else fit)
+    specs = {kernel: ModelSpec(kernel, base, tuple(n for n in names if model_of(n) == kernel))
+             for kernel in ("dynamics", "kinematic")}
+    specs = {k: v for k, v in specs.items() if v.names}
+    objectives = OBJECTIVES if objective == "auto" else (objective,)
+    folds = prepare_folds(datas, rate_hz, settle_s, settings, map_fn)
+    choices = cross_validate(*folds, specs, rate_hz, map_fn, objectives)
+    merged = {n: choices[model_of(n)].params.get(n) for n in names}
+    return base.replace(merged), choices
+
+
+def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[str]:
+    """Report lines of a cross-validated calibration: choice, held-out scores, noise."""
+    lines = [f"cross-validation: {folds_note(datas)}"]
+    for kernel, c in choices.items():
+        lines.append(f"  {c.line(kernel)}")
+        lines.append("    held-out mean position error [% of distance]: " + ", ".join(
+            f"{k} {v:.2f}" for k, v in c.scores.items()))
+        sd = [math.sqrt(v) for v in c.variance]
+        lines.append(f"    twist noise: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, omega "
+                     f"{math.degrees(sd[5]):.2f} deg/s; correlation time {c.correlation_s:.4g} s, "
+                     "chosen so that the held-out folds' 95 % ellipses hold 95 % of their "
+                     f"truth samples ({100 * (c.coverage_cv or 0):.1f} %)")
+    return lines
