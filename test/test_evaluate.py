@@ -38,6 +38,8 @@ KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error
 #: mean held-out position error [% of distance] of the default workflow (README's table)
 MARMOTTE_FIGURES = {"dynamics": 9.59, "dynamics_uncalibrated": 9.58,
                     "kinematic_uncalibrated": 9.87, "kinematic": 8.67, "icr": 8.99}
+#: with the gyro's heading (the bags' /imu/data)
+MARMOTTE_IMU = {"dynamics_imu": 1.43, "kinematic_imu": 1.68}
 #: the 95 % ellipse's coverage of the held-out run 3 (README: below the 0.8 wanted)
 MARMOTTE_COVERAGE = {"dynamics": 0.62, "kinematic": 0.70}
 SIM_FIGURES = {"dynamics": 0.39, "dynamics_uncalibrated": 0.85, "kinematic_uncalibrated": 8.24,
@@ -45,7 +47,8 @@ SIM_FIGURES = {"dynamics": 0.39, "dynamics_uncalibrated": 0.85, "kinematic_uncal
 WARTHOG_FIGURES = {
     "0718_0729": {"dynamics": 2.27, "dynamics_uncalibrated": 4.04, "kinematic_uncalibrated": 11.98,
                   "kinematic": 1.86, "icr": 1.81},
-    "0729_0718": {}}
+    "0729_0718": {"dynamics": 4.40, "dynamics_uncalibrated": 6.90, "kinematic_uncalibrated": 17.31,
+                  "kinematic": 1.30, "icr": 1.91}}
 
 
 def run(cli_cmd, *args, timeout=600):
@@ -237,8 +240,8 @@ def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
 def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
     """The vehicle class the project is for: train on runs 1-2, test on run 3, nothing but
     --params. The README's first row; the truth delay comes from the gyro."""
-    rep, _ = _evaluate(cli_cmd, tmp_path, "marmotte", "marmotte.yaml", MARMOTTE_TRAIN,
-                       MARMOTTE_TEST)
+    rep, table = _evaluate(cli_cmd, tmp_path, "marmotte", "marmotte.yaml", MARMOTTE_TRAIN,
+                           MARMOTTE_TEST)
     s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
     for m, value in MARMOTTE_FIGURES.items():
         assert s[m] == pytest.approx(value, rel=0.1), (m, s)
@@ -249,6 +252,12 @@ def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
         assert rep["calibration"][m]["held_out_coverage_95"] == pytest.approx(0.95, abs=0.01)
     cover = {m: rep["summary"][m]["position_coverage_95"] for m in ("dynamics", "kinematic")}
     assert cover == pytest.approx(MARMOTTE_COVERAGE, abs=0.05), cover
+    # with the gyro's heading (scale fitted on the train bags): the gyro issue's rows
+    assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.021, abs=0.003)
+    imu = {m: rep["summary"][m]["mean_position_error_pct"] for m in MARMOTTE_IMU}
+    assert imu == pytest.approx(MARMOTTE_IMU, rel=0.1), imu
+    assert imu["dynamics_imu"] < imu["kinematic_imu"] < 0.25 * s["kinematic"]
+    assert "dynamics_imu" in table and "kinematic_imu" in table
 
 
 def _uncalibrated_dynamics_pct(params_file, bags, delay_s):

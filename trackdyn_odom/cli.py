@@ -275,7 +275,8 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
             "sprocket_radius_m": params.vehicle.sprocket_radius_m,
             "input_unit": node_cfg.input_unit,
             "truth_stamp": getattr(args, "truth_stamp", "header"),
-            "imu_topic": getattr(args, "imu_topic", "/imu/data")}
+            "imu_topic": getattr(args, "imu_topic", "/imu/data"),
+            "imu_yaw_axis": node_cfg.imu_yaw_axis}
 
 
 def _truth_delay(args: argparse.Namespace):

@@ -374,6 +374,23 @@ class NodeSettings(_Checked):
     adapt_period_s: float = _p(5.0, "s", "time between online fits", ge=1.0, le=3600.0)
     adapt_output_path: str = _p("trackdyn_odom_adapted.yaml", "–", "where `~/save_parameters` "
                                 "writes the current set (a complete parameter file)")
+    imu_yaw_axis: str = _p("z", "–", "IMU axis (in the IMU message's frame) that points along the "
+                           "vehicle's +z (up), with its sign: `-z` for an IMU mounted upside "
+                           "down", choices=("z", "-z", "x", "-x", "y", "-y"))
+    imu_yaw_scale: float = _p(1.0, "–", "gyro scale factor: the yaw rate is (reading − bias) × "
+                              "this; `calibrate` fits it against the truth heading",
+                              ge=0.5, le=2.0)
+    imu_observer_time_s: float = _p(0.05, "s", "with the gyro: time constant with which the "
+                                    "dynamics model's yaw-rate state is pulled towards the "
+                                    "gyro (its slip then follows the measured rotation)",
+                                    gt=0.0, le=60.0)
+    imu_still_speed_mps: float = _p(0.02, "m/s", "both tracks slower than this: standing "
+                                    "still (the gyro's bias is estimated then)", gt=0.0, le=1.0)
+    imu_quiet_radps: float = _p(0.02, "rad/s", "standing still also needs the gyro quiet: its "
+                                "readings over 1 s within ± this", gt=0.0, le=1.0)
+    imu_bias_time_constant_s: float = _p(30.0, "s", "after the first standstill the bias "
+                                         "follows later standstills with this time constant",
+                                         gt=0.0, le=1.0e5)
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -13,6 +13,8 @@ from typing import Iterable, Optional
 
 import numpy as np
 
+from ..model.gyro import yaw_rate_of
+
 NS = 1_000_000_000
 
 
@@ -192,7 +194,8 @@ class BagData:
     end_ns: int
     skipped_messages: int = 0      # payloads that could not be decoded (skipped)
     #: the gyro's yaw rate [rad/s] about the vehicle's z axis as logged (sensor_msgs/Imu
-    #: angular_velocity.z, finite samples only) at its log times, if the bag has the IMU topic
+    #: angular velocity about ``imu_yaw_axis``, finite samples only, not bias-corrected) at
+    #: its log times, if the bag has the IMU topic
     gyro: Optional[Samples] = None
 
     def merged_samples(self, max_speed_mps: float = math.inf):
@@ -267,15 +270,16 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
                  "left_sprocket_joint", "right_sprocket_joint"),
              sprocket_radius_m: float = 1.0, input_unit: str = "mps",
              progress: bool = False, truth_stamp: str = "header",
-             imu_topic: Optional[str] = "/imu/data") -> BagData:
+             imu_topic: Optional[str] = "/imu/data", imu_yaw_axis: str = "z") -> BagData:
     """Read the sprocket speeds (Float64 topics, or one JointState topic for both sides) and the
     ground truth (nav_msgs/Odometry or geometry_msgs/PoseStamped) of a bag.
 
     Float64 values are scaled by ``sprocket_radius_m`` when ``input_unit`` is 'radps';
     JointState velocities are rad/s and always scaled. ``truth_stamp`` 'header' times a truth
     message by its ``header.stamp`` when that is set (the time the pose refers to), 'log' by its
-    log time. ``imu_topic`` (sensor_msgs/Imu) is read where the bag has it: its z angular
-    velocity (:attr:`BagData.gyro`, log times, like the speeds). Raises BagError with one line.
+    log time. ``imu_topic`` (sensor_msgs/Imu) is read where the bag has it: the angular
+    velocity about its ``imu_yaw_axis`` (:attr:`BagData.gyro`, log times, like the speeds).
+    Raises BagError with one line.
     """
     if truth_stamp not in ("header", "log"):
         raise BagError(f"--truth-stamp {truth_stamp!r}: must be header or log")
@@ -283,7 +287,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
     reader = _open_reader(path)
     try:
         return _read(reader, path, input_topics, truth_topic, joints, sprocket_radius_m,
-                     input_unit, progress, truth_stamp == "header", imu_topic)
+                     input_unit, progress, truth_stamp == "header", imu_topic, imu_yaw_axis)
     except BagError:
         raise
     except Exception as exc:
@@ -297,7 +301,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
 
 
 def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress,
-          header_stamps=True, imu_topic=None):
+          header_stamps=True, imu_topic=None, imu_yaw_axis="z"):
     topics = {c.topic: c.msgtype for c in reader.connections}
     if not topics or reader.message_count == 0:
         raise BagError(f"{path}: the bag is empty")
@@ -341,7 +345,8 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
             print(f"\rreading {path.name}: {100 * done / total:5.1f} %", end="", file=sys.stderr)
         if conn.topic == it:
             try:
-                w = float(ts.deserialize_cdr(raw, conn.msgtype).angular_velocity.z)
+                av = ts.deserialize_cdr(raw, conn.msgtype).angular_velocity
+                w = yaw_rate_of(float(av.x), float(av.y), float(av.z), imu_yaw_axis)
             except Exception:
                 skipped += 1
                 continue

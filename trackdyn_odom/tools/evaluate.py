@@ -35,6 +35,7 @@ from ..model.covariance import PoseCovariance
 from .calibration import DEFAULT_FIT, KINEMATIC_FIT, prepare, run_model
 from .crossval import OBJECTIVES, CVChoice, ModelSpec, cross_validate, folds_note, prepare_folds
 from .evaluation import TruthTrack, trajectory_metrics
+from .gyroaid import IMU_MODELS, corrected_gyro, fit_gyro_scale, gyro_per_row, imu_rows
 from .latency import DelaySetting, resolve_truth_delay
 
 __all__ = ["MODELS", "OUTAGE_MODELS", "EvalOptions", "evaluate", "table"]
@@ -85,7 +86,8 @@ def _noise_of(choice: Optional[CVChoice]
 
 
 def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
-          noise: dict[str, Optional[tuple[list[float], float]]]) -> dict[str, Any]:
+          noise: dict[str, Optional[tuple[list[float], float]]],
+          gyro_scale: float = 1.0) -> dict[str, Any]:
     data, delay = _load(path, opts)
     # truth in an input outage is compared too, with the held pose the node publishes
     run = prepare(data, opts.rate_hz, 0.0, opts.settings, stale_samples=True)
@@ -101,7 +103,17 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
             cov = PoseCovariance([0.0] * 6, variance, tau_s, 1.0 / opts.rate_hz,
                                  0.5 * params[m].vehicle.tread_m).history(full)[run.idx]
         metrics[m] = trajectory_metrics(truth, rows[m], cov)
-    out = {"bag": path, "distance_m": round(truth.distance_m, 2),
+    extra: dict[str, Any] = {}
+    if data.gyro is not None:
+        settings = opts.settings or NodeSettings()
+        t_ns, w, bias = corrected_gyro(data, settings, gyro_scale)
+        w_rows = gyro_per_row(run, t_ns, w, opts.rate_hz)
+        for m, source in IMU_MODELS.items():
+            rows[m] = imu_rows(params[source], run, w_rows, MODELS[source], opts.rate_hz,
+                               settings.imu_observer_time_s)[run.idx]
+            metrics[m] = trajectory_metrics(truth, rows[m])
+        extra["gyro_bias_radps"] = round(bias, 5)
+    out = {"bag": path, "distance_m": round(truth.distance_m, 2), **extra,
            "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
            "models": metrics,
            "_rows": {m: r.tolist() for m, r in rows.items()},
@@ -118,6 +130,27 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
         rep["adaptation"].pop("log")
         out["outage"] = rep
     return out
+
+
+def models_of(tests: Sequence[dict[str, Any]]) -> list[str]:
+    """The table's rows: every model, and the gyro-aided ones where every test bag has a
+    gyro."""
+    imu = [m for m in IMU_MODELS if tests and all(m in t["models"] for t in tests)]
+    return list(MODELS) + imu
+
+
+def _gyro_scale(datas: Sequence[BagData], opts: EvalOptions) -> float:
+    """``imu_yaw_scale`` fitted on the train bags (1 unless every one has a gyro)."""
+    if not datas or any(d.gyro is None for d in datas):
+        return 1.0
+    settings = opts.settings or NodeSettings()
+    runs, ws = [], []
+    for d in datas:
+        run = prepare(d, opts.rate_hz, opts.settle_s, settings)
+        t_ns, w, _ = corrected_gyro(d, settings)
+        runs.append(run)
+        ws.append(gyro_per_row(run, t_ns, w, opts.rate_hz))
+    return round(fit_gyro_scale(runs, ws, opts.rate_hz), 5)
 
 
 def _mean(values: list[Optional[float]]) -> Optional[float]:
@@ -158,14 +191,16 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
         params = dict(starts)
         params.update({m: c.params for m, c in choices.items()})
         noise = {m: _noise_of(choices.get(m)) for m in MODELS}
+        gyro_scale = _gyro_scale([d for d, _ in loaded], opts)
         progress(f"replaying {len(test)} test bag(s)")
         tests = run_all(_test, test, [params] * len(test), [opts] * len(test),
-                        [noise] * len(test))
+                        [noise] * len(test), [gyro_scale] * len(test))
     finally:
         if pool:
             pool.shutdown()
+    rows = models_of(tests)
     summary = {m: {k: _mean([t["models"][m].get(k) for t in tests]) for k in SUMMARY_KEYS}
-               for m in MODELS}
+               for m in rows}
     extra: dict[str, Any] = {}
     if opts.outage_fraction is not None:
         extra["outage_summary"] = {
@@ -184,6 +219,9 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
         "fit_residuals": {m: {"before": c.fit.before, "after": c.fit.after,
                               "warnings": c.fit.warnings}
                           for m, c in choices.items() if c.fit is not None},
+        "gyro": {"imu_yaw_scale": gyro_scale, "note": "fitted on the train bags' gyro against "
+                 "the truth heading" if gyro_scale != 1.0 else "1 (not fitted: no gyro in "
+                 "every train bag, or too little turning)"},
         "tests": tests,
         "summary": summary,
         **extra,
@@ -210,12 +248,13 @@ def table(report: dict[str, Any]) -> str:
     width = sum(w for _, _, w, _ in COLUMNS)
     names = [Path(t["bag"]).name or str(t["bag"]) for t in report["tests"]]
     first = max(12, *(len(n) for n in names)) + 2
-    lines = [" " * first + "".join(f"{m:^{width}s}" for m in MODELS),
-             " " * first + "".join(f"{label:>{w}s}" for _ in MODELS for label, _, w, _ in COLUMNS)]
+    shown = models_of(report["tests"])
+    lines = [" " * first + "".join(f"{m:^{width}s}" for m in shown),
+             " " * first + "".join(f"{label:>{w}s}" for _ in shown for label, _, w, _ in COLUMNS)]
 
     def row(label: str, models: dict[str, dict[str, Any]]) -> str:
         cells = []
-        for m in MODELS:
+        for m in shown:
             for _, key, w, digits in COLUMNS:
                 v = models[m].get(key)
                 cells.append(f"{v:>{w}.{digits}f}" if v is not None else f"{'-':>{w}s}")

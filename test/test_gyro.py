@@ -1,0 +1,115 @@
+"""Gyro-aided odometry (model/gyro.py, tools/gyroaid.py): bias, heading, observer, scale."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trackdyn_odom.model.gyro import (GyroBias, fused_rows, observer_gain, run_observed,
+                                      yaw_rate_of)
+from trackdyn_odom.model.models import DynamicsModel, KinematicModel
+from trackdyn_odom.model.parameters import NodeSettings, Parameters
+from trackdyn_odom.tools.bagio import NS, Samples, read_bag
+from trackdyn_odom.tools.calibration import prepare
+from trackdyn_odom.tools.gyroaid import corrected_gyro, fit_gyro_scale, gyro_per_row, imu_rows
+
+PEER = Path(__file__).resolve().parent / "data" / "peer_tracked"
+
+
+def test_yaw_rate_axis_and_sign_of_the_mounting():
+    assert yaw_rate_of(0.1, 0.2, 0.3) == 0.3
+    assert yaw_rate_of(0.1, 0.2, 0.3, "-z") == -0.3
+    assert yaw_rate_of(0.1, 0.2, 0.3, "x") == 0.1 and yaw_rate_of(0.1, 0.2, 0.3, "-y") == -0.2
+
+
+def test_bias_is_estimated_at_standstill_only_and_tracked_slowly():
+    rng = np.random.default_rng(1)
+    bias = GyroBias(time_constant_s=10.0)
+    t = 0
+    for _ in range(200):                       # driving and turning: nothing learnt
+        t += 10_000_000
+        bias.update(t, 0.5 + 0.003 * rng.standard_normal(), 1.0, 1.2)
+    assert not bias.known and bias.bias_radps == 0.0
+    for _ in range(200):                       # 2 s standing, bias 0.01 rad/s, noise 3 mrad/s
+        t += 10_000_000
+        bias.update(t, 0.01 + 0.003 * rng.standard_normal(), 0.0, 0.001)
+    assert bias.known and bias.bias_radps == pytest.approx(0.01, abs=0.002)
+    for _ in range(100):                       # standing but shaking: not quiet, not used
+        t += 10_000_000
+        bias.update(t, 0.3 * rng.standard_normal(), 0.0, 0.0)
+    assert bias.bias_radps == pytest.approx(0.01, abs=0.002)
+    for _ in range(2000):                      # a new bias after warm-up: followed slowly
+        t += 10_000_000
+        bias.update(t, 0.02 + 0.003 * rng.standard_normal(), 0.0, 0.0)
+    assert bias.bias_radps == pytest.approx(0.02, abs=0.002)
+    bias.update(t + 10_000_000, math.nan, 0.0, 0.0)        # a NaN reading changes nothing
+    assert math.isfinite(bias.bias_radps)
+
+
+def test_fused_heading_is_the_gyro_and_position_the_models_velocity():
+    """A kinematic model driven straight, with a gyro that says the hull turns at 0.5 rad/s:
+    the fused track is the circle of radius v/ω."""
+    m = KinematicModel(Parameters(), 100.0)
+    rows = m.run(np.full(1000, 1.0), np.full(1000, 1.0))      # 10 s at 1 m/s, no turning
+    fused = fused_rows(rows, np.full(1000, 0.5), 0.01)
+    assert fused[-1, 2] == pytest.approx(5.0)                  # heading from the gyro
+    assert np.allclose(np.hypot(fused[:, 0], fused[:, 1] - 2.0), 2.0, atol=1e-4)
+    assert np.array_equal(fused[:, 3], rows[:, 3])             # body velocity kept
+    held = fused_rows(rows, np.full(1000, 0.5), 0.01, moving=np.zeros(1000, dtype=bool))
+    assert np.all(held[:, 2] == 0.0)
+
+
+def test_observer_pulls_the_dynamics_yaw_rate_to_the_gyro():
+    p = Parameters()
+    free = DynamicsModel(p, 100.0).run(np.full(300, 1.0), np.full(300, 1.0))
+    obs = run_observed(DynamicsModel(p, 100.0), np.full(300, 1.0), np.full(300, 1.0),
+                       np.full(300, 0.2), observer_gain(0.01, 0.05))
+    # the tracks' shear resists the rotation every step: a soft pull, between model and gyro
+    assert abs(free[-1, 5]) < 1e-9 and 0.02 < obs[-1, 5] < 0.2
+    assert abs(obs[-1, 4]) > 1e-6            # the forced rotation makes the hull side-slip
+    hard = run_observed(DynamicsModel(p, 100.0), np.full(30, 1.0), np.full(30, 1.0),
+                        np.full(30, 0.2), observer_gain(0.01, 0.01))
+    assert np.all(hard[:, 5] == 0.2)         # gain 1: the state is the gyro after each step
+    assert observer_gain(0.01, 0.0) == 0.0 and observer_gain(0.01, 0.001) == 1.0
+
+
+def _with_gyro(data, scale, bias_radps=0.0, noise_radps=0.01, seed=3):
+    """The simulator bag (no IMU) with a gyro made from its truth yaw rate: reading = truth /
+    scale + bias + white noise, at the truth times."""
+    rng = np.random.default_rng(seed)
+    w = data.truth.yaw_rate_radps()
+    return dataclasses.replace(data, gyro=Samples(
+        data.truth.t_ns.copy(),
+        w / scale + bias_radps + noise_radps * rng.standard_normal(w.size)))
+
+
+def test_gyro_scale_is_fitted_against_the_truth_heading():
+    settings = NodeSettings()
+    data = _with_gyro(read_bag(PEER / "general"), 1.05)
+    run = prepare(data, 100.0, 5.0, settings)
+    t_ns, w, _ = corrected_gyro(data, settings)
+    scale = fit_gyro_scale([run], [gyro_per_row(run, t_ns, w, 100.0)], 100.0)
+    assert scale == pytest.approx(1.05, abs=0.01)
+    straight = _with_gyro(read_bag(PEER / "stop_and_go"), 1.05)
+    run = prepare(straight, 100.0, 5.0, settings)
+    t_ns, w, _ = corrected_gyro(straight, settings)
+    assert fit_gyro_scale([run], [gyro_per_row(run, t_ns, w, 100.0)], 100.0) == 1.0
+
+
+def test_gyro_aided_rows_follow_the_truth_heading_on_the_simulator():
+    """With a gyro from the truth (bias 0.01 rad/s seen while standing at the start: the bias
+    estimate removes it) the fused heading stays within a degree of the truth."""
+    settings = NodeSettings()
+    data = _with_gyro(read_bag(PEER / "pivot"), 1.0, bias_radps=0.01)
+    run = prepare(data, 100.0, 0.0, settings, stale_samples=True)
+    t_ns, w, bias = corrected_gyro(data, settings)
+    assert bias == pytest.approx(0.01, abs=0.003)
+    w_rows = gyro_per_row(run, t_ns, w, 100.0)
+    for kernel in ("kinematic", "dynamics"):
+        rows = imu_rows(Parameters(), run, w_rows, kernel, 100.0, 0.05)[run.idx]
+        err = np.degrees(np.abs((rows[:, 2] - rows[0, 2]) - (run.yaw - run.yaw[0])))
+        assert err.max() < 1.5, (kernel, err.max())
+    assert NS == 1_000_000_000
