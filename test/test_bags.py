@@ -235,9 +235,12 @@ def test_demo_runs_the_node_and_reports(cli_cmd, tmp_path):
     assert Path(rep["train"]).name == "general" and Path(rep["test"]).name == "turn_v1.5_R4"
     m = rep["models"]
     d, k, u = m["dynamics"], m["kinematic"], m["kinematic_uncalibrated"]
-    assert k["mean_position_error_pct"] < u["mean_position_error_pct"]
+    # the kinematic multipliers are refused by cross-validation: the start values, as the plain
+    # model (the node's recording differs from the offline replay by the stepping's timing)
+    assert "fit refused" in res.stdout
+    assert k["mean_position_error_pct"] <= 1.01 * u["mean_position_error_pct"]
     assert d["mean_position_error_pct"] < k["mean_position_error_pct"] / 3.0
-    assert d["mean_position_error_pct"] == pytest.approx(0.40, abs=0.1)
-    assert k["mean_position_error_pct"] == pytest.approx(3.66, abs=0.3)
+    assert d["mean_position_error_pct"] == pytest.approx(0.25, abs=0.1)
+    assert k["mean_position_error_pct"] == pytest.approx(10.44, abs=0.5)
     assert (tmp_path / "demo" / "plots" / "trajectory.png").stat().st_size > 10_000
     print(f"demo took {time.monotonic() - t0:.1f} s")

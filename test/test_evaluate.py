@@ -171,6 +171,10 @@ def test_truth_delay_auto_is_the_default_and_says_what_it_used(cli_cmd, tmp_path
     assert res.returncode == 0, res.stderr
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["truth_delay_source"] == "gyro" and 0.15 < rep["truth_delay_s"] < 0.35
+    # a bag with a gyro also gets the gyro-aided rows (the node's stepping, heading_source imu)
+    m = {k: v["mean_position_error_pct"] for k, v in rep["models"].items()}
+    assert set(m) == {"dynamics", "kinematic", "dynamics_imu", "kinematic_imu"}
+    assert m["dynamics_imu"] < 0.5 * m["dynamics"] and m["kinematic_imu"] < 0.5 * m["kinematic"]
     res = run(cli_cmd, "replay", PEER / "pivot", "--output", tmp_path / "p.json")
     rep = json.loads((tmp_path / "p.json").read_text())
     assert rep["truth_delay_s"] == 0.0 and "no gyro" in rep["truth_delay_source"]

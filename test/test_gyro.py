@@ -76,14 +76,15 @@ def test_observer_pulls_the_dynamics_yaw_rate_to_the_gyro():
     assert observer_gain(0.01, 0.0) == 0.0 and observer_gain(0.01, 0.001) == 1.0
 
 
-def _with_gyro(data, scale, bias_radps=0.0, noise_radps=0.01, seed=3):
-    """The simulator bag (no IMU) with a gyro made from its truth yaw rate: reading = truth /
-    scale + bias + white noise, at the truth times."""
+def _with_gyro(data, scale, bias_radps=0.0, noise_radps=0.01, seed=3, rate_hz=100.0):
+    """The simulator bag (no IMU) with a gyro made from its truth yaw rate (interpolated to
+    ``rate_hz``): reading = truth / scale + bias + white noise."""
     rng = np.random.default_rng(seed)
-    w = data.truth.yaw_rate_radps()
+    tr = data.truth
+    t_ns = np.arange(tr.t_ns[0], tr.t_ns[-1], int(NS / rate_hz), dtype=np.int64)
+    w = np.interp((t_ns - tr.t_ns[0]) / NS, (tr.t_ns - tr.t_ns[0]) / NS, tr.yaw_rate_radps())
     return dataclasses.replace(data, gyro=Samples(
-        data.truth.t_ns.copy(),
-        w / scale + bias_radps + noise_radps * rng.standard_normal(w.size)))
+        t_ns, w / scale + bias_radps + noise_radps * rng.standard_normal(w.size)))
 
 
 def test_gyro_scale_is_fitted_against_the_truth_heading():
@@ -101,7 +102,9 @@ def test_gyro_scale_is_fitted_against_the_truth_heading():
 
 def test_gyro_aided_rows_follow_the_truth_heading_on_the_simulator():
     """With a gyro from the truth (bias 0.01 rad/s seen while standing at the start: the bias
-    estimate removes it) the fused heading stays within a degree of the truth."""
+    estimate removes it) the fused heading stays within 2.5° of the truth through the
+    drive's pivots (the synthetic gyro is the truth's own 20 Hz finite-difference rate, which smears
+    each step change of the pivot over a sample)."""
     settings = NodeSettings()
     data = _with_gyro(read_bag(PEER / "pivot"), 1.0, bias_radps=0.01)
     run = prepare(data, 100.0, 0.0, settings, stale_samples=True)
@@ -111,5 +114,65 @@ def test_gyro_aided_rows_follow_the_truth_heading_on_the_simulator():
     for kernel in ("kinematic", "dynamics"):
         rows = imu_rows(Parameters(), run, w_rows, kernel, 100.0, 0.05)[run.idx]
         err = np.degrees(np.abs((rows[:, 2] - rows[0, 2]) - (run.yaw - run.yaw[0])))
-        assert err.max() < 1.5, (kernel, err.max())
+        assert err.max() < 2.5, (kernel, err.max())
     assert NS == 1_000_000_000
+
+
+MARMOTTE = Path(__file__).resolve().parent / "data" / "marmotte_boreal"
+
+
+def test_the_nodes_stepping_with_the_gyro_is_the_offline_twin():
+    """heading_source imu through FixedRateStepper (what the node and replay run) gives the
+    same trajectories as the offline rows of evaluate, to rounding, on a real tracked drive."""
+    from trackdyn_odom.tools.evaluation import replay
+    from trackdyn_odom.tools.paramfile import load
+
+    params, _ = load(Path(__file__).resolve().parents[1] / "config" / "marmotte.yaml")
+    data = read_bag(MARMOTTE / "marmotte_boreal_run2_part1")
+    cfg = NodeSettings(heading_source="imu", imu_yaw_scale=1.02)
+    run = prepare(data, 100.0, 0.0, cfg, stale_samples=True)
+    t_ns, w, _ = corrected_gyro(data, cfg, 1.02)
+    w_rows = gyro_per_row(run, t_ns, w, 100.0)
+    res = replay(data, params, 100.0, 0.5, 30.0, cfg)
+    k = (res.t_ns - run.t_start_ns) // (NS // 100) - 1
+    ok = (k >= 0) & (k < run.ul.size)
+    assert ok.sum() > 300
+    for kernel, live in (("kinematic", res.kinematic), ("dynamics", res.dynamics)):
+        rows = imu_rows(params, run, w_rows, kernel, 100.0, cfg.imu_observer_time_s)
+        assert np.abs(rows[k[ok], :3] - live[ok, :3]).max() < 1e-9, kernel
+    plain = replay(data, params, 100.0, 0.5, 30.0, NodeSettings())
+    assert np.abs(plain.kinematic[ok, 2] - res.kinematic[ok, 2]).max() > 0.1   # it matters
+
+
+def test_a_bad_or_silent_gyro_falls_back_to_the_models_heading_continuously():
+    from trackdyn_odom.model.stepping import FixedRateStepper
+
+    cfg = NodeSettings(heading_source="imu")
+    st = FixedRateStepper(Parameters(), 100.0, 0.5, cfg)
+    dt = NS // 100
+    poses = []
+    for i in range(1, 401):                    # 4 s: speeds at 50 Hz, gyro at 100 Hz
+        t = i * dt
+        if i % 2 == 0:
+            st.add_sample(t, 0, 1.0)
+            st.add_sample(t, 1, 1.2)
+        if i < 150 or i > 250:                 # 1 s without readings in between
+            assert st.add_gyro(t, 0.3) == ""
+        st.advance_to(t)
+        poses.append(st.state_of("kinematic"))
+        if i == 140:
+            assert st.gyro_used
+        if i == 240:
+            assert not st.gyro_used            # stale: the model's own yaw rate
+    p = np.array(poses)
+    assert np.abs(np.diff(p[:, 0])).max() < 0.02 and np.abs(np.diff(p[:, 2])).max() < 0.01
+    w_model = st.kinematic.twist[2]
+    assert st.state_of("kinematic")[5] == pytest.approx(0.3)     # back on the gyro
+    assert abs(w_model - 0.3) > 0.01
+    assert st.add_gyro(401 * dt, float("nan")) == "not_finite"
+    assert st.add_gyro(402 * dt, 50.0) == "saturated"
+    assert st.add_gyro(403 * dt, 9.0) == "jump"
+    assert st.gyro is not None and st.gyro.refused == {"not_finite": 1, "saturated": 1,
+                                                       "jump": 1}
+    model_only = FixedRateStepper(Parameters(), 100.0, 0.5)
+    assert model_only.add_gyro(dt, 0.3) == "unused"

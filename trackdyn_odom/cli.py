@@ -221,6 +221,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
+    if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
+        import dataclasses
+
+        from .tools.evaluation import metrics
+
+        # the gyro-aided rows: the node's stepping with heading_source imu
+        imu = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                     node_cfg.max_track_speed_mps,
+                     dataclasses.replace(node_cfg, heading_source="imu"))
+        for name, row in metrics(data, imu)["models"].items():
+            rep["models"][f"{name}_imu"] = row
     if args.outage is not None or args.adapt:
         rep["outage"] = _outage(args, data, params, node_cfg)
     if args.plots:
@@ -501,7 +512,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                          node_cfg, args.objective, pool.map)
     fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
     noise = {k: v for c in choices.values() for k, v in c.noise.items()}
-    report = "\n".join(delays + cv_report(datas, choices)
+    gyro_lines = []
+    if all(d.gyro is not None for d in datas):
+        from .tools.gyroaid import gyro_scale_of
+
+        noise["imu_yaw_scale"] = gyro_scale_of(datas, node_cfg.rate_hz, args.settle_s,
+                                               node_cfg)
+        gyro_lines.append(f"gyro ({args.imu_topic}): imu_yaw_scale {noise['imu_yaw_scale']:g}, "
+                          "fitted against the truth heading over 20 s windows")
+    report = "\n".join(delays + cv_report(datas, choices) + gyro_lines
                        + ([models_report(fits)] if fits else []))
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(datas)} bag(s):\n"

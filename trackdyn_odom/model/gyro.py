@@ -7,9 +7,10 @@ radian. A gyro measures the rotation directly; what is left to a model is the bo
 kinematic one does not. No ROS inside: the node and the offline twin use the same code.
 
 * :class:`GyroBias` — the gyro's bias [rad/s], estimated while the vehicle stands still (both
-  tracks below ``still_speed_mps`` and the gyro quiet: its spread over the last
-  ``window_s`` below ``quiet_radps``) and tracked slowly (first-order, ``time_constant_s``) over
-  every later standstill; 0 (or ``initial_radps``) until the first standstill.
+  tracks below ``still_speed_mps`` and the gyro quiet: the standard deviation of its readings
+  over the last ``window_s`` at most ``quiet_radps``) and tracked slowly (first-order,
+  ``time_constant_s``) over every later standstill; 0 (or ``initial_radps``) until the first
+  standstill.
 * :func:`fused_rows` — rows (x, y, θ, v_x, v_y, ω) whose heading integrates the bias-corrected
   gyro and whose position integrates the model's own body velocity along that heading (REP-103:
   ω about +z, counter-clockwise positive, the gyro already in ``base_link``).
@@ -28,7 +29,8 @@ import numpy as np
 from . import dynamics as dyn
 from .models import DynamicsModel
 
-__all__ = ["GyroBias", "fused_rows", "observer_gain", "run_observed", "yaw_rate_of"]
+__all__ = ["GyroBias", "GyroInput", "fused_rows", "observer_gain", "run_observed",
+           "step_means", "yaw_rate_of"]
 
 NS = 1_000_000_000
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -74,10 +76,10 @@ class GyroBias:
         self._last_ns = t_ns
         if recent[-1][0] - recent[0][0] < 0.5 * self.window_ns or len(recent) < 5:
             return                         # not long enough still to trust
-        values = [w for _, w in recent]
-        if max(values) - min(values) > 2.0 * self.quiet_radps:
+        values = np.fromiter((w for _, w in recent), dtype=float, count=len(recent))
+        if float(np.std(values)) > self.quiet_radps:
             return                         # a vibrating or turning hull is not at rest
-        mean = sum(values) / len(values)
+        mean = float(np.mean(values))
         if not self.known:
             self.bias_radps, self.known = mean, True
         else:
@@ -92,16 +94,18 @@ def observer_gain(dt_s: float, observer_time_s: float) -> float:
 
 
 def run_observed(model: DynamicsModel, u_l_mps: np.ndarray, u_r_mps: np.ndarray,
-                 w_gyro_radps: np.ndarray, gain: float) -> np.ndarray:
-    """Step ``model`` once per input, pulling its yaw rate towards the gyro after each step;
-    returns its (k, 6) rows (after the correction)."""
+                 w_gyro_radps: np.ndarray, gain: float | np.ndarray) -> np.ndarray:
+    """Step ``model`` once per input, pulling its yaw rate towards the gyro after each step
+    by ``gain`` (a number, or one per step: 0 where the gyro has no fresh reading); returns
+    its (k, 6) rows (after the correction)."""
     ul = np.ascontiguousarray(u_l_mps, dtype=float)
     ur = np.ascontiguousarray(u_r_mps, dtype=float)
+    gains = np.broadcast_to(np.asarray(gain, dtype=float), ul.shape)
     out = np.empty((ul.size, 6))
     state = model._state
     for k in range(ul.size):
         out[k] = model.run(ul[k:k + 1], ur[k:k + 1])[0]
-        state[dyn.S_W] += gain * (float(w_gyro_radps[k]) - state[dyn.S_W])
+        state[dyn.S_W] += gains[k] * (float(w_gyro_radps[k]) - state[dyn.S_W])
         out[k, 5] = state[dyn.S_W]
     return out
 
@@ -129,3 +133,102 @@ def fused_rows(rows: np.ndarray, w_gyro_radps: np.ndarray, dt_s: float,
     out[:, 2] = th
     out[:, 5] = w
     return out
+
+
+def step_means(t_ns: np.ndarray, w: np.ndarray, starts_ns: np.ndarray, dt_ns: int,
+               timeout_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The held gyro signal's mean over each step [start, start + dt_ns) (as the stepper
+    treats the track speeds: each reading acts from its own time), and whether each step had
+    a reading no older than ``timeout_ns`` at its end. Readings (t_ns, w) in time order; a
+    step before the first reading is not fresh. Returns ((n,), (n,) bool)."""
+    starts_ns = np.asarray(starts_ns, dtype=np.int64)
+    n = starts_ns.size
+    if t_ns.size == 0:
+        return np.zeros(n), np.zeros(n, dtype=bool)
+    # A(T): integral of the held signal from the first reading to T (before it the signal
+    # counts as the first reading, so A is negative there); times relative to the first one
+    rel = (t_ns - t_ns[0]).astype(float)
+    area = np.concatenate([[0.0], np.cumsum(w[:-1] * np.diff(rel))])
+
+    def integral(edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = np.searchsorted(t_ns, edges, side="right") - 1     # last reading at or before
+        kc = np.clip(k, 0, t_ns.size - 1)
+        e_rel = (edges - t_ns[0]).astype(float)
+        return np.where(k >= 0, area[kc] + w[kc] * (e_rel - rel[kc]), w[0] * e_rel), k
+
+    a0, _ = integral(starts_ns)
+    ends = starts_ns + dt_ns
+    a1, k1 = integral(ends)
+    fresh = (k1 >= 0) & (ends - t_ns[np.clip(k1, 0, t_ns.size - 1)] <= timeout_ns)
+    return (a1 - a0) / dt_ns, fresh
+
+
+class GyroInput:
+    """The gyro as the stepper uses it: checked readings, the bias, per-step yaw rates.
+
+    A reading that is not finite, beyond ``max_rate_radps`` (a saturated gyro) or more than
+    ``max_jump_radps`` away from the previous good one is refused and counted by reason; the
+    steps then have no fresh reading and fall back to the model's own yaw rate. Readings are
+    kept for ``keep_s`` (bounded: at most :data:`MAX_READINGS`).
+    """
+
+    MAX_READINGS = 20_000
+
+    def __init__(self, scale: float = 1.0, timeout_s: float = 0.2, max_rate_radps: float = 20.0,
+                 max_jump_radps: float = 5.0, bias: Optional[GyroBias] = None,
+                 keep_s: float = 5.0) -> None:
+        self.scale = float(scale)
+        self.timeout_ns = int(timeout_s * NS)
+        self.max_rate_radps = float(max_rate_radps)
+        self.max_jump_radps = float(max_jump_radps)
+        self.bias = bias if bias is not None else GyroBias()
+        self.keep_ns = int(keep_s * NS)
+        self.refused = {"not_finite": 0, "saturated": 0, "jump": 0}
+        self.accepted = 0
+        self._t: deque[int] = deque()
+        self._w: deque[float] = deque()
+        self._last_good: Optional[float] = None
+
+    def add(self, t_ns: int, w_radps: float, u_l_mps: float, u_r_mps: float) -> str:
+        """One reading [rad/s] about the vehicle's +z with the track speeds at its time;
+        returns '' when taken, else the reason it was refused."""
+        why = ""
+        if not math.isfinite(w_radps):
+            why = "not_finite"
+        elif abs(w_radps) > self.max_rate_radps:
+            why = "saturated"
+        elif self._last_good is not None and abs(w_radps - self._last_good) > \
+                self.max_jump_radps:
+            why = "jump"
+        if why:
+            self.refused[why] += 1
+            if why == "jump":
+                self._last_good = None       # the next reading starts a new baseline
+            return why
+        t_ns = int(t_ns)
+        if self._t and t_ns < self._t[-1]:
+            t_ns = self._t[-1]               # time order; arrival order wins
+        self._last_good = float(w_radps)
+        self.bias.update(t_ns, float(w_radps), u_l_mps, u_r_mps)
+        self._t.append(t_ns)
+        self._w.append(float(w_radps))
+        while len(self._t) > self.MAX_READINGS or (self._t and self._t[0] < t_ns -
+                                                   self.keep_ns and len(self._t) > 2):
+            self._t.popleft()
+            self._w.popleft()
+        self.accepted += 1
+        return ""
+
+    @property
+    def last_ns(self) -> Optional[int]:
+        """Time of the newest reading taken (None: none yet)."""
+        return self._t[-1] if self._t else None
+
+    def steps(self, start_ns: int, dt_ns: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Bias-corrected, scaled yaw rate [rad/s] over each of ``n`` steps from ``start_ns``
+        and whether each step had a fresh reading (:func:`step_means`)."""
+        t = np.fromiter(self._t, dtype=np.int64, count=len(self._t))
+        w = np.fromiter(self._w, dtype=float, count=len(self._w))
+        means, fresh = step_means(t, w, start_ns + dt_ns * np.arange(n, dtype=np.int64),
+                                  dt_ns, self.timeout_ns)
+        return (means - self.bias.bias_radps) * self.scale, fresh

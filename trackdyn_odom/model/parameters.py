@@ -374,6 +374,21 @@ class NodeSettings(_Checked):
     adapt_period_s: float = _p(5.0, "s", "time between online fits", ge=1.0, le=3600.0)
     adapt_output_path: str = _p("trackdyn_odom_adapted.yaml", "–", "where `~/save_parameters` "
                                 "writes the current set (a complete parameter file)")
+    heading_source: str = _p("model", "–", "`model`: each model's own yaw rate; `imu`: the gyro on "
+                             "`imu_topic` (bias-corrected) gives both models' heading, the "
+                             "models their body velocity", choices=("model", "imu"))
+    imu_topic: str = _p("imu/data", "–", "sensor_msgs/Imu topic of the gyro, with "
+                        "`heading_source: imu`")
+    imu_timeout_s: float = _p(0.2, "s", "a gyro reading older than this is stale: the heading "
+                              "falls back to the models' own yaw rate (diagnostic WARN)",
+                              gt=0.0, le=60.0)
+    imu_max_rate_radps: float = _p(20.0, "rad/s", "a reading beyond this (absolute) is taken "
+                                   "for a saturated gyro and refused", gt=0.0, le=1000.0)
+    imu_max_jump_radps: float = _p(5.0, "rad/s", "a reading this far from the previous good "
+                                   "one is refused as a jump", gt=0.0, le=1000.0)
+    imu_yaw_rate_variance: float = _p(1.0e-4, "(rad/s)²", "variance of the corrected gyro's "
+                                      "yaw rate: the ω part of the twist covariance with the "
+                                      "gyro's heading", gt=0.0, le=1.0e6)
     imu_yaw_axis: str = _p("z", "–", "IMU axis (in the IMU message's frame) that points along the "
                            "vehicle's +z (up), with its sign: `-z` for an IMU mounted upside "
                            "down", choices=("z", "-z", "x", "-x", "y", "-y"))
@@ -386,8 +401,9 @@ class NodeSettings(_Checked):
                                     gt=0.0, le=60.0)
     imu_still_speed_mps: float = _p(0.02, "m/s", "both tracks slower than this: standing "
                                     "still (the gyro's bias is estimated then)", gt=0.0, le=1.0)
-    imu_quiet_radps: float = _p(0.02, "rad/s", "standing still also needs the gyro quiet: its "
-                                "readings over 1 s within ± this", gt=0.0, le=1.0)
+    imu_quiet_radps: float = _p(0.02, "rad/s", "standing still also needs the gyro quiet: the "
+                                "standard deviation of its readings over 1 s at most this",
+                                gt=0.0, le=1.0)
     imu_bias_time_constant_s: float = _p(30.0, "s", "after the first standstill the bias "
                                          "follows later standstills with this time constant",
                                          gt=0.0, le=1.0e5)

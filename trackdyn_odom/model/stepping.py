@@ -24,6 +24,12 @@ Time is an integer count of nanoseconds on one clock (the node clock, wall or si
 * The sample queue is bounded: samples with the same time and side replace each other (exact:
   only the last one acts), and beyond :data:`MAX_PENDING_SAMPLES` new samples are refused (a
   clock that stopped while samples keep coming).
+* With ``heading_source: imu`` the gyro (:meth:`add_gyro`, :class:`.gyro.GyroInput`) gives both
+  models' heading: each step's yaw rate is the held, bias-corrected gyro's mean over the step,
+  the published pose integrates the model's own body velocity along that heading, and the
+  dynamics model's yaw-rate state is pulled towards the gyro (:func:`.gyro.run_observed`). A
+  step without a fresh good reading uses the model's own yaw rate: the pose stays continuous.
+  :meth:`state_of` is what is published, either way.
 """
 from __future__ import annotations
 
@@ -35,6 +41,7 @@ from typing import Optional
 import numpy as np
 
 from .covariance import PoseCovariance
+from .gyro import GyroBias, GyroInput, fused_rows, observer_gain, run_observed
 from .models import DynamicsModel, KinematicModel
 from .parameters import NodeSettings, Parameters
 
@@ -70,11 +77,23 @@ class FixedRateStepper:
         self.input_timeout_ns = int(round(input_timeout_s * NS))
         self.reset_on_time_jump = cfg.reset_on_time_jump
         dt_s, half = self.dt_ns / NS, 0.5 * params.vehicle.tread_m
-        self.dynamics_cov = PoseCovariance(cfg.pose_covariance_diagonal,
-                                           cfg.twist_covariance_diagonal,
+        self.gyro: Optional[GyroInput] = None
+        dyn_twist = list(cfg.twist_covariance_diagonal)
+        kin_twist = list(cfg.kinematic_twist_covariance_diagonal)
+        if cfg.heading_source == "imu":
+            self.gyro = GyroInput(cfg.imu_yaw_scale, cfg.imu_timeout_s, cfg.imu_max_rate_radps,
+                                  cfg.imu_max_jump_radps,
+                                  GyroBias(cfg.imu_still_speed_mps, cfg.imu_quiet_radps,
+                                           time_constant_s=cfg.imu_bias_time_constant_s))
+            # the heading's error is the gyro's, not the model's: so is the ω variance
+            dyn_twist[5] = kin_twist[5] = cfg.imu_yaw_rate_variance
+        self._gain = observer_gain(dt_s, cfg.imu_observer_time_s)
+        #: the published (x, y, θ, v_x, v_y, ω) of each model with the gyro's heading
+        self._fused = [np.zeros(6), np.zeros(6)]
+        self.gyro_used = False             # the last step took its heading from the gyro
+        self.dynamics_cov = PoseCovariance(cfg.pose_covariance_diagonal, dyn_twist,
                                            cfg.twist_error_correlation_s, dt_s, half)
-        self.kinematic_cov = PoseCovariance(cfg.pose_covariance_diagonal,
-                                            cfg.kinematic_twist_covariance_diagonal,
+        self.kinematic_cov = PoseCovariance(cfg.pose_covariance_diagonal, kin_twist,
                                             cfg.kinematic_twist_error_correlation_s, dt_s, half)
         self._events: list[tuple[int, int, float]] = []   # (t_ns, side, u_mps), time order
         self._held = [0.0, 0.0]
@@ -89,6 +108,34 @@ class FixedRateStepper:
         self.dynamics_cov.propagate(self.dynamics.run(np.zeros(1), np.zeros(1)))
         self.kinematic_cov.propagate(self.kinematic.run(np.zeros(1), np.zeros(1)))
         self.reset()
+
+    # -- the gyro (heading_source: imu) ---------------------------------------------------
+    def add_gyro(self, t_ns: int, w_radps: float) -> str:
+        """A gyro reading [rad/s] about the vehicle's +z at ``t_ns``; '' when taken, else why
+        it was refused ('not_finite', 'saturated', 'jump'; 'unused' without
+        ``heading_source: imu``). The bias is learnt at standstill: the track speeds at the
+        reading's time are the newest samples of each side."""
+        if self.gyro is None:
+            return "unused"
+        speeds = list(self._held)
+        seen = [False, False]
+        for _, side, u in reversed(self._events):
+            if not seen[side]:
+                speeds[side], seen[side] = u, True
+                if seen[0] and seen[1]:
+                    break
+        return self.gyro.add(t_ns, w_radps, speeds[0], speeds[1])
+
+    def state_of(self, model: str) -> tuple[float, float, float, float, float, float]:
+        """What is published for ``model`` ('dynamics' or 'kinematic'): (x, y, θ) in odom and
+        (v_x, v_y, ω) in base_link; with the gyro, its heading (see the module docstring)."""
+        k = 0 if model == "dynamics" else 1
+        if self.gyro is not None:
+            f = self._fused[k]
+            return (float(f[0]), float(f[1]), float(f[2]), float(f[3]), float(f[4]),
+                    float(f[5]))
+        m = self.dynamics if k == 0 else self.kinematic
+        return m.pose + m.twist
 
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> bool:
@@ -144,6 +191,8 @@ class FixedRateStepper:
         self.kinematic.reset()
         self.dynamics_cov.reset()
         self.kinematic_cov.reset()
+        for f in self._fused:
+            f[:] = 0.0
 
     def jump_forward(self, now_ns: int) -> AdvanceResult:
         """The clock jumped forwards to ``now_ns`` (the caller tells: the stepper cannot tell
@@ -166,11 +215,17 @@ class FixedRateStepper:
         self._t_ns = new_t
         res.became_stale = not self.stale
         self.stale = True
-        self.dynamics.stop()
-        self.kinematic.stop()
+        self._stop()
         if self.reset_on_time_jump:
             self.reset()
         return res
+
+    def _stop(self) -> None:
+        """Both models stop: pose held, twist zero (and the dynamics restarts from rest)."""
+        self.dynamics.stop()
+        self.kinematic.stop()
+        for f in self._fused:
+            f[3:] = 0.0
 
     def advance_to(self, now_ns: int) -> AdvanceResult:
         """Integrate every whole step that starts and ends at or before ``now_ns``."""
@@ -188,9 +243,10 @@ class FixedRateStepper:
                                     for t in self._last_sample_ns]
             self._t_ns = now_ns - now_ns % self.dt_ns
         res = AdvanceResult(0, 0, jumped, False, False)
+        t_first = self._t_ns
         ul, ur, fresh, count = self.schedule(now_ns)
         if ul:
-            self._run(ul, ur, fresh, count, res)
+            self._run(ul, ur, fresh, count, res, t_first)
         return res
 
     def _is_stale(self, side: int, t_ns: int) -> bool:
@@ -273,8 +329,9 @@ class FixedRateStepper:
         return ul, ur, fresh, count
 
     def _run(self, ul: list[float], ur: list[float], fresh: list[bool], count: list[int],
-             res: AdvanceResult) -> None:
+             res: AdvanceResult, t_first: Optional[int] = None) -> None:
         a = 0
+        t_seg = t_first if t_first is not None else 0     # start time of entry a [ns]
         while a < len(fresh):                    # contiguous runs of fresh / stale steps
             b = a + 1
             while b < len(fresh) and fresh[b] == fresh[a]:
@@ -284,8 +341,11 @@ class FixedRateStepper:
                     res.became_fresh = True
                 self.stale = False
                 u_l, u_r = np.array(ul[a:b]), np.array(ur[a:b])
-                self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
-                self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
+                if self.gyro is None:
+                    self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
+                    self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
+                else:
+                    self._run_with_gyro(u_l, u_r, t_seg)
                 res.steps += b - a
             else:
                 if not self.stale:
@@ -293,11 +353,27 @@ class FixedRateStepper:
                 self.stale = True
                 # pose held, twist zero (and the dynamics restarts from rest); so is the
                 # covariance (while stale it is published inflated: the node's business)
-                self.dynamics.stop()
-                self.kinematic.stop()
+                self._stop()
                 res.stale_steps += sum(count[a:b])
+            t_seg += sum(count[a:b]) * self.dt_ns
             a = b
         self.total_steps += res.steps
+
+    def _run_with_gyro(self, u_l: np.ndarray, u_r: np.ndarray, t_seg: int) -> None:
+        """Fresh steps from ``t_seg`` with the gyro's heading where it has a fresh reading."""
+        assert self.gyro is not None
+        w, ok = self.gyro.steps(t_seg, self.dt_ns, u_l.size)
+        rows_d = run_observed(self.dynamics, u_l, u_r, w, np.where(ok, self._gain, 0.0))
+        rows_k = self.kinematic.run(u_l, u_r)
+        dt_s = self.dt_ns / NS
+        for f, rows, cov in ((self._fused[0], rows_d, self.dynamics_cov),
+                             (self._fused[1], rows_k, self.kinematic_cov)):
+            rate = np.where(ok, w, rows[:, 5])       # no fresh gyro: the model's own yaw rate
+            fused = fused_rows(rows, rate, dt_s, (float(f[0]), float(f[1]), float(f[2])))
+            cov.hold((float(f[0]), float(f[1]), float(f[2])))
+            cov.propagate(fused)
+            f[:] = fused[-1]
+        self.gyro_used = bool(ok[-1])
 
     @property
     def time_ns(self) -> Optional[int]:

@@ -35,7 +35,7 @@ from ..model.covariance import PoseCovariance
 from .calibration import DEFAULT_FIT, KINEMATIC_FIT, prepare, run_model
 from .crossval import OBJECTIVES, CVChoice, ModelSpec, cross_validate, folds_note, prepare_folds
 from .evaluation import TruthTrack, trajectory_metrics
-from .gyroaid import IMU_MODELS, corrected_gyro, fit_gyro_scale, gyro_per_row, imu_rows
+from .gyroaid import IMU_MODELS, corrected_gyro, gyro_per_row, gyro_scale_of, imu_rows
 from .latency import DelaySetting, resolve_truth_delay
 
 __all__ = ["MODELS", "OUTAGE_MODELS", "EvalOptions", "evaluate", "table"]
@@ -139,20 +139,6 @@ def models_of(tests: Sequence[dict[str, Any]]) -> list[str]:
     return list(MODELS) + imu
 
 
-def _gyro_scale(datas: Sequence[BagData], opts: EvalOptions) -> float:
-    """``imu_yaw_scale`` fitted on the train bags (1 unless every one has a gyro)."""
-    if not datas or any(d.gyro is None for d in datas):
-        return 1.0
-    settings = opts.settings or NodeSettings()
-    runs, ws = [], []
-    for d in datas:
-        run = prepare(d, opts.rate_hz, opts.settle_s, settings)
-        t_ns, w, _ = corrected_gyro(d, settings)
-        runs.append(run)
-        ws.append(gyro_per_row(run, t_ns, w, opts.rate_hz))
-    return round(fit_gyro_scale(runs, ws, opts.rate_hz), 5)
-
-
 def _mean(values: list[Optional[float]]) -> Optional[float]:
     vals = [v for v in values if v is not None]
     return round(float(np.mean(vals)), 4) if vals else None
@@ -191,7 +177,8 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
         params = dict(starts)
         params.update({m: c.params for m, c in choices.items()})
         noise = {m: _noise_of(choices.get(m)) for m in MODELS}
-        gyro_scale = _gyro_scale([d for d, _ in loaded], opts)
+        gyro_scale = gyro_scale_of([d for d, _ in loaded], opts.rate_hz, opts.settle_s,
+                                   opts.settings)
         progress(f"replaying {len(test)} test bag(s)")
         tests = run_all(_test, test, [params] * len(test), [opts] * len(test),
                         [noise] * len(test), [gyro_scale] * len(test))

@@ -41,9 +41,22 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
            settings: Optional[NodeSettings] = None) -> ReplayResult:
     """Run both models over the bag's samples at ``rate_hz`` with the node's stepping; the
     samples the node would drop (non-finite, above ``max_track_speed_mps``) are dropped.
-    ``settings`` gives the covariance parameters (default: the node's defaults)."""
+    ``settings`` gives the covariance parameters (default: the node's defaults) and, with
+    ``heading_source: imu``, the gyro's use: the bag's gyro readings are fed in time order
+    with the speeds, as the node receives them."""
     stepper = FixedRateStepper(params, rate_hz, input_timeout_s, settings)
     t, side, u, dropped = data.usable_samples(max_track_speed_mps)
+    gyro = data.gyro if stepper.gyro is not None else None
+    g_t = gyro.t_ns if gyro is not None else np.zeros(0, np.int64)
+    g_w = gyro.u_mps if gyro is not None else np.zeros(0)
+    g = 0
+
+    def feed_gyro(until_ns: int) -> None:
+        nonlocal g
+        while g < g_t.size and g_t[g] <= until_ns:
+            stepper.add_gyro(int(g_t[g]), float(g_w[g]))
+            g += 1
+
     if data.truth is not None:
         query = data.truth.t_ns
     else:
@@ -56,17 +69,20 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
             if stepper.pending_samples >= _MAX_QUEUED:
                 # long stretches between two query times: step up to here first (the same
                 # result, see FixedRateStepper.advance_to) so the queue stays bounded
+                feed_gyro(int(t[j]))
                 res = stepper.advance_to(int(t[j]))
                 steps += res.steps
                 stale += res.stale_steps
+            feed_gyro(int(t[j]))
             stepper.add_sample(int(t[j]), int(side[j]), float(u[j]))
             j += 1
+        feed_gyro(int(q))
         res = stepper.advance_to(int(q))
         steps += res.steps
         stale += res.stale_steps
         rows_t.append(stepper.time_ns)
-        dyn.append(stepper.dynamics.pose + stepper.dynamics.twist)
-        kin.append(stepper.kinematic.pose + stepper.kinematic.twist)
+        dyn.append(stepper.state_of("dynamics"))
+        kin.append(stepper.state_of("kinematic"))
         dyn_cov.append(stepper.dynamics_cov.matrix.copy())
         kin_cov.append(stepper.kinematic_cov.matrix.copy())
     if steps == 0:
@@ -193,13 +209,17 @@ TABLE_ROWS = (("mean position error [m]", "mean_position_error_m"),
 
 
 def comparison_table(models: dict[str, dict[str, Any]], indent: str = "") -> list[str]:
-    """Lines of a kinematic-vs-dynamics table of the metrics of :func:`metrics`."""
-    lines = [f"{indent}{'':38s}{'kinematic':>12s}{'dynamics':>12s}"]
+    """Lines of a kinematic-vs-dynamics table of the metrics of :func:`metrics` (and of the
+    gyro-aided rows ``kinematic_imu``, ``dynamics_imu`` where present)."""
+    cols = [m for m in ("kinematic", "dynamics", "kinematic_imu", "dynamics_imu")
+            if m in models]
+    width = max(12, *(len(m) + 2 for m in cols))
+    lines = [f"{indent}{'':38s}" + "".join(f"{m:>{width}s}" for m in cols)]
     for label, key in TABLE_ROWS:
         if key not in models["kinematic"]:
             continue
-        lines.append(f"{indent}{label:38s}{models['kinematic'][key]:>12}"
-                     f"{models['dynamics'][key]:>12}")
+        lines.append(f"{indent}{label:38s}" + "".join(
+            f"{models[m].get(key, '-')!s:>{width}s}" for m in cols))
     return lines
 
 

@@ -4,7 +4,8 @@ For a prepared run (:class:`.calibration.Run`) of a bag with a gyro:
 
 * the gyro is bias-corrected as the node does it, causally: :class:`GyroBias` fed with every
   gyro sample and the track speeds held at its time; then scaled by ``imu_yaw_scale``;
-* each step's yaw rate is the corrected gyro at the step's middle (linear interpolation);
+* each step's yaw rate is the mean of the held corrected gyro over the step, as the stepper
+  takes it;
 * ``kinematic_imu``: the calibrated kinematic model's body velocity along the gyro's heading —
   what robot_localization makes of diff_drive_controller's twist and an IMU;
   ``dynamics_imu``: the calibrated dynamics model with its yaw-rate state pulled towards the
@@ -16,18 +17,18 @@ truth's heading change to the gyro's over 20 s windows (what the scale is for: t
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
-from ..model.gyro import GyroBias, fused_rows, observer_gain, run_observed
+from ..model.gyro import GyroBias, fused_rows, observer_gain, run_observed, step_means
 from ..model.models import DynamicsModel
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import NS, BagData
-from .calibration import Run, run_model
+from .calibration import Run, prepare, run_model
 
 __all__ = ["IMU_MODELS", "SCALE_BOUNDS", "corrected_gyro", "fit_gyro_scale", "gyro_per_row",
-           "imu_rows"]
+           "gyro_scale_of", "imu_rows"]
 
 #: the rows a bag with a gyro adds, and the calibrated model each one takes its velocity from
 IMU_MODELS = {"dynamics_imu": "dynamics", "kinematic_imu": "kinematic"}
@@ -59,10 +60,12 @@ def corrected_gyro(data: BagData, settings: NodeSettings, scale: float = 1.0
 
 
 def gyro_per_row(run: Run, t_ns: np.ndarray, w_radps: np.ndarray, rate_hz: float) -> np.ndarray:
-    """The corrected gyro at the middle of each row's step (k,)."""
+    """The corrected gyro over each row's step (k,): the held signal's mean, as the node's
+    stepper takes it (:func:`~trackdyn_odom.model.gyro.step_means`)."""
     dt_ns = int(round(NS / rate_hz))
-    mid = run.t_start_ns + (run.starts[:-1] * dt_ns + dt_ns // 2)
-    return np.interp((mid - t_ns[0]) / NS, (t_ns - t_ns[0]) / NS, w_radps)
+    means, _ = step_means(t_ns, w_radps, run.t_start_ns + run.starts[:-1] * dt_ns, dt_ns,
+                          2 ** 62)
+    return means
 
 
 def imu_rows(params: Parameters, run: Run, w_rows: np.ndarray, kernel: str, rate_hz: float,
@@ -113,3 +116,19 @@ def fit_gyro_scale(runs: Sequence[Run], w_rows: Sequence[np.ndarray], rate_hz: f
     if den < (0.5 * math.pi) ** 2:
         return 1.0
     return float(min(SCALE_BOUNDS[1], max(SCALE_BOUNDS[0], num / den)))
+
+
+def gyro_scale_of(datas: Sequence[BagData], rate_hz: float = 100.0, settle_s: float = 5.0,
+                  settings: Optional[NodeSettings] = None) -> float:
+    """``imu_yaw_scale`` fitted on train bags (:func:`fit_gyro_scale`); 1 unless every one
+    has a gyro."""
+    if not datas or any(d.gyro is None for d in datas):
+        return 1.0
+    cfg = settings if settings is not None else NodeSettings()
+    runs, ws = [], []
+    for d in datas:
+        run = prepare(d, rate_hz, settle_s, cfg)
+        t_ns, w, _ = corrected_gyro(d, cfg)
+        runs.append(run)
+        ws.append(gyro_per_row(run, t_ns, w, rate_hz))
+    return round(fit_gyro_scale(runs, ws, rate_hz), 5)
