@@ -505,3 +505,58 @@ def test_a_killed_writer_leaves_the_previous_file(cli_cmd, tmp_path):
     p.kill()
     p.communicate(timeout=30)
     assert out.read_text() == "previous\n"
+
+
+# -- issue 17: the second independent pass -----------------------------------------------------
+
+def test_a_truth_that_does_not_move_prints_its_table(cli_cmd, tmp_path):
+    """Before: replay --output crashed in the table (TypeError: unsupported format string
+    passed to NoneType.__format__) on the null percentage of a zero-length truth path."""
+    bag = write_bag(tmp_path / "still", truth_x=lambda k, s: 0.0, truth_y=lambda k, s: 0.0)
+    out = tmp_path / "report.json"
+    res, _ = run_cli(cli_cmd, "replay", bag, "--output", out)
+    assert res.returncode == 0 and "Traceback" not in text(res), text(res)[-2000:]
+    row = next(ln for ln in res.stdout.decode().splitlines() if "% of distance" in ln)
+    assert row.split()[-2:] == ["-", "-"], row
+    assert _strict_json(out.read_text())["models"]["dynamics"]["mean_position_error_pct"] is None
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--outage", "1e300"], "at most 1e+09 s"), (["--outage", "0:1e300"], "at most 1e+09 s"),
+    (["--outage", "1.7e308"], "at most 1e+09 s"), (["--outage", "abc"], "expected START_S"),
+    (["--adapt"], "--adapt needs --outage"),
+])
+def test_replay_outage_options_are_refused_before_the_bag_is_read(cli_cmd, tmp_path, args,
+                                                                  words):
+    """Before: OverflowError in tools/adapt.py (exit 1) for huge times; 'abc' and --adapt
+    without --outage were refused only after the whole bag was replayed. The bag here does not
+    exist: the option must be refused first."""
+    res, elapsed = run_cli(cli_cmd, "replay", tmp_path / "no_such_bag", *args)
+    assert_one_line_error(res, words)
+    assert elapsed < 15.0
+
+
+def _corrupt_first_record_length(bag: Path) -> None:
+    """Set the length of the first record in the bag's first mcap chunk to 2^64 - 1 (rosbags
+    then overflows seeking past it)."""
+    from mcap.reader import make_reader
+
+    storage = next(bag.glob("*.mcap"))
+    with open(storage, "rb") as f:
+        start = make_reader(f).get_summary().chunk_indexes[0].chunk_start_offset
+    raw = bytearray(storage.read_bytes())
+    at = start + 1 + 8 + 8 + 8 + 8 + 4          # opcode, length, times, size, crc
+    at += 4 + int.from_bytes(raw[at:at + 4], "little") + 8      # compression, records length
+    raw[at + 1:at + 9] = b"\xff" * 8
+    storage.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("command", ["play", "replay"])
+def test_a_corrupt_mcap_is_one_line_for_play_as_for_replay(cli_cmd, tmp_path, command):
+    """Before: play died with 'OverflowError: Python int too large to convert to C ssize_t'
+    (exit 1) where replay of the same bag gave a clean line; every bag reader now goes
+    through bagio.messages."""
+    bag = write_bag(tmp_path / "bag", seconds=2.0)
+    _corrupt_first_record_length(bag)
+    res, _ = run_cli(cli_cmd, command, bag, *(["--rate", "50"] if command == "play" else []))
+    assert_one_line_error(res, str(bag), "cannot read the bag", "corrupt")

@@ -204,6 +204,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .tools.evaluation import input_warnings, replay, report, write_plots
     from .tools.files import json_text
 
+    outage = _outage_span(args)           # before the bag is read and replayed
     if args.output:
         _output_file(args.output)
     if args.plots:
@@ -221,8 +222,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
-    if args.outage is not None or args.adapt:
-        rep["outage"] = _outage(args, data, params, node_cfg)
+    if outage is not None:
+        rep["outage"] = _outage(args, outage, data, params, node_cfg)
     if args.plots:
         rep["plots"] = [str(p) for p in _plots(write_plots, data, result, args.plots)]
     text = json_text(rep)
@@ -240,20 +241,33 @@ def _plots(write, *args) -> list:
         raise CliError(f"cannot write the plots: {exc.strerror or exc}") from None
 
 
-def _outage(args: argparse.Namespace, data, params, node_cfg) -> dict:
-    """replay's ``outage`` block: --outage START_S[:END_S], with --adapt the adaptive rows."""
-    from .tools.adapt import AdaptSettings, outage_report, parse_outage
-    from .tools.bagio import BagError
+def _outage_span(args: argparse.Namespace):
+    """replay's --outage START_S[:END_S] and --adapt, checked before any work: (start, end or
+    None), or None without --outage."""
+    from .tools.adapt import parse_outage
 
     if args.outage is None:
-        raise CliError("--adapt needs --outage START_S[:END_S] (the reference is the bag's "
-                       "truth until START_S)")
+        if args.adapt:
+            raise CliError("--adapt needs --outage START_S[:END_S] (the reference is the bag's "
+                           "truth until START_S)")
+        return None
+    try:
+        return parse_outage(args.outage)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _outage(args: argparse.Namespace, span, data, params, node_cfg) -> dict:
+    """replay's ``outage`` block over ``span`` (:func:`_outage_span`), with --adapt the
+    adaptive rows."""
+    from .tools.adapt import AdaptSettings, outage_report
+    from .tools.bagio import BagError
+
     if data.truth is None:
         raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
     try:
-        start_s, end_s = parse_outage(args.outage)
         return outage_report(data, params, node_cfg.rate_hz, AdaptSettings.from_node(node_cfg),
-                             start_s, end_s, args.adapt)
+                             span[0], span[1], args.adapt)
     except (ValueError, BagError) as exc:
         raise CliError(str(exc)) from None
 

@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from ..tools.bagio import NS, BagError, BagWriter, _norm, _open_reader, typestore
+from ..tools.bagio import NS, BagError, BagWriter, _norm, _open_reader, messages, typestore
 
 #: fastest playback speed (x real time)
 MAX_RATE = 1000.0
@@ -139,7 +139,7 @@ def _play(reader, path, rate, clock_hz, topics, wait_for, wait_timeout_s, contex
         start = time.monotonic()
         shift = 0            # bag time skipped by max_gap_s so far [ns]
         next_clock = 0
-        for conn, t_ns, raw in reader.messages(connections=conns) if conns else ():
+        for conn, t_ns, raw in messages(reader, path, conns) if conns else ():
             if first_ns is None:
                 first_ns = next_clock = t_ns
             gap_s = (t_ns - last_ns) / NS if last_ns else 0.0

@@ -421,6 +421,11 @@ def outage_metrics(replayed: dict[str, Any], outage_start_ns: int,
             "distance_m": round(dist, 2), "models": out}
 
 
+#: latest outage start or end [s from the first sample]: 30 years, so that its nanoseconds
+#: stay integers well inside int64 even added to an epoch stamp (1e300 s overflowed)
+MAX_OUTAGE_S = 1.0e9
+
+
 def parse_outage(text: str) -> tuple[float, Optional[float]]:
     """``--outage START_S[:END_S]`` (seconds from the first sample) -> (start, end or None)."""
     start, sep, end = text.partition(":")
@@ -431,6 +436,9 @@ def parse_outage(text: str) -> tuple[float, Optional[float]]:
         raise ValueError(f"--outage {text!r}: expected START_S or START_S:END_S") from None
     if not (math.isfinite(a) and a >= 0 and (b is None or (math.isfinite(b) and b > a))):
         raise ValueError(f"--outage {text!r}: need 0 <= START_S < END_S")
+    if max(a, b or 0.0) > MAX_OUTAGE_S:
+        raise ValueError(f"--outage {text!r}: START_S and END_S must be at most "
+                         f"{MAX_OUTAGE_S:g} s")
     return a, b
 
 

@@ -241,6 +241,23 @@ def _open_reader(path: Path):
     return reader
 
 
+def messages(reader, path: Path, connections):
+    """``reader.messages(connections=...)`` with any failure of the storage plugin (a corrupt
+    or truncated file: rosbags raises OverflowError, struct.error, ValueError, ...) as one
+    BagError line; every reader of bag messages here (replay, calibrate, play) goes through
+    it. Exceptions of the caller's loop body are not touched."""
+    it = iter(reader.messages(connections=connections))
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except Exception as exc:
+            raise BagError(f"{path}: cannot read the bag ({_one_line(exc)}); it may be corrupt "
+                           "or truncated") from None
+        yield item
+
+
 def _one_line(exc: BaseException, limit: int = 200) -> str:
     """The first line of an exception's message, at most ``limit`` characters."""
     if isinstance(exc, OSError) and exc.strerror:
@@ -325,7 +342,7 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
     unpack = struct.Struct("<d").unpack_from
     truth_t: list[int] = []     # kept apart: epoch stamps (~1.7e18 ns) do not fit a float64
     skipped = 0
-    for conn, t_ns, raw in reader.messages(connections=conns):
+    for conn, t_ns, raw in messages(reader, path, conns):
         done += 1
         if show and done % 5000 == 0:
             print(f"\rreading {path.name}: {100 * done / total:5.1f} %", end="", file=sys.stderr)
@@ -417,7 +434,7 @@ def iter_raw(path: str | Path, topics: Optional[Iterable[str]] = None):
     try:
         wanted = None if topics is None else {_norm(t) for t in topics}
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for conn, t_ns, raw in reader.messages(connections=conns):
+        for conn, t_ns, raw in messages(reader, path, conns):
             yield conn.topic, conn.msgtype, t_ns, bytes(raw)
     finally:
         reader.close()

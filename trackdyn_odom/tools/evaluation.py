@@ -198,9 +198,15 @@ def comparison_table(models: dict[str, dict[str, Any]], indent: str = "") -> lis
     for label, key in TABLE_ROWS:
         if key not in models["kinematic"]:
             continue
-        lines.append(f"{indent}{label:38s}{models['kinematic'][key]:>12}"
-                     f"{models['dynamics'][key]:>12}")
+        lines.append(f"{indent}{label:38s}{_cell(models['kinematic'][key])}"
+                     f"{_cell(models['dynamics'][key])}")
     return lines
+
+
+def _cell(value: Any, width: int = 12) -> str:
+    """A table cell: a metric without a value (null in the JSON, e.g. the percentage of a
+    zero-length truth path) is shown as '-', not formatted as a number."""
+    return f"{'-' if value is None else value:>{width}}"
 
 
 def report(data: BagData, result: ReplayResult, params_path: Optional[str] = None,
