@@ -560,3 +560,108 @@ def test_a_corrupt_mcap_is_one_line_for_play_as_for_replay(cli_cmd, tmp_path, co
     _corrupt_first_record_length(bag)
     res, _ = run_cli(cli_cmd, command, bag, *(["--rate", "50"] if command == "play" else []))
     assert_one_line_error(res, str(bag), "cannot read the bag", "corrupt")
+
+
+def _special_output(tmp_path: Path, kind: str) -> Path:
+    """An output path that is not a regular file, made in tmp (never the real /dev/null)."""
+    path = tmp_path / f"out_{kind}"
+    if kind == "device":
+        try:
+            os.mknod(path, 0o666 | __import__("stat").S_IFCHR, os.makedev(1, 3))  # /dev/null's
+        except (PermissionError, OSError) as exc:
+            pytest.skip(f"cannot make a device node here ({exc})")
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "stdout_link":
+        path.symlink_to("/dev/stdout")
+    elif kind == "file_link":
+        (tmp_path / "real.out").write_text("previous\n")
+        path.symlink_to(tmp_path / "real.out")
+    return path
+
+
+def _fifo_reader(path: Path) -> tuple[object, list[bytes]]:
+    import threading
+
+    got: list[bytes] = []
+
+    def read() -> None:
+        with open(path, "rb") as f:          # blocks until the command opens it for writing
+            got.append(f.read())
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    return thread, got
+
+
+@pytest.mark.parametrize("command, kind", [
+    ("replay", "device"), ("replay", "fifo"), ("replay", "stdout_link"), ("replay", "file_link"),
+    ("simulate", "device"), ("simulate", "fifo"), ("calibrate", "device"),
+    ("calibrate", "file_link")])
+def test_an_output_that_is_not_a_regular_file_is_written_through(cli_cmd, tmp_path, small_bag,
+                                                                  command, kind):
+    """Before: a device node, a FIFO or a symlink given to --output was replaced by a regular
+    file (exit 0; as root --output /dev/null replaced the real /dev/null). Now a device or
+    FIFO is written through and stays what it was; a symlink stays a link and the file it
+    names gets the output."""
+    import stat
+
+    out = _special_output(tmp_path, kind)
+    reader = _fifo_reader(out) if kind == "fifo" else None
+    args = {"replay": ["replay", small_bag], "simulate": ["simulate"],
+            "calibrate": ["calibrate", small_bag, "--fit", "kinematic.tread_multiplier"]}[command]
+    res, _ = run_cli(cli_cmd, *args, "--output", out)
+    assert res.returncode == 0 and "Traceback" not in text(res), text(res)[-2000:]
+    mode = os.lstat(out).st_mode
+    expect = {"device": stat.S_ISCHR, "fifo": stat.S_ISFIFO, "stdout_link": stat.S_ISLNK,
+              "file_link": stat.S_ISLNK}[kind]
+    assert expect(mode), oct(mode)
+    assert leftovers(tmp_path) == []
+    first = {"replay": b"{", "simulate": b"t,dyn_x", "calibrate": b"# Fitted"}[command]
+    if reader is not None:
+        reader[0].join(timeout=30)
+        assert reader[1] and reader[1][0].startswith(first), reader[1][:1]
+    if kind == "stdout_link":
+        assert res.stdout.startswith(first)          # through /dev/stdout, then the table
+    if kind == "file_link":
+        assert (tmp_path / "real.out").read_bytes().startswith(first)
+
+
+def test_a_fifo_nobody_reads_is_refused_not_waited_for(cli_cmd, tmp_path, small_bag):
+    out = _special_output(tmp_path, "fifo")
+    res, elapsed = run_cli(cli_cmd, "replay", small_bag, "--output", out, timeout_s=60)
+    assert_one_line_error(res, f"cannot write {out}", "nobody reads")
+    assert elapsed < 30.0 and __import__("stat").S_ISFIFO(os.lstat(out).st_mode)
+
+
+@pytest.mark.parametrize("case", ["replay_mcap", "replay_plots", "calibrate_metadata",
+                                  "calibrate_params", "simulate_input", "evaluate_test",
+                                  "demo_params", "via_symlink"])
+def test_an_output_that_would_overwrite_an_input_is_refused_first(cli_cmd, tmp_path, case):
+    """Before: replay BAG --output BAG/BAG.mcap exited 0 with the bag's data file turned
+    into JSON; calibrate BAG --output BAG/metadata.yaml left the bag unreadable. One check in
+    cli.main for every command, before any work."""
+    bag = write_bag(tmp_path / "bag", seconds=6.0)
+    params = tmp_path / "p.yaml"
+    params.write_text(SAND.read_text())
+    csv = tmp_path / "in.csv"
+    csv.write_text("t,u_l,u_r\n0,1,1\n2,1,1.2\n")
+    (tmp_path / "link").symlink_to(bag)
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    (demo / "calibrated.yaml").write_text(SAND.read_text())
+    args = {"replay_mcap": ["replay", bag, "--output", bag / "bag.mcap"],
+            "replay_plots": ["replay", bag, "--plots", bag],
+            "calibrate_metadata": ["calibrate", bag, "--output", bag / "metadata.yaml"],
+            "calibrate_params": ["calibrate", bag, "--params", params, "--output", params],
+            "simulate_input": ["simulate", "--input", csv, "--output", csv],
+            "evaluate_test": ["evaluate", "--train", bag, "--test", bag, "--output",
+                              bag / "metadata.yaml"],
+            "demo_params": ["demo", "--params", demo / "calibrated.yaml", "--output", demo],
+            "via_symlink": ["replay", tmp_path / "link", "--output",
+                            tmp_path / "link" / "bag.mcap"]}[case]
+    before = {p: digest(p) for p in (bag, params, csv, demo)}
+    res, elapsed = run_cli(cli_cmd, *args)
+    assert_one_line_error(res, "refusing to write")
+    assert elapsed < 15.0
+    assert {p: digest(p) for p in before} == before

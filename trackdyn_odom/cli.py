@@ -41,19 +41,49 @@ def _bounded(option: str, value: float, low: float, high: float, low_open: bool 
 
 
 def _output_file(path: str) -> str:
-    """An output file's directory checked before the work starts (a long run must not end in
-    'cannot write'); the file itself is written atomically later."""
-    from .tools.files import check_output_dir
+    """An output file checked before the work starts (a long run must not end in 'cannot
+    write'): its directory writable, or a device or FIFO to write through; the file itself is
+    written atomically later (tools/files.py)."""
+    from .tools.files import check_output_file
 
     if path == "-":
         return path
     try:
-        check_output_dir(Path(path).parent if Path(path).parent != Path("") else Path("."))
+        check_output_file(path)
     except OSError as exc:
         raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
-    if Path(path).is_dir():
-        raise CliError(f"cannot write {path}: it is a directory")
     return path
+
+
+#: argparse attributes that name a command's input files or bags ('bag' is record's output)
+_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input")
+#: what ``demo --output DIR`` replaces in DIR, each as a whole
+_DEMO_OUTPUTS = ("calibrated.yaml", "recorded", "plots", "report.json")
+
+
+def _check_outputs_are_not_inputs(args: argparse.Namespace) -> None:
+    """The one check, for every command, that no output would overwrite an input (``replay
+    BAG --output BAG/BAG.mcap`` used to turn the bag's data into JSON): before any work."""
+    from .tools.files import input_clash
+
+    def given(*names: str) -> list[str]:
+        found: list[str] = []
+        for name in names:
+            value = getattr(args, name, None)
+            if value:
+                found += [str(v) for v in (value if isinstance(value, (list, tuple))
+                                           else [value])]
+        return [p for p in found if p != "-"]
+
+    record = args.command == "record"
+    inputs = given(*(a for a in _INPUT_ATTRS if not (record and a == "bag")))
+    outputs = [(p, False) for p in given("output", "plots", *(["bag"] if record else []))]
+    if args.command == "demo":
+        outputs = [(str(Path(args.output) / name), True) for name in _DEMO_OUTPUTS]
+    for out, replaces in outputs:
+        why = input_clash(out, inputs, replaces)
+        if why is not None:
+            raise CliError(f"refusing to write {out}: {why}")
 
 
 def _output_dir(path: str) -> Path:
@@ -702,6 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_outputs_are_not_inputs(args)
         return args.func(args)
     except (CliError, ParameterError, InputError, BagError) as exc:
         print(f"{PROG} {args.command}: error: {_one_line(exc)}", file=sys.stderr)

@@ -4,6 +4,12 @@ Every file and bag the tools write goes to a temporary name beside its target (s
 so the final rename is atomic on POSIX) and is renamed over the target only once it is complete.
 A failure (full disk, file-size limit, no permission, an exception, Ctrl-C) leaves the previous
 file untouched and removes the partial one, so a rerun works.
+
+An output path that is not a regular file is never renamed over (:func:`output_target`): a
+symlink is followed (the file it points to is written, the link stays), a character device
+(``/dev/null``, a terminal) or a FIFO is written through, a directory, block device or socket
+is refused. :func:`input_clash` tells whether an output would overwrite one of the command's
+inputs (the CLI refuses those before any work).
 """
 from __future__ import annotations
 
@@ -12,13 +18,15 @@ import json
 import math
 import os
 import shutil
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Iterable, Iterator, Optional
 
 __all__ = ["write_text_atomic", "atomic_file", "atomic_bag_dir", "new_bag_dir", "commit_bag_dir",
-           "discard_bag_dir", "replace_dir", "check_output_dir", "finite_json", "json_text"]
+           "discard_bag_dir", "replace_dir", "check_output_dir", "check_output_file",
+           "output_target", "input_clash", "finite_json", "json_text"]
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -30,12 +38,52 @@ def write_text_atomic(path: str | Path, text: str) -> None:
             f.write(text)
 
 
+def output_target(path: str | Path) -> tuple[Path, bool]:
+    """Where writing ``path`` goes: (target, stream). A new or regular file (through any
+    symlinks: the link is kept, the file it names is written) gives its real path and False,
+    to be written atomically beside it; a character device or a FIFO gives ``path`` itself
+    and True, to be written through (renaming over ``/dev/null`` would replace the device).
+    Raises OSError for a directory, a block device or a socket."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode                 # follows symlinks
+    except FileNotFoundError:
+        return Path(os.path.realpath(path)), False   # new (a dangling link: its target)
+    if stat.S_ISREG(mode):
+        return Path(os.path.realpath(path)), False
+    if stat.S_ISCHR(mode) or stat.S_ISFIFO(mode):
+        return path, True
+    if stat.S_ISDIR(mode):
+        raise IsADirectoryError(errno.EISDIR, "it is a directory", str(path))
+    raise OSError(errno.EINVAL, "not a regular file, character device or FIFO (a block device "
+                  "or socket is never written to)", str(path))
+
+
+def check_output_file(path: str | Path) -> Path:
+    """An output file checked before the work starts: a special file it may be written
+    through (:func:`output_target`), else its directory exists and is writable. Raises
+    OSError with a strerror."""
+    target, stream = output_target(path)
+    if not stream:
+        check_output_dir(target.parent)
+    return target
+
+
 @contextmanager
 def atomic_file(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path`` (same suffix, so tools that infer the format from it
     still work) that is renamed to ``path`` when the block ends without an exception and
-    removed otherwise. Raises OSError (e.g. the directory is missing or read-only)."""
-    path = Path(path)
+    removed otherwise. Raises OSError (e.g. the directory is missing or read-only).
+
+    ``path`` is resolved by :func:`output_target`: through a symlink the file it names is
+    replaced; a character device or FIFO is yielded itself and written through (not atomic:
+    nothing to rename), a FIFO only while it has a reader."""
+    target, stream = output_target(path)
+    if stream:
+        with _stream(target):
+            yield target
+        return
+    path = target
     fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}",
                                 dir=path.parent)
     os.close(fd)
@@ -47,6 +95,23 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
     except BaseException:
         _remove(tmp)
         raise
+
+
+@contextmanager
+def _stream(path: Path) -> Iterator[None]:
+    """Hold a special file open for writing while the caller writes it. A FIFO without a
+    reader is refused at once (a blocking open would wait forever); holding it open keeps
+    the reader from seeing an end of file before the caller's own open."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+    except OSError as exc:
+        if exc.errno == errno.ENXIO:
+            raise OSError(errno.ENXIO, "a FIFO that nobody reads", str(path)) from None
+        raise
+    try:
+        yield
+    finally:
+        os.close(fd)
 
 
 @contextmanager
@@ -93,7 +158,10 @@ def discard_bag_dir(holder: Path) -> None:
 
 def replace_dir(new: Path, target: Path) -> None:
     """Put the finished directory ``new`` (beside ``target``) in place of ``target``: the old
-    one is renamed away first and removed only after ``new`` is in place."""
+    one is renamed away first and removed only after ``new`` is in place. A symlink at
+    ``target`` is refused (renaming it away would replace the link, not what it names)."""
+    if target.is_symlink():
+        raise OSError(errno.EEXIST, "it is a symlink (not replaced)", str(target))
     old: Optional[Path] = None
     if target.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
@@ -129,6 +197,24 @@ def check_output_dir(path: str | Path, may_create: bool = False) -> Path:
     os.close(fd)
     os.unlink(probe)
     return path
+
+
+def input_clash(output: str | Path, inputs: Iterable[str | Path],
+                replaces: bool = False) -> Optional[str]:
+    """Why writing ``output`` would overwrite one of ``inputs``, or None: it is an input
+    (through symlinks too) or lies inside an input directory (``BAG/BAG.mcap``,
+    ``BAG/metadata.yaml``); with ``replaces`` (an output directory replaced as a whole) also
+    an input inside it."""
+    out = Path(os.path.realpath(output))
+    for given in inputs:
+        inp = Path(os.path.realpath(given))
+        if out == inp:
+            return f"it is the input {given}"
+        if inp in out.parents:
+            return f"it is inside the input {given}"
+        if replaces and out in inp.parents:
+            return f"it holds the input {given}"
+    return None
 
 
 def _umask() -> int:
