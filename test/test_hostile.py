@@ -99,11 +99,17 @@ def write_bag(path: Path, seconds: float = 12.0, left: Callable[[int], float] = 
               truth_x: Callable[[int, float], float] = lambda k, s: s,
               truth_y: Callable[[int, float], float] = lambda k, s: 0.01 * s * s,
               gap_s: float = 0.0, garbage_every: int = 0, rate_hz: int = 50,
-              truth_dup: bool = False) -> Path:
+              truth_dup: bool = False, orientation: Optional[Callable] = None,
+              yaw_rate: Optional[Callable[[int, float], float]] = None,
+              truth_time: Optional[Callable[[int, int], int]] = None,
+              truth_stamp: Optional[Callable[[int, int], int]] = None,
+              truth_count: Optional[int] = None) -> Path:
     """A small bag: sprocket speeds at ``rate_hz`` and truth at 20 Hz for ``seconds``; with
     ``gap_s``, a second such stretch after a silence of that length; every
     ``garbage_every``-th left sample an undecodable payload; with ``truth_dup`` every truth
-    time twice."""
+    time twice. Truth sample k at log time t may get ``orientation(k, s)`` (x, y, z, w),
+    ``yaw_rate(k, s)``, a log time ``truth_time(k, t)`` and a header stamp
+    ``truth_stamp(k, t)``; ``truth_count`` samples instead of 20 Hz."""
     with BagWriter(path) as w:
         for part in range(2 if gap_s else 1):
             start = T0_NS + part * (int(seconds * NS) + int(gap_s * NS))
@@ -114,11 +120,18 @@ def write_bag(path: Path, seconds: float = 12.0, left: Callable[[int], float] = 
                 else:
                     w.write("/left_sprocket_speed", "std_msgs/msg/Float64", t, float64(left(k)))
                 w.write("/right_sprocket_speed", "std_msgs/msg/Float64", t, float64(right(k)))
-            for k in range(int(seconds * 20)) if truth else ():
+            count = int(seconds * 20) if truth_count is None else truth_count
+            for k in range(count) if truth else ():
                 t = start + (k // 2 * 2 if truth_dup else k) * NS // 20
                 s = k / 20.0
-                w.write("/ground_truth/odom", "nav_msgs/msg/Odometry", t,
-                        odometry(t, truth_x(k, s), truth_y(k, s), 0.02 * s, 1.0, 0.0, 0.02))
+                log_t = truth_time(k, t) if truth_time else t
+                msg = odometry(truth_stamp(k, t) if truth_stamp else t, truth_x(k, s),
+                               truth_y(k, s), 0.02 * s, 1.0, 0.0,
+                               yaw_rate(k, s) if yaw_rate else 0.02)
+                if orientation is not None:
+                    q = msg.pose.pose.orientation
+                    q.x, q.y, q.z, q.w = orientation(k, s)
+                w.write("/ground_truth/odom", "nav_msgs/msg/Odometry", log_t, msg)
     return path
 
 
@@ -665,3 +678,166 @@ def test_an_output_that_would_overwrite_an_input_is_refused_first(cli_cmd, tmp_p
     assert_one_line_error(res, "refusing to write")
     assert elapsed < 15.0
     assert {p: digest(p) for p in before} == before
+
+
+# -- issue 17: bad truth, handled where the truth is read (tools/bagio.py) ----------------------
+
+@pytest.fixture(scope="module")
+def circle_bag(tmp_path_factory) -> Path:
+    """A 60 s circle whose truth is consistent with its speeds (the model's own)."""
+    from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
+
+    path = tmp_path_factory.mktemp("circle") / "circle"
+    write_scenario_bag("circle", path, Parameters(), "mcap", Noise.parse(""))
+    return path
+
+
+def rewrite_truth(src: Path, dst: Path, edit: Callable[[int, object], None]) -> Path:
+    """A copy of a bag with ``edit(k, msg)`` applied to its k-th truth message."""
+    from trackdyn_odom.tools.bagio import typestore
+
+    ts = typestore()
+    k = 0
+    with BagWriter(dst) as w:
+        for topic, msgtype, t, raw in iter_raw(src):
+            if topic == "/ground_truth/odom":
+                msg = ts.deserialize_cdr(raw, msgtype)
+                edit(k, msg)
+                k += 1
+                raw = bytes(ts.serialize_cdr(msg, msgtype))
+            w.write_raw(topic, msgtype, t, raw)
+    return dst
+
+
+def _scale_quaternion(factor: float, every: int = 1):
+    def edit(k: int, msg) -> None:
+        if k % every == 0:
+            q = msg.pose.pose.orientation
+            q.x, q.y, q.z, q.w = (factor * q.x, factor * q.y, factor * q.z, factor * q.w)
+    return edit
+
+
+def test_truth_quaternions_are_normalised(circle_bag, tmp_path):
+    """Before: quaternions were assumed unit; scaled x7 the heading (and every heading error
+    reported) changed."""
+    scaled = read_bag(rewrite_truth(circle_bag, tmp_path / "q7", _scale_quaternion(7.0)))
+    plain = read_bag(circle_bag)
+    assert np.allclose(scaled.truth.yaw_rad, plain.truth.yaw_rad, atol=1e-12, rtol=0)
+
+
+def test_a_zero_truth_quaternion_is_refused_with_its_count(cli_cmd, circle_bag, tmp_path):
+    """Before: an all-zero quaternion was silently a heading of 0."""
+    bag = rewrite_truth(circle_bag, tmp_path / "q0", _scale_quaternion(0.0, every=100))
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    n = read_bag(circle_bag).truth.t_ns.size
+    assert_one_line_error(res, str(bag), f"{-(-n // 100)} of {n} truth orientations",
+                          "zero quaternion")
+
+
+def test_one_truth_outlier_is_dropped_and_named(cli_cmd, circle_bag, tmp_path):
+    """Before: a single +1e6 m truth pose moved the fitted tread multiplier to its bound and
+    the warnings blamed 'not excited'. It is dropped by the teleport rule online adaptation
+    uses (bagio.teleport), and the warning names it."""
+    def jump(k: int, msg) -> None:
+        if k == 300:
+            msg.pose.pose.position.x += 1e6
+
+    bag = rewrite_truth(circle_bag, tmp_path / "jump", jump)
+    fitted = []
+    for b in (circle_bag, bag):
+        out = tmp_path / f"{b.name}.yaml"
+        res, _ = run_cli(cli_cmd, "calibrate", b, "--fit", "kinematic.tread_multiplier",
+                         "--output", out)
+        assert res.returncode == 0, text(res)[-2000:]
+        import yaml
+
+        doc = yaml.safe_load(out.read_text())["trackdyn_odom"]["ros__parameters"]
+        fitted.append(doc["kinematic"]["tread_multiplier"])
+    assert abs(fitted[1] - fitted[0]) < 1e-3 * fitted[0], fitted
+    err = text(res)
+    assert "1 ground-truth poses jumped" in err and "first at 15.000 s" in err, err
+    assert "excite" not in res.stdout.decode()
+
+
+def test_the_teleport_rule_is_the_one_adaptation_uses():
+    """The bag reader and the adaptation window drop the same poses of the same track."""
+    from trackdyn_odom.tools.adapt import WindowBuffer
+    from trackdyn_odom.tools.bagio import drop_jumps
+
+    rng = np.random.default_rng(3)
+    t = T0_NS + np.arange(200, dtype=np.int64) * NS // 10
+    x = np.cumsum(rng.uniform(0, 2.5, 200))
+    x[[20, 21, 90, 150]] += [1e4, 1e4, -50.0, 100.0]
+    y = np.zeros(200)
+    buf = WindowBuffer(1e6, max_speed_mps=30.0)
+    online = [buf.add_reference(int(a), float(b), 0.0, 0.0) for a, b in zip(t, x)]
+    assert np.array_equal(drop_jumps(t, x, y, 30.0), online)
+    assert sum(online) == 196
+
+
+@pytest.mark.parametrize("command, rate, every", [
+    ("replay", 1.7e308, 40), ("calibrate", 1e300, 40), ("calibrate", 1e308, 1),
+    ("evaluate", 1e308, 1)])
+def test_an_absurd_truth_yaw_rate_is_refused(cli_cmd, tmp_path, command, rate, every):
+    """Before: calibrate wrote 'twist_covariance_diagonal: [..., .inf]' (a file replay then
+    refused) with ~20 numpy RuntimeWarnings; 1e308 gave 'ValueError: Residuals are not finite'
+    tracebacks (three for evaluate); replay leaked a RuntimeWarning."""
+    bag = write_bag(tmp_path / "wild", yaw_rate=lambda k, s: rate if k % every == 5 % every
+                    else 0.02)
+    out = tmp_path / "out.yaml"
+    args = {"replay": ["replay", bag], "calibrate": ["calibrate", bag, "--output", out],
+            "evaluate": ["evaluate", "--train", bag, "--test", bag, "--jobs", "1"]}[command]
+    res, _ = run_cli(cli_cmd, *args, timeout_s=300)
+    if command == "evaluate":         # its progress lines come first: one error line, last
+        assert b"Traceback" not in res.stderr, res.stderr[-2000:]
+        res.stderr = res.stderr.strip().splitlines()[-1]
+        assert b": error: " in res.stderr
+    assert_one_line_error(res, str(bag), "truth yaw rates", "beyond 100 rad/s")
+    assert "RuntimeWarning" not in text(res) and not out.exists()
+
+
+EPOCH_NS = 1_700_000_000 * NS
+
+
+@pytest.mark.parametrize("case, words", [
+    ("one_sample", "1 sample(s) at 1 distinct time(s)"),
+    ("one_instant", "240 sample(s) at 1 distinct time(s)"),
+    ("before", "wholly before the sprocket speeds"),
+    ("after", "wholly after the sprocket speeds"),
+    ("epoch_stamps", "try --truth-stamp log"),
+])
+def test_truth_that_cannot_be_compared_is_named_as_such(cli_cmd, tmp_path, case, words):
+    """Before: one sample, truth before the inputs or at one instant blamed the inputs ('no
+    model step had fresh samples of both tracks'); truth after the inputs and epoch header
+    stamps in a bag on bag time exited 0 with metrics against a held pose."""
+    kw: dict = {"one_sample": {"truth_count": 1},
+                "one_instant": {"truth_stamp": lambda k, t: T0_NS + 5 * NS},
+                "before": {"truth_stamp": lambda k, t: t - 100 * NS},
+                "after": {"truth_stamp": lambda k, t: t + 100 * NS},
+                "epoch_stamps": {"truth_stamp": lambda k, t: t + EPOCH_NS}}[case]
+    bag = write_bag(tmp_path / case, **kw)
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    assert_one_line_error(res, str(bag), words)
+    if case == "epoch_stamps":                  # the hint works
+        res, _ = run_cli(cli_cmd, "replay", bag, "--truth-stamp", "log")
+        assert res.returncode == 0, text(res)[-2000:]
+
+
+@pytest.mark.parametrize("extra", [{"twist_covariance_diagonal": [1e-4, 1e-4, 1e6, 1e6, 1e6,
+                                                                   math.inf]},
+                                   {"rate_hz": 1e9}, {"bogus_node_parameter": 1.0}])
+def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
+    """Before: calibrate on absurd truth wrote 'twist_covariance_diagonal: [..., .inf]', a
+    file that replay --params then refused. The writer now runs the project's own loader on
+    what it would write, whoever calls it (calibrate, demo, the node's save service)."""
+    from trackdyn_odom.model.parameters import ParameterError
+    from trackdyn_odom.tools.paramfile import load, write_parameter_file
+
+    out = tmp_path / "fitted.yaml"
+    out.write_text(SAND.read_text())
+    before = digest(out)
+    with pytest.raises(ParameterError, match="not written, the project's loader would refuse"):
+        write_parameter_file(out, Parameters(), "header", extra)
+    assert digest(out) == before and leftovers(tmp_path) == []
+    write_parameter_file(out, Parameters(), "header", {"rate_hz": 50.0})
+    assert load(out, None, {"rate_hz"})[1] == {"rate_hz": 50.0}

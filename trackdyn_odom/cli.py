@@ -318,7 +318,8 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
             "joints": (node_cfg.left_joint, node_cfg.right_joint),
             "sprocket_radius_m": params.vehicle.sprocket_radius_m,
             "input_unit": node_cfg.input_unit,
-            "truth_stamp": getattr(args, "truth_stamp", "header")}
+            "truth_stamp": getattr(args, "truth_stamp", "header"),
+            "max_speed_mps": node_cfg.max_track_speed_mps}     # truth jumps beyond: dropped
 
 
 def _truth_delay(args: argparse.Namespace):

@@ -12,25 +12,28 @@ freezes the adaptation (no new fits; the values in use stay). ``~/save_parameter
 """
 from __future__ import annotations
 
-import math
 import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any, Callable, Optional
 
+import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ..model.parameters import NodeSettings, Parameters
+from ..model.parameters import NodeSettings, ParameterError, Parameters
 from ..model.stepping import NS, FixedRateStepper
 from ..tools.adapt import AdaptSettings, Adapter, refit_models
+from ..tools.bagio import quaternion_yaw
 from ..tools.paramfile import write_parameter_file
 
 __all__ = ["OnlineAdaptation"]
 
 
 def _yaw(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """The reference's yaw, by the bag reader's rule (normalised; a zero quaternion gives
+    NaN, which the window rejects)."""
+    return float(quaternion_yaw(np.array([[q.x, q.y, q.z, q.w]], dtype=float))[0][0])
 
 
 class OnlineAdaptation:
@@ -121,6 +124,10 @@ class OnlineAdaptation:
         except OSError as exc:
             response.success = False
             response.message = f"cannot write {path}: {exc.strerror}"
+            return response
+        except ParameterError as exc:      # a set the loader would refuse: not written
+            response.success = False
+            response.message = str(exc)
             return response
         response.success = True
         response.message = f"wrote {path}"

@@ -35,7 +35,7 @@ import numpy as np
 from ..model.models import DynamicsModel, KinematicModel
 from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
 from ..model.stepping import NS
-from .bagio import BagData, BagError, Samples, Truth
+from .bagio import BagData, BagError, Samples, Truth, teleport
 from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
                           model_at_truth, objective_cost, prepare, run_rows)
 from .evaluation import path_length
@@ -107,8 +107,7 @@ class WindowBuffer:
             return False
         if self._ref:
             t0, x0, y0, _ = self._ref[-1]
-            dt = (t_ns - t0) / NS
-            if dt <= 0 or math.hypot(x_m - x0, y_m - y0) > self.max_speed_mps * dt + 0.5:
+            if teleport((t_ns - t0) / NS, math.hypot(x_m - x0, y_m - y0), self.max_speed_mps):
                 self.rejected_reference += 1          # out of order, or a teleport
                 return False
         self._ref.append((t_ns, float(x_m), float(y_m), float(yaw_rad)))

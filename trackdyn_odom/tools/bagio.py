@@ -172,6 +172,9 @@ class Truth:
     y_m: np.ndarray
     yaw_rad: np.ndarray
     omega_radps: Optional[np.ndarray]
+    #: poses dropped by :func:`drop_jumps` (teleports), and the first one's (t_ns, x_m, y_m)
+    dropped_jumps: int = 0
+    first_jump: Optional[tuple[int, float, float]] = None
 
     def yaw_rate_radps(self) -> np.ndarray:
         """The recorded yaw rate, or the derivative of the unwrapped heading without one."""
@@ -267,8 +270,55 @@ def _one_line(exc: BaseException, limit: int = 200) -> str:
     return line if len(line) <= limit else line[:limit] + "..."
 
 
-def _yaw(qz: float, qw: float, qx: float = 0.0, qy: float = 0.0) -> float:
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+def quaternion_yaw(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Yaw [rad] of quaternions ``q`` (k, 4) as (x, y, z, w), normalised first (a recorder
+    that does not normalise them skewed the heading), and a mask of the zero ones (no
+    orientation at all: their yaw is NaN, never silently 0)."""
+    scale = np.max(np.abs(q), axis=1)                 # against overflow of the squares
+    zero = ~(scale > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = q / np.where(zero, 1.0, scale)[:, None]
+        u = u / np.linalg.norm(u, axis=1)[:, None]
+    x, y, z, w = u.T
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.where(zero, np.nan, yaw), zero
+
+
+#: slack of the teleport rule [m] (position noise of the reference between two samples)
+JUMP_SLACK_M = 0.5
+
+
+def teleport(dt_s: float, distance_m: float, max_speed_mps: float) -> bool:
+    """The one rule for a reference pose that cannot be true: not later than the last
+    accepted pose, or farther from it than the vehicle can drive in the time (at
+    ``max_speed_mps``, the node's max_track_speed_mps, plus :data:`JUMP_SLACK_M`). Used by
+    the bag reader (:func:`drop_jumps`) and by online adaptation's reference window."""
+    return not dt_s > 0 or distance_m > max_speed_mps * dt_s + JUMP_SLACK_M
+
+
+def drop_jumps(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray,
+               max_speed_mps: float) -> np.ndarray:
+    """Mask of the poses to keep: each compared with the last kept one by :func:`teleport`,
+    starting from the first pose whose next step is plausible (so a first pose that is the
+    outlier does not drop all the others). Linear; vectorised when nothing jumps."""
+    n = t_ns.size
+    dt_s = np.diff(t_ns) / NS
+    step_m = np.hypot(np.diff(x_m), np.diff(y_m))
+    bad = ~(dt_s > 0) | (step_m > max_speed_mps * dt_s + JUMP_SLACK_M)
+    keep = np.ones(n, dtype=bool)
+    if not bad.any():
+        return keep
+    good = np.flatnonzero(~bad)
+    start = int(good[0]) if good.size else 0
+    keep[:start] = False
+    last = start
+    for i in range(start + 1, n):
+        if teleport((int(t_ns[i]) - int(t_ns[last])) / NS,
+                    math.hypot(x_m[i] - x_m[last], y_m[i] - y_m[last]), max_speed_mps):
+            keep[i] = False
+        else:
+            last = i
+    return keep
 
 
 def _norm(topic: str) -> str:
@@ -280,22 +330,29 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
              truth_topic: Optional[str] = "/ground_truth/odom", joints: tuple[str, str] = (
                  "left_sprocket_joint", "right_sprocket_joint"),
              sprocket_radius_m: float = 1.0, input_unit: str = "mps",
-             progress: bool = False, truth_stamp: str = "header") -> BagData:
+             progress: bool = False, truth_stamp: str = "header",
+             max_speed_mps: Optional[float] = None) -> BagData:
     """Read the sprocket speeds (Float64 topics, or one JointState topic for both sides) and the
     ground truth (nav_msgs/Odometry or geometry_msgs/PoseStamped) of a bag.
 
     Float64 values are scaled by ``sprocket_radius_m`` when ``input_unit`` is 'radps';
     JointState velocities are rad/s and always scaled. ``truth_stamp`` 'header' times a truth
     message by its ``header.stamp`` when that is set (the time the pose refers to), 'log' by its
-    log time. Raises BagError with one line.
+    log time. Truth poses that jump faster than ``max_speed_mps`` (default: the node's
+    max_track_speed_mps) are dropped and counted (:func:`drop_jumps`). Raises BagError with
+    one line.
     """
+    if max_speed_mps is None:
+        from ..model.parameters import NODE_SPEC_BY_NAME
+
+        max_speed_mps = float(NODE_SPEC_BY_NAME["max_track_speed_mps"].default)
     if truth_stamp not in ("header", "log"):
         raise BagError(f"--truth-stamp {truth_stamp!r}: must be header or log")
     path = Path(path)
     reader = _open_reader(path)
     try:
         return _read(reader, path, input_topics, truth_topic, joints, sprocket_radius_m,
-                     input_unit, progress, truth_stamp == "header")
+                     input_unit, progress, truth_stamp == "header", max_speed_mps)
     except BagError:
         raise
     except Exception as exc:
@@ -309,7 +366,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
 
 
 def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, progress,
-          header_stamps=True):
+          header_stamps=True, max_speed_mps=30.0):
     topics = {c.topic: c.msgtype for c in reader.connections}
     if not topics or reader.message_count == 0:
         raise BagError(f"{path}: the bag is empty")
@@ -357,9 +414,11 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
         if not side_t[side]:
             raise BagError(f"{path}: no {name} sprocket speeds in the bag"
                            + (f" ({skipped} messages could not be decoded)" if skipped else ""))
-    truth = _truth(path, tt, truth_t, truth_rows) if truth_rows else None
+    truth = _truth(path, tt, truth_t, truth_rows, max_speed_mps) if truth_rows else None
     left = Samples(np.array(side_t[0], dtype=np.int64), np.array(side_u[0]))
     right = Samples(np.array(side_t[1], dtype=np.int64), np.array(side_u[1]))
+    if truth is not None:
+        _check_overlap(path, tt, truth, left, right, header_stamps)
     return BagData(path, left, right, truth, topics, int(reader.start_time),
                    int(reader.end_time), skipped)
 
@@ -368,25 +427,74 @@ def _read(reader, path, input_topics, truth_topic, joints, radius, input_unit, p
 MAX_TRUTH_COORDINATE_M = 1.0e9
 
 
-def _truth(path: Path, topic: str, truth_t: list[int], truth_rows: list[tuple]) -> Truth:
-    """The truth track in time order; refuses non-finite or absurd poses (never filled in),
-    drops samples whose time repeats the previous one (their rates would divide by zero)."""
+#: fastest truth yaw rate believed [rad/s]: no ground vehicle turns at 16 revolutions a
+#: second; beyond, a recorder wrote garbage (1e300 rad/s made calibrate write an infinite
+#: covariance, 1e308 a scipy traceback)
+MAX_TRUTH_YAW_RATE_RADPS = 100.0
+
+
+def _truth(path: Path, topic: str, truth_t: list[int], truth_rows: list[tuple],
+           max_speed_mps: float = 30.0) -> Truth:
+    """The truth track in time order, validated where it is read (one place for replay,
+    calibrate, evaluate and demo): refuses non-finite or absurd poses and yaw rates and zero
+    quaternions (never filled in), normalises quaternions, drops samples whose time repeats
+    the previous one (their rates would divide by zero) and poses that jump (teleports,
+    :func:`drop_jumps`), and needs two distinct times."""
     tt_ns = np.array(truth_t, dtype=np.int64)
     order = np.argsort(tt_ns, kind="stable")      # header stamps need not be in log order
-    a = np.array(truth_rows, dtype=float)[order]
+    a = np.array(truth_rows, dtype=float)[order]  # x, y, qx, qy, qz, qw, omega
     tt_ns = tt_ns[order]
-    bad = ~np.all(np.isfinite(a[:, :3]), axis=1) | \
+    bad = ~np.all(np.isfinite(a[:, :6]), axis=1) | \
         (np.abs(a[:, :2]) > MAX_TRUTH_COORDINATE_M).any(axis=1)
+    fix = "fix them, or use --truth-topic none to run without truth"
     if bad.any():
         first = int(np.argmax(bad))
         raise BagError(f"{path}: {int(bad.sum())} of {bad.size} truth poses on {topic} are not "
                        f"finite or beyond {MAX_TRUTH_COORDINATE_M:g} m (first: sample "
-                       f"{first + 1}, x={a[first, 0]:g}, y={a[first, 1]:g}); fix them, or use "
-                       "--truth-topic none to run without truth")
+                       f"{first + 1}, x={a[first, 0]:g}, y={a[first, 1]:g}); {fix}")
+    yaw, zero = quaternion_yaw(a[:, 2:6])
+    if zero.any():
+        raise BagError(f"{path}: {int(zero.sum())} of {zero.size} truth orientations on "
+                       f"{topic} are the zero quaternion (no heading; first: sample "
+                       f"{int(np.argmax(zero)) + 1}); {fix}")
+    w = a[:, 6]
+    wild = ~np.isnan(w) & ~(np.abs(w) <= MAX_TRUTH_YAW_RATE_RADPS)
+    if wild.any():
+        first = int(np.argmax(wild))
+        raise BagError(f"{path}: {int(wild.sum())} of {wild.size} truth yaw rates on {topic} "
+                       f"are beyond {MAX_TRUTH_YAW_RATE_RADPS:g} rad/s (first: sample "
+                       f"{first + 1}, {w[first]:.3g} rad/s); {fix}")
     keep = np.r_[True, np.diff(tt_ns) > 0]
-    a, tt_ns = a[keep], tt_ns[keep]
-    omega = a[:, 3] if np.all(np.isfinite(a[:, 3])) else None
-    return Truth(tt_ns, a[:, 0], a[:, 1], a[:, 2], omega)
+    a, tt_ns, yaw = a[keep], tt_ns[keep], yaw[keep]
+    if tt_ns.size < 2:
+        raise BagError(f"{path}: the truth on {topic} has {len(truth_t)} sample(s) at "
+                       f"{tt_ns.size} distinct time(s); metrics and fits need a track of at "
+                       "least two times")
+    keep = drop_jumps(tt_ns, a[:, 0], a[:, 1], max_speed_mps)
+    dropped = int(keep.size - keep.sum())
+    jump = None
+    if dropped:
+        i = int(np.argmin(keep))
+        jump = (int(tt_ns[i]), float(a[i, 0]), float(a[i, 1]))
+        a, tt_ns, yaw = a[keep], tt_ns[keep], yaw[keep]
+    omega = a[:, 6] if np.all(np.isfinite(a[:, 6])) else None
+    return Truth(tt_ns, a[:, 0], a[:, 1], yaw, omega, dropped, jump)
+
+
+def _check_overlap(path: Path, topic: str, truth: Truth, left: Samples, right: Samples,
+                   header_stamps: bool) -> None:
+    """Refuse truth that lies wholly before or after the sprocket speeds: every metric would
+    be against a held pose or none at all (it used to exit 0, or blame the inputs)."""
+    a = min(int(left.t_ns.min()), int(right.t_ns.min()))
+    b = max(int(left.t_ns.max()), int(right.t_ns.max()))
+    t0, t1 = int(truth.t_ns[0]), int(truth.t_ns[-1])
+    if t1 < a or t0 > b:
+        where = "before" if t1 < a else "after"
+        hint = (" (header stamps on another clock than the bag's log time? try --truth-stamp "
+                "log)" if header_stamps else "")
+        raise BagError(f"{path}: the truth on {topic} ({t0 / NS:.9g} to {t1 / NS:.9g} s) lies "
+                       f"wholly {where} the sprocket speeds ({a / NS:.9g} to {b / NS:.9g} s)"
+                       + hint)
 
 
 def _decode(conn, t_ns, raw, tt, lt, joints, scale, radius, header_stamps, ts, unpack,
@@ -397,11 +505,12 @@ def _decode(conn, t_ns, raw, tt, lt, joints, scale, radius, header_stamps, ts, u
         msg = ts.deserialize_cdr(raw, conn.msgtype)
         if conn.msgtype == "nav_msgs/msg/Odometry":
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            row = (float(p.x), float(p.y), _yaw(q.z, q.w, q.x, q.y),
+            row = (float(p.x), float(p.y), float(q.x), float(q.y), float(q.z), float(q.w),
                    float(msg.twist.twist.angular.z))
         else:
             p, q = msg.pose.position, msg.pose.orientation
-            row = (float(p.x), float(p.y), _yaw(q.z, q.w, q.x, q.y), math.nan)
+            row = (float(p.x), float(p.y), float(q.x), float(q.y), float(q.z), float(q.w),
+                   math.nan)
         stamp = msg.header.stamp
         stamp_ns = int(stamp.sec) * NS + int(stamp.nanosec)     # integers: exact
         truth_rows.append(row)

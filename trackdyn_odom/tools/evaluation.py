@@ -244,6 +244,14 @@ def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_spee
     if dropped:
         out.append(f"{dropped} sprocket samples were dropped (NaN, infinite or faster than "
                    f"{max_track_speed_mps:g} m/s), as the node drops them")
+    tr = data.truth
+    if tr is not None and tr.dropped_jumps and tr.first_jump is not None:
+        t_ns, x, y = tr.first_jump
+        start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+        out.append(f"{tr.dropped_jumps} ground-truth poses jumped farther than "
+                   f"{max_track_speed_mps:g} m/s (max_track_speed_mps) allows and were dropped, "
+                   f"as adaptation drops them (first at {(t_ns - start) / NS:.3f} s: "
+                   f"x={x:.6g} m, y={y:.6g} m)")
     if result is not None and result.stale_steps / rate_hz > input_timeout_s:
         out.append(f"{result.stale_steps / rate_hz:.6g} s without fresh inputs (pose held, "
                    "twist zero)")

@@ -260,7 +260,11 @@ def parse_assignments(items: Iterable[str]) -> dict[str, str]:
 
 def write_parameter_file(path: str | Path, params: Parameters, header: str,
                          extras: Optional[dict[str, Any]] = None) -> None:
-    """A complete ROS parameter YAML that the node and the tools load."""
+    """A complete ROS parameter YAML that the node and the tools load: checked by this
+    project's own loader (:func:`load`, then the node settings) before it is written, so a
+    value the loader would refuse (an infinite covariance from absurd truth) is refused here
+    with one ParameterError line and nothing is written. Raises OSError if it cannot be
+    written."""
     tree: dict[str, Any] = {}
     for name, value in params.to_flat().items():
         if value is None:
@@ -272,4 +276,29 @@ def write_parameter_file(path: str | Path, params: Parameters, header: str,
         tree[k] = list(v) if isinstance(v, tuple) else v
     body = yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}, sort_keys=False)
     comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    _check_loads(comment + body, path)
     write_text_atomic(path, comment + body)
+
+
+def _check_loads(text: str, path: str | Path) -> None:
+    """Load ``text`` as a parameter file the way every reader here does (written to a private
+    temporary file: the target may be a device or FIFO); raises ParameterError naming
+    ``path`` and the loader's reason."""
+    import os
+    import tempfile
+
+    from ..model.parameters import NODE_KEYS, NodeSettings
+
+    fd, name = tempfile.mkstemp(prefix=".trackdyn-check.", suffix=".yaml")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        try:
+            _, extras = load(name, None, NODE_KEYS)
+            NodeSettings.from_values(extras)
+        except ParameterError as exc:
+            reason = str(exc).replace(f"{name}: ", "").replace(f" in {name}", "")
+            raise ParameterError(f"{path}: not written, the project's loader would refuse it "
+                                 f"({reason})") from None
+    finally:
+        os.unlink(name)
