@@ -841,3 +841,68 @@ def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
     assert digest(out) == before and leftovers(tmp_path) == []
     write_parameter_file(out, Parameters(), "header", {"rate_hz": 50.0})
     assert load(out, None, {"rate_hz"})[1] == {"rate_hz": 50.0}
+
+
+# -- issue 17: numbers read by one rule, rcl's, in the CLI and the node -------------------------
+
+#: plain scalars whose typing rcl and YAML 1.1 disagree on, and the usual ones
+RCL_SCALARS = ["1e4", "1.3e4", "1e9", "13_000", "1_000", "017", "08", "0x1F", "0x1p3", ".5",
+               "5.", "-0", "+3", "1e400", "1e-320", "2.2250738585072014e-308", "0e-999",
+               "99999999999999999999", ".inf", "-.Inf", "+.INF", ".nan", ".NaN", "+.nan",
+               "inf", "-infinity", "nan(x1)", "y", "n", "Yes", "off", "True", "null", "~",
+               "1e", "0x", "abc", "13000", "13000.0", "'1e4'", '"13000"']
+
+
+def _rcl_parameters(path: Path) -> dict:
+    """What rcl itself makes of a params file: its values as the node gets them (a node with
+    automatically declared overrides in a context of its own; no DDS traffic needed)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    ctx = Context()
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(path)], context=ctx)
+    try:
+        node = Node("trackdyn_odom", context=ctx,
+                    automatically_declare_parameters_from_overrides=True)
+        try:
+            return {name: node.get_parameter(name).value
+                    for name in node.list_parameters([], 0).names if name.startswith("p")}
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_parameter_scalars_are_typed_as_rcl_types_them(tmp_path):
+    """Before: the tools read parameter files as YAML 1.1 (PyYAML): '1e4' was a string,
+    '13_000' an int; rcl, which gives the node its parameters, reads them the other way."""
+    from trackdyn_odom.tools.paramfile import read_ros_parameters
+
+    path = tmp_path / "scalars.yaml"
+    path.write_text("trackdyn_odom:\n  ros__parameters:\n" + "".join(
+        f"    p{i}: {v}\n" for i, v in enumerate(RCL_SCALARS)))
+    ours, theirs = read_ros_parameters(path), _rcl_parameters(path)
+    assert set(ours) == set(theirs)
+    for i, text in enumerate(RCL_SCALARS):
+        a, b = ours[f"p{i}"], theirs[f"p{i}"]
+        same = type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a)
+                                                  and math.isnan(b)))
+        assert same, (text, a, b)
+
+
+@pytest.mark.parametrize("value", ["1e4", "1.3e4", "1e9", "13_000", "0x2710", "1e400", "'1e3'",
+                                   "0x1p20", "099999"])
+def test_the_node_and_the_cli_accept_and_refuse_the_same_numbers(cli_cmd, tmp_path, value):
+    """The same params file to the CLI and to the node (rate_hz out of range or not a number,
+    so both refuse and say what they read): the same value, the same verdict."""
+    path = tmp_path / "p.yaml"
+    path.write_text(f"trackdyn_odom:\n  ros__parameters:\n    rate_hz: {value}\n")
+    cli, _ = run_cli(cli_cmd, "replay", "no_bag", "--params", path)
+    node, _ = run_cli(cli_cmd, "node", "--ros-args", "--params-file", path, timeout_s=120)
+    said = []
+    for res in (cli, node):
+        assert res.returncode == 2 and "Traceback" not in text(res), text(res)[-2000:]
+        line = next(ln for ln in text(res).splitlines() if "rate_hz = " in ln)
+        said.append(line[line.index("rate_hz = "):])
+    assert said[0] == said[1], said

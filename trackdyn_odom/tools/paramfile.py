@@ -20,6 +20,9 @@ unique; PyYAML silently keeps the last one, so a typo'd copy would win unnoticed
 """
 from __future__ import annotations
 
+import math
+import re
+import sys
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional
 
@@ -80,6 +83,85 @@ class _StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+# -- scalars as rcl reads them --------------------------------------------------------------
+#
+# The node gets its parameter files from rcl (rcl_yaml_param_parser: libyaml events, then its
+# own typing of every plain scalar), the tools from PyYAML (YAML 1.1), and the two disagreed:
+# YAML 1.1 wants a dot in a float ('1e4' was a string here, 10000.0 for the node) and allows
+# '13_000' as an int (a string for the node). So parameter files and --set values are typed
+# here by rcl's rules (behaviour re-implemented from its documentation and observed output,
+# and checked against the real parser in test_hostile.py); quoted or !!str scalars are
+# strings, mapping keys are names.
+
+_RCL_TRUE = frozenset("Y y yes Yes YES true True TRUE on On ON".split())
+_RCL_FALSE = frozenset("N n no No NO false False FALSE off Off OFF".split())
+#: rcl's YAML spellings of NaN and infinity (others, such as '+.nan', stay strings)
+_RCL_SPECIAL = {v: math.nan for v in (".nan", ".NaN", ".NAN")} | {
+    f"{sign}{v}": (-math.inf if sign == "-" else math.inf)
+    for sign in ("", "+", "-") for v in (".inf", ".Inf", ".INF")}
+_C_SPACE = " \t\n\v\f\r"
+#: a whole C integer literal as strtoll(base 0) reads it: hex, octal (leading 0), decimal
+_C_INT = re.compile(r"[+-]?(?:0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)")
+#: a whole C floating literal as strtod reads it: decimal, hex, inf/infinity, nan(...)
+_C_DEC = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_C_HEX = re.compile(r"[+-]?0[xX](?:[0-9a-fA-F]+\.?[0-9a-fA-F]*|\.[0-9a-fA-F]+)(?:[pP][+-]?[0-9]+)?")
+_C_INF = re.compile(r"[+-]?(?:inf|infinity)", re.IGNORECASE)
+_C_NAN = re.compile(r"[+-]?nan(?:\([0-9A-Za-z_]*\))?", re.IGNORECASE)
+_INT64 = (-2 ** 63, 2 ** 63 - 1)
+
+
+def rcl_scalar(text: str) -> Any:
+    """A plain YAML scalar typed as rcl types a parameter value: bool words (y, yes, on, ...),
+    then a whole C integer (strtoll, base 0: 0x1F, 017 octal) within int64, then a whole C
+    double (strtod: 1e4, .5, 0x1p3, inf, nan; out of range, including subnormal, is not a
+    number) or rcl's .inf/.nan spellings, else the string itself ('13_000', '~', 'null')."""
+    if text in _RCL_TRUE:
+        return True
+    if text in _RCL_FALSE:
+        return False
+    body = text.lstrip(_C_SPACE)
+    if body and _C_INT.fullmatch(body):
+        sign = -1 if body[0] == "-" else 1
+        digits = body.lstrip("+-")
+        base = 16 if digits[:2] in ("0x", "0X") else 8 if digits[:1] == "0" and len(digits) > 1 \
+            else 10
+        value = sign * int(digits[2:] if base == 16 else digits, base)
+        if _INT64[0] <= value <= _INT64[1]:
+            return value                 # else strtoll overflows and strtod reads it
+    if text in _RCL_SPECIAL:
+        return _RCL_SPECIAL[text]
+    if _C_INF.fullmatch(body):
+        return -math.inf if body[0] == "-" else math.inf
+    if _C_NAN.fullmatch(body):
+        return math.nan
+    number: Optional[float] = None
+    if _C_DEC.fullmatch(body):
+        number = float(body)
+    elif _C_HEX.fullmatch(body):
+        try:
+            number = float.fromhex(body)
+        except OverflowError:
+            return text
+    if number is not None:
+        # strtod's ERANGE: overflow, or a non-zero value below the smallest normal double
+        if math.isinf(number) or (abs(number) < sys.float_info.min and _nonzero(body)):
+            return text
+        return number
+    return text
+
+
+def _nonzero(literal: str) -> bool:
+    """Whether a C float literal's mantissa has a non-zero digit."""
+    mantissa = re.split(r"[eEpP]", literal.lstrip("+-"))[0]
+    if mantissa[:2] in ("0x", "0X"):
+        mantissa = mantissa[2:]
+    return any(c not in "0." for c in mantissa)
+
+
+_RCL_TAG = "tag:trackdyn_odom,2026:rcl-scalar"
+_STR_TAG = "tag:yaml.org,2002:str"
+
+
 def _expanded_size(node: Node, memo: dict[int, Optional[int]], total: int) -> int:
     """Nodes of ``node`` with every alias expanded; raises YamlRefused past the limits. Linear
     in the graph's size (memoised on shared nodes, which is what aliases are)."""
@@ -105,18 +187,40 @@ def _expanded_size(node: Node, memo: dict[int, Optional[int]], total: int) -> in
     return size
 
 
+class _RclLoader(_StrictLoader):
+    """:class:`_StrictLoader` for parameter files: plain scalars typed by :func:`rcl_scalar`
+    (as the node's rcl reads them), mapping keys kept as names, no merge keys (rcl has
+    none)."""
+
+    def resolve(self, kind: Any, value: Any, implicit: Any) -> str:
+        if kind is ScalarNode and implicit[0]:          # plain (unquoted, untagged)
+            return _RCL_TAG
+        return super().resolve(kind, value, implicit)
+
+    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict:
+        for key_node, _ in node.value:
+            if isinstance(key_node, ScalarNode) and key_node.tag == _RCL_TAG:
+                key_node.tag = _STR_TAG                 # a name: 'y' or '1' stay names
+        return super().construct_mapping(node, deep=deep)
+
+
+_RclLoader.add_constructor(_RCL_TAG, lambda loader, node: rcl_scalar(node.value))
+
+
 def _short(value: Any, limit: int = 60) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[:limit] + "..."
 
 
-def safe_yaml(text: str) -> Any:
+def safe_yaml(text: str, rcl_scalars: bool = False) -> Any:
     """Parse one YAML document with the limits above; raises YamlRefused with one line (the
-    reason and where), for syntax errors too."""
+    reason and where), for syntax errors too. ``rcl_scalars``: type plain scalars as rcl
+    types parameter values (:func:`rcl_scalar`; parameter files and ``--set``), else by
+    PyYAML's YAML 1.1 rules (bag metadata)."""
     if len(text) > MAX_YAML_BYTES:
         raise YamlRefused(f"larger than {MAX_YAML_BYTES} bytes")
     try:
-        return yaml.load(text, Loader=_StrictLoader)      # noqa: S506 (a SafeLoader)
+        return yaml.load(text, Loader=_RclLoader if rcl_scalars else _StrictLoader)  # noqa: S506
     except YamlRefused:
         raise
     except yaml.MarkedYAMLError as exc:
@@ -135,7 +239,7 @@ def _first_line(exc: BaseException, limit: int = 200) -> str:
     return text if len(text) <= limit else text[:limit] + "..."
 
 
-def read_yaml_file(path: str | Path, what: str = "file") -> Any:
+def read_yaml_file(path: str | Path, what: str = "file", rcl_scalars: bool = False) -> Any:
     """A YAML file read with :func:`safe_yaml`, at most MAX_YAML_BYTES, strictly UTF-8.
 
     Raises FileNotFoundError, OSError, or YamlRefused naming the problem (not the file)."""
@@ -148,14 +252,14 @@ def read_yaml_file(path: str | Path, what: str = "file") -> Any:
     except UnicodeDecodeError as exc:
         raise YamlRefused(f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
                           f"{exc.start})") from None
-    return safe_yaml(text)
+    return safe_yaml(text, rcl_scalars)
 
 
 def read_ros_parameters(path: str | Path) -> dict[str, Any]:
     """Read the ``trackdyn_odom: ros__parameters:`` block of a YAML file as dotted keys."""
     path = Path(path)
     try:
-        doc = read_yaml_file(path, "parameter file")
+        doc = read_yaml_file(path, "parameter file", rcl_scalars=True)
     except FileNotFoundError:
         raise ParameterError(f"parameter file not found: {path}") from None
     except OSError as exc:
@@ -194,7 +298,7 @@ def _typed(name: str, value: Any) -> Any:
     if not isinstance(value, str) or (spec is not None and spec.kind is str):
         return value
     try:
-        return safe_yaml(value)
+        return safe_yaml(value, rcl_scalars=True)       # as the node reads -p name:=value
     except YamlRefused as exc:
         raise ParameterError(f"{name} = {_short(value)} is not a valid value ({exc})") from None
 
