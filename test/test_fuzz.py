@@ -151,9 +151,13 @@ class BagSpec:
 
 
 SIDES = ["ok", "ok", "nan", "inf", "huge", "garbage", "missing"]
+#: issue 17's hostile truth: quaternions scaled or zero, an absurd yaw rate, a teleport, one
+#: sample, epoch header stamps in a bag on bag time
+TRUTH_17 = ["scaled_q", "zero_q", "wild_rate", "jump", "one", "epoch"]
 bag_specs = st.builds(BagSpec, seconds=st.sampled_from([0.2, 1.0, 6.0, 12.0]),
                       left=st.sampled_from(SIDES), right=st.sampled_from(SIDES),
-                      truth=st.sampled_from(["ok", "ok", "none", "nan", "still", "huge", "dup"]),
+                      truth=st.sampled_from(["ok", "ok", "none", "nan", "still", "huge", "dup",
+                                             *TRUTH_17]),
                       gap_s=st.sampled_from([0.0, 0.0, 2.0, 3.6e6]),
                       corrupt=st.sampled_from(["none", "none", "none", "truncate",
                                                "metadata_junk", "metadata_bomb",
@@ -169,10 +173,22 @@ def make_bag(spec: BagSpec, path: Path) -> Path:
 
     truth_x = {"nan": lambda k, s: math.nan if k == 3 else s, "still": lambda k, s: 0.0,
                "huge": lambda k, s: 1e300}.get(spec.truth, lambda k, s: s)
+    truth_x = {"jump": lambda k, s: 1e6 if k == 4 else s}.get(spec.truth, truth_x)
+
+    def quaternion(scale: float, zero_at: int = -1):
+        return lambda k, s: (0.0, 0.0, 0.0, 0.0) if k == zero_at else (
+            0.0, 0.0, scale * math.sin(0.01 * s), scale * math.cos(0.01 * s))
+
+    extra = {"scaled_q": {"orientation": quaternion(7.0)},
+             "zero_q": {"orientation": quaternion(1.0, zero_at=3)},
+             "wild_rate": {"yaw_rate": lambda k, s: 1e300 if k == 2 else 0.02},
+             "one": {"truth_count": 1},
+             "epoch": {"truth_stamp": lambda k, t: t + 1_700_000_000 * 10 ** 9}
+             }.get(spec.truth, {})
     write_bag(path, seconds=spec.seconds, left=side(spec.left, 1.0),
               right=side(spec.right, 1.3), truth=spec.truth != "none", truth_x=truth_x,
               gap_s=spec.gap_s, garbage_every=3 if "garbage" in (spec.left, spec.right) else 0,
-              truth_dup=spec.truth == "dup")
+              truth_dup=spec.truth == "dup", **extra)
     for kind, topic in ((spec.left, "/left_sprocket_speed"), (spec.right, "/right_sprocket_speed")):
         if kind == "missing":               # the bag's index names another topic
             meta = path / "metadata.yaml"
@@ -265,21 +281,52 @@ def test_fuzz_parameter_files_in_process(tmp_path_factory, body):
     assert time.monotonic() - t0 < 5.0
 
 
+OUTPUTS = ["file", "file", "link", "in_bag", "device"]
+
+
 @fuzz_settings(8)
-@example(spec=NORMAL, with_plots=True, delay="auto")
-@example(spec=GAPPY, with_plots=False, delay="auto")
+@example(spec=NORMAL, with_plots=True, delay="auto", output="file")
+@example(spec=GAPPY, with_plots=False, delay="auto", output="file")
+@example(spec=NORMAL, with_plots=False, delay="0", output="in_bag")
+@example(spec=BagSpec(6.0, "ok", "ok", "jump", 0.0, "none"), with_plots=False, delay="0",
+         output="device")
+@example(spec=BagSpec(6.0, "ok", "ok", "epoch", 0.0, "none"), with_plots=False, delay="0",
+         output="link")
 @given(spec=bag_specs, with_plots=st.booleans(), delay=st.sampled_from(["0", "auto", "-1",
-                                                                        "1e9", "nan"]))
-def test_fuzz_replay(cli_cmd, tmp_path, spec, with_plots, delay):
+                                                                        "1e9", "nan"]),
+       output=st.sampled_from(OUTPUTS))
+def test_fuzz_replay(cli_cmd, tmp_path, spec, with_plots, delay, output):
+    import stat
+
     d = _fresh(tmp_path, "replay")
     bag = make_bag(spec, d / "bag")
     out = d / "report.json"
     before = _previous(out)
+    target = out
+    if output == "link":                    # the link stays, the file it names is written
+        target = d / "link.json"
+        target.symlink_to(out)
+    elif output == "in_bag":                # an output that would overwrite an input
+        target = next(bag.glob("*.mcap"), bag / "metadata.yaml")
+        before[bag] = digest(bag)
+    elif output == "device":                # never renamed over (a copy of /dev/null)
+        target = d / "null"
+        try:
+            os.mknod(target, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        except OSError:
+            target = out
     args = ["--plots", d / "plots"] if with_plots else []
-    res, elapsed = run_cli(cli_cmd, "replay", bag, "--output", out, "--truth-delay", delay,
+    res, elapsed = run_cli(cli_cmd, "replay", bag, "--output", target, "--truth-delay", delay,
                            *args, timeout_s=120)
     ok = check(res, elapsed, 60.0, before)
-    if ok:
+    if output == "in_bag":
+        assert not ok and "refusing to write" in text(res), text(res)[-2000:]
+        return
+    if target.name == "null":
+        assert stat.S_ISCHR(os.lstat(target).st_mode)
+    if output == "link":
+        assert target.is_symlink()
+    if ok and target.name != "null":
         rep = strict_json(out.read_text())
         assert rep["model_steps"] > 0
     assert ok or spec != NORMAL, text(res)
@@ -288,6 +335,7 @@ def test_fuzz_replay(cli_cmd, tmp_path, spec, with_plots, delay):
 @fuzz_settings(5)
 @example(spec=NORMAL, fit=None, settle="0")
 @example(spec=GAPPY, fit="kinematic.tread_multiplier", settle="1")
+@example(spec=BagSpec(6.0, "ok", "ok", "wild_rate", 0.0, "none"), fit=None, settle="0")
 @given(spec=bag_specs, fit=st.sampled_from([None, "kinematic.tread_multiplier", ",", "x",
                                             "terrain.lateral_shear_ratio",
                                             "vehicle.mass_kg", "kinematic.nope,,"]),
