@@ -309,15 +309,24 @@ def drop_jumps(t_ns: np.ndarray, x_m: np.ndarray, y_m: np.ndarray,
     if not bad.any():
         return keep
     good = np.flatnonzero(~bad)
+    bad_steps = np.flatnonzero(bad)
     start = int(good[0]) if good.size else 0
     keep[:start] = False
-    last = start
-    for i in range(start + 1, n):
+    last, i = start, start + 1
+    while i < n:
+        if last == i - 1:
+            # from a kept pose, plausible consecutive steps keep theirs: on to the next bad one
+            at = int(np.searchsorted(bad_steps, i - 1))
+            k = int(bad_steps[at]) if at < bad_steps.size else n - 1
+            if k > i - 1:
+                last, i = k, k + 1
+                continue
         if teleport((int(t_ns[i]) - int(t_ns[last])) / NS,
                     math.hypot(x_m[i] - x_m[last], y_m[i] - y_m[last]), max_speed_mps):
             keep[i] = False
         else:
             last = i
+        i += 1
     return keep
 
 
