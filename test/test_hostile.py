@@ -9,6 +9,7 @@ import math
 import os
 import resource
 import signal
+import stat
 import subprocess
 import time
 import tracemalloc
@@ -580,7 +581,7 @@ def _special_output(tmp_path: Path, kind: str) -> Path:
     path = tmp_path / f"out_{kind}"
     if kind == "device":
         try:
-            os.mknod(path, 0o666 | __import__("stat").S_IFCHR, os.makedev(1, 3))  # /dev/null's
+            os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, 3))     # /dev/null's
         except (PermissionError, OSError) as exc:
             pytest.skip(f"cannot make a device node here ({exc})")
     elif kind == "fifo":
@@ -617,8 +618,6 @@ def test_an_output_that_is_not_a_regular_file_is_written_through(cli_cmd, tmp_pa
     file (exit 0; as root --output /dev/null replaced the real /dev/null). Now a device or
     FIFO is written through and stays what it was; a symlink stays a link and the file it
     names gets the output."""
-    import stat
-
     out = _special_output(tmp_path, kind)
     reader = _fifo_reader(out) if kind == "fifo" else None
     args = {"replay": ["replay", small_bag], "simulate": ["simulate"],
@@ -644,7 +643,7 @@ def test_a_fifo_nobody_reads_is_refused_not_waited_for(cli_cmd, tmp_path, small_
     out = _special_output(tmp_path, "fifo")
     res, elapsed = run_cli(cli_cmd, "replay", small_bag, "--output", out, timeout_s=60)
     assert_one_line_error(res, f"cannot write {out}", "nobody reads")
-    assert elapsed < 30.0 and __import__("stat").S_ISFIFO(os.lstat(out).st_mode)
+    assert elapsed < 30.0 and stat.S_ISFIFO(os.lstat(out).st_mode)
 
 
 @pytest.mark.parametrize("case", ["replay_mcap", "replay_plots", "calibrate_metadata",
