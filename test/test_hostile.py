@@ -9,6 +9,7 @@ import math
 import os
 import resource
 import signal
+import stat
 import subprocess
 import time
 import tracemalloc
@@ -99,11 +100,17 @@ def write_bag(path: Path, seconds: float = 12.0, left: Callable[[int], float] = 
               truth_x: Callable[[int, float], float] = lambda k, s: s,
               truth_y: Callable[[int, float], float] = lambda k, s: 0.01 * s * s,
               gap_s: float = 0.0, garbage_every: int = 0, rate_hz: int = 50,
-              truth_dup: bool = False) -> Path:
+              truth_dup: bool = False, orientation: Optional[Callable] = None,
+              yaw_rate: Optional[Callable[[int, float], float]] = None,
+              truth_time: Optional[Callable[[int, int], int]] = None,
+              truth_stamp: Optional[Callable[[int, int], int]] = None,
+              truth_count: Optional[int] = None) -> Path:
     """A small bag: sprocket speeds at ``rate_hz`` and truth at 20 Hz for ``seconds``; with
     ``gap_s``, a second such stretch after a silence of that length; every
     ``garbage_every``-th left sample an undecodable payload; with ``truth_dup`` every truth
-    time twice."""
+    time twice. Truth sample k at log time t may get ``orientation(k, s)`` (x, y, z, w),
+    ``yaw_rate(k, s)``, a log time ``truth_time(k, t)`` and a header stamp
+    ``truth_stamp(k, t)``; ``truth_count`` samples instead of 20 Hz."""
     with BagWriter(path) as w:
         for part in range(2 if gap_s else 1):
             start = T0_NS + part * (int(seconds * NS) + int(gap_s * NS))
@@ -114,11 +121,18 @@ def write_bag(path: Path, seconds: float = 12.0, left: Callable[[int], float] = 
                 else:
                     w.write("/left_sprocket_speed", "std_msgs/msg/Float64", t, float64(left(k)))
                 w.write("/right_sprocket_speed", "std_msgs/msg/Float64", t, float64(right(k)))
-            for k in range(int(seconds * 20)) if truth else ():
+            count = int(seconds * 20) if truth_count is None else truth_count
+            for k in range(count) if truth else ():
                 t = start + (k // 2 * 2 if truth_dup else k) * NS // 20
                 s = k / 20.0
-                w.write("/ground_truth/odom", "nav_msgs/msg/Odometry", t,
-                        odometry(t, truth_x(k, s), truth_y(k, s), 0.02 * s, 1.0, 0.0, 0.02))
+                log_t = truth_time(k, t) if truth_time else t
+                msg = odometry(truth_stamp(k, t) if truth_stamp else t, truth_x(k, s),
+                               truth_y(k, s), 0.02 * s, 1.0, 0.0,
+                               yaw_rate(k, s) if yaw_rate else 0.02)
+                if orientation is not None:
+                    q = msg.pose.pose.orientation
+                    q.x, q.y, q.z, q.w = orientation(k, s)
+                w.write("/ground_truth/odom", "nav_msgs/msg/Odometry", log_t, msg)
     return path
 
 
@@ -505,3 +519,389 @@ def test_a_killed_writer_leaves_the_previous_file(cli_cmd, tmp_path):
     p.kill()
     p.communicate(timeout=30)
     assert out.read_text() == "previous\n"
+
+
+# -- issue 17: the second independent pass -----------------------------------------------------
+
+def test_a_truth_that_does_not_move_prints_its_table(cli_cmd, tmp_path):
+    """Before: replay --output crashed in the table (TypeError: unsupported format string
+    passed to NoneType.__format__) on the null percentage of a zero-length truth path."""
+    bag = write_bag(tmp_path / "still", truth_x=lambda k, s: 0.0, truth_y=lambda k, s: 0.0)
+    out = tmp_path / "report.json"
+    res, _ = run_cli(cli_cmd, "replay", bag, "--output", out)
+    assert res.returncode == 0 and "Traceback" not in text(res), text(res)[-2000:]
+    row = next(ln for ln in res.stdout.decode().splitlines() if "% of distance" in ln)
+    assert row.split()[-2:] == ["-", "-"], row
+    assert _strict_json(out.read_text())["models"]["dynamics"]["mean_position_error_pct"] is None
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--outage", "1e300"], "at most 1e+09 s"), (["--outage", "0:1e300"], "at most 1e+09 s"),
+    (["--outage", "1.7e308"], "at most 1e+09 s"), (["--outage", "abc"], "expected START_S"),
+    (["--adapt"], "--adapt needs --outage"),
+])
+def test_replay_outage_options_are_refused_before_the_bag_is_read(cli_cmd, tmp_path, args,
+                                                                  words):
+    """Before: OverflowError in tools/adapt.py (exit 1) for huge times; 'abc' and --adapt
+    without --outage were refused only after the whole bag was replayed. The bag here does not
+    exist: the option must be refused first."""
+    res, elapsed = run_cli(cli_cmd, "replay", tmp_path / "no_such_bag", *args)
+    assert_one_line_error(res, words)
+    assert elapsed < 15.0
+
+
+def _corrupt_first_record_length(bag: Path) -> None:
+    """Set the length of the first record in the bag's first mcap chunk to 2^64 - 1 (rosbags
+    then overflows seeking past it)."""
+    from mcap.reader import make_reader
+
+    storage = next(bag.glob("*.mcap"))
+    with open(storage, "rb") as f:
+        start = make_reader(f).get_summary().chunk_indexes[0].chunk_start_offset
+    raw = bytearray(storage.read_bytes())
+    at = start + 1 + 8 + 8 + 8 + 8 + 4          # opcode, length, times, size, crc
+    at += 4 + int.from_bytes(raw[at:at + 4], "little") + 8      # compression, records length
+    raw[at + 1:at + 9] = b"\xff" * 8
+    storage.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("command", ["play", "replay"])
+def test_a_corrupt_mcap_is_one_line_for_play_as_for_replay(cli_cmd, tmp_path, command):
+    """Before: play died with 'OverflowError: Python int too large to convert to C ssize_t'
+    (exit 1) where replay of the same bag gave a clean line; every bag reader now goes
+    through bagio.messages."""
+    bag = write_bag(tmp_path / "bag", seconds=2.0)
+    _corrupt_first_record_length(bag)
+    res, _ = run_cli(cli_cmd, command, bag, *(["--rate", "50"] if command == "play" else []))
+    assert_one_line_error(res, str(bag), "cannot read the bag", "corrupt")
+
+
+def _special_output(tmp_path: Path, kind: str) -> Path:
+    """An output path that is not a regular file, made in tmp (never the real /dev/null)."""
+    path = tmp_path / f"out_{kind}"
+    if kind == "device":
+        try:
+            os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, 3))     # /dev/null's
+        except (PermissionError, OSError) as exc:
+            pytest.skip(f"cannot make a device node here ({exc})")
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "stdout_link":
+        path.symlink_to("/dev/stdout")
+    elif kind == "file_link":
+        (tmp_path / "real.out").write_text("previous\n")
+        path.symlink_to(tmp_path / "real.out")
+    return path
+
+
+def _fifo_reader(path: Path) -> tuple[object, list[bytes]]:
+    import threading
+
+    got: list[bytes] = []
+
+    def read() -> None:
+        with open(path, "rb") as f:          # blocks until the command opens it for writing
+            got.append(f.read())
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    return thread, got
+
+
+@pytest.mark.parametrize("command, kind", [
+    ("replay", "device"), ("replay", "fifo"), ("replay", "stdout_link"), ("replay", "file_link"),
+    ("simulate", "device"), ("simulate", "fifo"), ("calibrate", "device"),
+    ("calibrate", "file_link")])
+def test_an_output_that_is_not_a_regular_file_is_written_through(cli_cmd, tmp_path, small_bag,
+                                                                  command, kind):
+    """Before: a device node, a FIFO or a symlink given to --output was replaced by a regular
+    file (exit 0; as root --output /dev/null replaced the real /dev/null). Now a device or
+    FIFO is written through and stays what it was; a symlink stays a link and the file it
+    names gets the output."""
+    out = _special_output(tmp_path, kind)
+    reader = _fifo_reader(out) if kind == "fifo" else None
+    args = {"replay": ["replay", small_bag], "simulate": ["simulate"],
+            "calibrate": ["calibrate", small_bag, "--fit", "kinematic.tread_multiplier"]}[command]
+    res, _ = run_cli(cli_cmd, *args, "--output", out)
+    assert res.returncode == 0 and "Traceback" not in text(res), text(res)[-2000:]
+    mode = os.lstat(out).st_mode
+    expect = {"device": stat.S_ISCHR, "fifo": stat.S_ISFIFO, "stdout_link": stat.S_ISLNK,
+              "file_link": stat.S_ISLNK}[kind]
+    assert expect(mode), oct(mode)
+    assert leftovers(tmp_path) == []
+    first = {"replay": b"{", "simulate": b"t,dyn_x", "calibrate": b"# Fitted"}[command]
+    if reader is not None:
+        reader[0].join(timeout=30)
+        assert reader[1] and reader[1][0].startswith(first), reader[1][:1]
+    if kind == "stdout_link":
+        assert res.stdout.startswith(first)          # through /dev/stdout, then the table
+    if kind == "file_link":
+        assert (tmp_path / "real.out").read_bytes().startswith(first)
+
+
+def test_a_fifo_nobody_reads_is_refused_not_waited_for(cli_cmd, tmp_path, small_bag):
+    out = _special_output(tmp_path, "fifo")
+    res, elapsed = run_cli(cli_cmd, "replay", small_bag, "--output", out, timeout_s=60)
+    assert_one_line_error(res, f"cannot write {out}", "nobody reads")
+    assert elapsed < 30.0 and stat.S_ISFIFO(os.lstat(out).st_mode)
+
+
+@pytest.mark.parametrize("case", ["replay_mcap", "replay_plots", "calibrate_metadata",
+                                  "calibrate_params", "simulate_input", "evaluate_test",
+                                  "demo_params", "via_symlink"])
+def test_an_output_that_would_overwrite_an_input_is_refused_first(cli_cmd, tmp_path, case):
+    """Before: replay BAG --output BAG/BAG.mcap exited 0 with the bag's data file turned
+    into JSON; calibrate BAG --output BAG/metadata.yaml left the bag unreadable. One check in
+    cli.main for every command, before any work."""
+    bag = write_bag(tmp_path / "bag", seconds=6.0)
+    params = tmp_path / "p.yaml"
+    params.write_text(SAND.read_text())
+    csv = tmp_path / "in.csv"
+    csv.write_text("t,u_l,u_r\n0,1,1\n2,1,1.2\n")
+    (tmp_path / "link").symlink_to(bag)
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    (demo / "calibrated.yaml").write_text(SAND.read_text())
+    args = {"replay_mcap": ["replay", bag, "--output", bag / "bag.mcap"],
+            "replay_plots": ["replay", bag, "--plots", bag],
+            "calibrate_metadata": ["calibrate", bag, "--output", bag / "metadata.yaml"],
+            "calibrate_params": ["calibrate", bag, "--params", params, "--output", params],
+            "simulate_input": ["simulate", "--input", csv, "--output", csv],
+            "evaluate_test": ["evaluate", "--train", bag, "--test", bag, "--output",
+                              bag / "metadata.yaml"],
+            "demo_params": ["demo", "--params", demo / "calibrated.yaml", "--output", demo],
+            "via_symlink": ["replay", tmp_path / "link", "--output",
+                            tmp_path / "link" / "bag.mcap"]}[case]
+    before = {p: digest(p) for p in (bag, params, csv, demo)}
+    res, elapsed = run_cli(cli_cmd, *args)
+    assert_one_line_error(res, "refusing to write")
+    assert elapsed < 15.0
+    assert {p: digest(p) for p in before} == before
+
+
+# -- issue 17: bad truth, handled where the truth is read (tools/bagio.py) ----------------------
+
+@pytest.fixture(scope="module")
+def circle_bag(tmp_path_factory) -> Path:
+    """A 60 s circle whose truth is consistent with its speeds (the model's own)."""
+    from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
+
+    path = tmp_path_factory.mktemp("circle") / "circle"
+    write_scenario_bag("circle", path, Parameters(), "mcap", Noise.parse(""))
+    return path
+
+
+def rewrite_truth(src: Path, dst: Path, edit: Callable[[int, object], None]) -> Path:
+    """A copy of a bag with ``edit(k, msg)`` applied to its k-th truth message."""
+    from trackdyn_odom.tools.bagio import typestore
+
+    ts = typestore()
+    k = 0
+    with BagWriter(dst) as w:
+        for topic, msgtype, t, raw in iter_raw(src):
+            if topic == "/ground_truth/odom":
+                msg = ts.deserialize_cdr(raw, msgtype)
+                edit(k, msg)
+                k += 1
+                raw = bytes(ts.serialize_cdr(msg, msgtype))
+            w.write_raw(topic, msgtype, t, raw)
+    return dst
+
+
+def _scale_quaternion(factor: float, every: int = 1):
+    def edit(k: int, msg) -> None:
+        if k % every == 0:
+            q = msg.pose.pose.orientation
+            q.x, q.y, q.z, q.w = (factor * q.x, factor * q.y, factor * q.z, factor * q.w)
+    return edit
+
+
+def test_truth_quaternions_are_normalised(circle_bag, tmp_path):
+    """Before: quaternions were assumed unit; scaled x7 the heading (and every heading error
+    reported) changed."""
+    scaled = read_bag(rewrite_truth(circle_bag, tmp_path / "q7", _scale_quaternion(7.0)))
+    plain = read_bag(circle_bag)
+    assert np.allclose(scaled.truth.yaw_rad, plain.truth.yaw_rad, atol=1e-12, rtol=0)
+
+
+def test_a_zero_truth_quaternion_is_refused_with_its_count(cli_cmd, circle_bag, tmp_path):
+    """Before: an all-zero quaternion was silently a heading of 0."""
+    bag = rewrite_truth(circle_bag, tmp_path / "q0", _scale_quaternion(0.0, every=100))
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    n = read_bag(circle_bag).truth.t_ns.size
+    assert_one_line_error(res, str(bag), f"{-(-n // 100)} of {n} truth orientations",
+                          "zero quaternion")
+
+
+def test_one_truth_outlier_is_dropped_and_named(cli_cmd, circle_bag, tmp_path):
+    """Before: a single +1e6 m truth pose moved the fitted tread multiplier to its bound and
+    the warnings blamed 'not excited'. It is dropped by the teleport rule online adaptation
+    uses (bagio.teleport), and the warning names it."""
+    def jump(k: int, msg) -> None:
+        if k == 300:
+            msg.pose.pose.position.x += 1e6
+
+    bag = rewrite_truth(circle_bag, tmp_path / "jump", jump)
+    fitted = []
+    for b in (circle_bag, bag):
+        out = tmp_path / f"{b.name}.yaml"
+        res, _ = run_cli(cli_cmd, "calibrate", b, "--fit", "kinematic.tread_multiplier",
+                         "--output", out)
+        assert res.returncode == 0, text(res)[-2000:]
+        import yaml
+
+        doc = yaml.safe_load(out.read_text())["trackdyn_odom"]["ros__parameters"]
+        fitted.append(doc["kinematic"]["tread_multiplier"])
+    assert abs(fitted[1] - fitted[0]) < 1e-3 * fitted[0], fitted
+    err = text(res)
+    assert "1 ground-truth poses jumped" in err and "first at 15.000 s" in err, err
+    assert "excite" not in res.stdout.decode()
+
+
+def test_the_teleport_rule_is_the_one_adaptation_uses():
+    """The bag reader and the adaptation window drop the same poses of the same track."""
+    from trackdyn_odom.tools.adapt import WindowBuffer
+    from trackdyn_odom.tools.bagio import drop_jumps
+
+    rng = np.random.default_rng(3)
+    t = T0_NS + np.arange(200, dtype=np.int64) * NS // 10
+    x = np.cumsum(rng.uniform(0, 2.5, 200))
+    x[[20, 21, 90, 150]] += [1e4, 1e4, -50.0, 100.0]
+    y = np.zeros(200)
+    buf = WindowBuffer(1e6, max_speed_mps=30.0)
+    online = [buf.add_reference(int(a), float(b), 0.0, 0.0) for a, b in zip(t, x)]
+    assert np.array_equal(drop_jumps(t, x, y, 30.0), online)
+    assert sum(online) == 196
+
+
+@pytest.mark.parametrize("command, rate, every", [
+    ("replay", 1.7e308, 40), ("calibrate", 1e300, 40), ("calibrate", 1e308, 1),
+    ("evaluate", 1e308, 1)])
+def test_an_absurd_truth_yaw_rate_is_refused(cli_cmd, tmp_path, command, rate, every):
+    """Before: calibrate wrote 'twist_covariance_diagonal: [..., .inf]' (a file replay then
+    refused) with ~20 numpy RuntimeWarnings; 1e308 gave 'ValueError: Residuals are not finite'
+    tracebacks (three for evaluate); replay leaked a RuntimeWarning."""
+    bag = write_bag(tmp_path / "wild", yaw_rate=lambda k, s: rate if k % every == 5 % every
+                    else 0.02)
+    out = tmp_path / "out.yaml"
+    args = {"replay": ["replay", bag], "calibrate": ["calibrate", bag, "--output", out],
+            "evaluate": ["evaluate", "--train", bag, "--test", bag, "--jobs", "1"]}[command]
+    res, _ = run_cli(cli_cmd, *args, timeout_s=300)
+    if command == "evaluate":         # its progress lines come first: one error line, last
+        assert b"Traceback" not in res.stderr, res.stderr[-2000:]
+        res.stderr = res.stderr.strip().splitlines()[-1]
+        assert b": error: " in res.stderr
+    assert_one_line_error(res, str(bag), "truth yaw rates", "beyond 100 rad/s")
+    assert "RuntimeWarning" not in text(res) and not out.exists()
+
+
+EPOCH_NS = 1_700_000_000 * NS
+
+
+@pytest.mark.parametrize("case, words", [
+    ("one_sample", "1 sample(s) at 1 distinct time(s)"),
+    ("one_instant", "240 sample(s) at 1 distinct time(s)"),
+    ("before", "wholly before the sprocket speeds"),
+    ("after", "wholly after the sprocket speeds"),
+    ("epoch_stamps", "try --truth-stamp log"),
+])
+def test_truth_that_cannot_be_compared_is_named_as_such(cli_cmd, tmp_path, case, words):
+    """Before: one sample, truth before the inputs or at one instant blamed the inputs ('no
+    model step had fresh samples of both tracks'); truth after the inputs and epoch header
+    stamps in a bag on bag time exited 0 with metrics against a held pose."""
+    kw: dict = {"one_sample": {"truth_count": 1},
+                "one_instant": {"truth_stamp": lambda k, t: T0_NS + 5 * NS},
+                "before": {"truth_stamp": lambda k, t: t - 100 * NS},
+                "after": {"truth_stamp": lambda k, t: t + 100 * NS},
+                "epoch_stamps": {"truth_stamp": lambda k, t: t + EPOCH_NS}}[case]
+    bag = write_bag(tmp_path / case, **kw)
+    res, _ = run_cli(cli_cmd, "replay", bag)
+    assert_one_line_error(res, str(bag), words)
+    if case == "epoch_stamps":                  # the hint works
+        res, _ = run_cli(cli_cmd, "replay", bag, "--truth-stamp", "log")
+        assert res.returncode == 0, text(res)[-2000:]
+
+
+@pytest.mark.parametrize("extra", [{"twist_covariance_diagonal": [1e-4, 1e-4, 1e6, 1e6, 1e6,
+                                                                   math.inf]},
+                                   {"rate_hz": 1e9}, {"bogus_node_parameter": 1.0}])
+def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
+    """Before: calibrate on absurd truth wrote 'twist_covariance_diagonal: [..., .inf]', a
+    file that replay --params then refused. The writer now runs the project's own loader on
+    what it would write, whoever calls it (calibrate, demo, the node's save service)."""
+    from trackdyn_odom.model.parameters import ParameterError
+    from trackdyn_odom.tools.paramfile import load, write_parameter_file
+
+    out = tmp_path / "fitted.yaml"
+    out.write_text(SAND.read_text())
+    before = digest(out)
+    with pytest.raises(ParameterError, match="not written, the project's loader would refuse"):
+        write_parameter_file(out, Parameters(), "header", extra)
+    assert digest(out) == before and leftovers(tmp_path) == []
+    write_parameter_file(out, Parameters(), "header", {"rate_hz": 50.0})
+    assert load(out, None, {"rate_hz"})[1] == {"rate_hz": 50.0}
+
+
+# -- issue 17: numbers read by one rule, rcl's, in the CLI and the node -------------------------
+
+#: plain scalars whose typing rcl and YAML 1.1 disagree on, and the usual ones
+RCL_SCALARS = ["1e4", "1.3e4", "1e9", "13_000", "1_000", "017", "08", "0x1F", "0x1p3", ".5",
+               "5.", "-0", "+3", "1e400", "1e-320", "2.2250738585072014e-308", "0e-999",
+               "99999999999999999999", ".inf", "-.Inf", "+.INF", ".nan", ".NaN", "+.nan",
+               "inf", "-infinity", "nan(x1)", "y", "n", "Yes", "off", "True", "null", "~",
+               "1e", "0x", "abc", "13000", "13000.0", "'1e4'", '"13000"']
+
+
+def _rcl_parameters(path: Path) -> dict:
+    """What rcl itself makes of a params file: its values as the node gets them (a node with
+    automatically declared overrides in a context of its own; no DDS traffic needed)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    ctx = Context()
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(path)], context=ctx)
+    try:
+        node = Node("trackdyn_odom", context=ctx,
+                    automatically_declare_parameters_from_overrides=True)
+        try:
+            return {name: node.get_parameter(name).value
+                    for name in node.list_parameters([], 0).names if name.startswith("p")}
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_parameter_scalars_are_typed_as_rcl_types_them(tmp_path):
+    """Before: the tools read parameter files as YAML 1.1 (PyYAML): '1e4' was a string,
+    '13_000' an int; rcl, which gives the node its parameters, reads them the other way."""
+    from trackdyn_odom.tools.paramfile import read_ros_parameters
+
+    path = tmp_path / "scalars.yaml"
+    path.write_text("trackdyn_odom:\n  ros__parameters:\n" + "".join(
+        f"    p{i}: {v}\n" for i, v in enumerate(RCL_SCALARS)))
+    ours, theirs = read_ros_parameters(path), _rcl_parameters(path)
+    assert set(ours) == set(theirs)
+    for i, text in enumerate(RCL_SCALARS):
+        a, b = ours[f"p{i}"], theirs[f"p{i}"]
+        same = type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a)
+                                                  and math.isnan(b)))
+        assert same, (text, a, b)
+
+
+@pytest.mark.parametrize("value", ["1e4", "1.3e4", "1e9", "13_000", "0x2710", "1e400", "'1e3'",
+                                   "0x1p20", "099999"])
+def test_the_node_and_the_cli_accept_and_refuse_the_same_numbers(cli_cmd, tmp_path, value):
+    """The same params file to the CLI and to the node (rate_hz out of range or not a number,
+    so both refuse and say what they read): the same value, the same verdict."""
+    path = tmp_path / "p.yaml"
+    path.write_text(f"trackdyn_odom:\n  ros__parameters:\n    rate_hz: {value}\n")
+    cli, _ = run_cli(cli_cmd, "replay", "no_bag", "--params", path)
+    node, _ = run_cli(cli_cmd, "node", "--ros-args", "--params-file", path, timeout_s=120)
+    said = []
+    for res in (cli, node):
+        assert res.returncode == 2 and "Traceback" not in text(res), text(res)[-2000:]
+        line = next(ln for ln in text(res).splitlines() if "rate_hz = " in ln)
+        said.append(line[line.index("rate_hz = "):])
+    assert said[0] == said[1], said

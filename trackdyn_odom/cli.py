@@ -41,19 +41,49 @@ def _bounded(option: str, value: float, low: float, high: float, low_open: bool 
 
 
 def _output_file(path: str) -> str:
-    """An output file's directory checked before the work starts (a long run must not end in
-    'cannot write'); the file itself is written atomically later."""
-    from .tools.files import check_output_dir
+    """An output file checked before the work starts (a long run must not end in 'cannot
+    write'): its directory writable, or a device or FIFO to write through; the file itself is
+    written atomically later (tools/files.py)."""
+    from .tools.files import check_output_file
 
     if path == "-":
         return path
     try:
-        check_output_dir(Path(path).parent if Path(path).parent != Path("") else Path("."))
+        check_output_file(path)
     except OSError as exc:
         raise CliError(f"cannot write {path}: {exc.strerror or exc}") from None
-    if Path(path).is_dir():
-        raise CliError(f"cannot write {path}: it is a directory")
     return path
+
+
+#: argparse attributes that name a command's input files or bags ('bag' is record's output)
+_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input")
+#: what ``demo --output DIR`` replaces in DIR, each as a whole
+_DEMO_OUTPUTS = ("calibrated.yaml", "recorded", "plots", "report.json")
+
+
+def _check_outputs_are_not_inputs(args: argparse.Namespace) -> None:
+    """The one check, for every command, that no output would overwrite an input (``replay
+    BAG --output BAG/BAG.mcap`` used to turn the bag's data into JSON): before any work."""
+    from .tools.files import input_clash
+
+    def given(*names: str) -> list[str]:
+        found: list[str] = []
+        for name in names:
+            value = getattr(args, name, None)
+            if value:
+                found += [str(v) for v in (value if isinstance(value, (list, tuple))
+                                           else [value])]
+        return [p for p in found if p != "-"]
+
+    record = args.command == "record"
+    inputs = given(*(a for a in _INPUT_ATTRS if not (record and a == "bag")))
+    outputs = [(p, False) for p in given("output", "plots", *(["bag"] if record else []))]
+    if args.command == "demo":
+        outputs = [(str(Path(args.output) / name), True) for name in _DEMO_OUTPUTS]
+    for out, replaces in outputs:
+        why = input_clash(out, inputs, replaces)
+        if why is not None:
+            raise CliError(f"refusing to write {out}: {why}")
 
 
 def _output_dir(path: str) -> Path:
@@ -204,6 +234,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .tools.evaluation import input_warnings, replay, report, write_plots
     from .tools.files import json_text
 
+    outage = _outage_span(args)           # before the bag is read and replayed
     if args.output:
         _output_file(args.output)
     if args.plots:
@@ -232,8 +263,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
                      dataclasses.replace(node_cfg, heading_source="imu"))
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
-    if args.outage is not None or args.adapt:
-        rep["outage"] = _outage(args, data, params, node_cfg)
+    if outage is not None:
+        rep["outage"] = _outage(args, outage, data, params, node_cfg)
     if args.plots:
         rep["plots"] = [str(p) for p in _plots(write_plots, data, result, args.plots)]
     text = json_text(rep)
@@ -251,20 +282,33 @@ def _plots(write, *args) -> list:
         raise CliError(f"cannot write the plots: {exc.strerror or exc}") from None
 
 
-def _outage(args: argparse.Namespace, data, params, node_cfg) -> dict:
-    """replay's ``outage`` block: --outage START_S[:END_S], with --adapt the adaptive rows."""
-    from .tools.adapt import AdaptSettings, outage_report, parse_outage
-    from .tools.bagio import BagError
+def _outage_span(args: argparse.Namespace):
+    """replay's --outage START_S[:END_S] and --adapt, checked before any work: (start, end or
+    None), or None without --outage."""
+    from .tools.adapt import parse_outage
 
     if args.outage is None:
-        raise CliError("--adapt needs --outage START_S[:END_S] (the reference is the bag's "
-                       "truth until START_S)")
+        if args.adapt:
+            raise CliError("--adapt needs --outage START_S[:END_S] (the reference is the bag's "
+                           "truth until START_S)")
+        return None
+    try:
+        return parse_outage(args.outage)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _outage(args: argparse.Namespace, span, data, params, node_cfg) -> dict:
+    """replay's ``outage`` block over ``span`` (:func:`_outage_span`), with --adapt the
+    adaptive rows."""
+    from .tools.adapt import AdaptSettings, outage_report
+    from .tools.bagio import BagError
+
     if data.truth is None:
         raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
     try:
-        start_s, end_s = parse_outage(args.outage)
         return outage_report(data, params, node_cfg.rate_hz, AdaptSettings.from_node(node_cfg),
-                             start_s, end_s, args.adapt)
+                             span[0], span[1], args.adapt)
     except (ValueError, BagError) as exc:
         raise CliError(str(exc)) from None
 
@@ -287,7 +331,8 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
             "input_unit": node_cfg.input_unit,
             "truth_stamp": getattr(args, "truth_stamp", "header"),
             "imu_topic": getattr(args, "imu_topic", "/imu/data"),
-            "imu_yaw_axis": node_cfg.imu_yaw_axis}
+            "imu_yaw_axis": node_cfg.imu_yaw_axis,
+            "max_speed_mps": node_cfg.max_track_speed_mps}     # truth jumps beyond: dropped
 
 
 def _truth_delay(args: argparse.Namespace):
@@ -725,6 +770,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_outputs_are_not_inputs(args)
         return args.func(args)
     except (CliError, ParameterError, InputError, BagError) as exc:
         print(f"{PROG} {args.command}: error: {_one_line(exc)}", file=sys.stderr)

@@ -35,7 +35,7 @@ import numpy as np
 from ..model.models import DynamicsModel, KinematicModel
 from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
 from ..model.stepping import NS
-from .bagio import BagData, BagError, Samples, Truth
+from .bagio import BagData, BagError, Samples, Truth, teleport
 from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
                           model_at_truth, objective_cost, prepare, run_rows)
 from .evaluation import path_length
@@ -107,8 +107,7 @@ class WindowBuffer:
             return False
         if self._ref:
             t0, x0, y0, _ = self._ref[-1]
-            dt = (t_ns - t0) / NS
-            if dt <= 0 or math.hypot(x_m - x0, y_m - y0) > self.max_speed_mps * dt + 0.5:
+            if teleport((t_ns - t0) / NS, math.hypot(x_m - x0, y_m - y0), self.max_speed_mps):
                 self.rejected_reference += 1          # out of order, or a teleport
                 return False
         self._ref.append((t_ns, float(x_m), float(y_m), float(yaw_rad)))
@@ -421,6 +420,11 @@ def outage_metrics(replayed: dict[str, Any], outage_start_ns: int,
             "distance_m": round(dist, 2), "models": out}
 
 
+#: latest outage start or end [s from the first sample]: 30 years, so that its nanoseconds
+#: stay integers well inside int64 even added to an epoch stamp (1e300 s overflowed)
+MAX_OUTAGE_S = 1.0e9
+
+
 def parse_outage(text: str) -> tuple[float, Optional[float]]:
     """``--outage START_S[:END_S]`` (seconds from the first sample) -> (start, end or None)."""
     start, sep, end = text.partition(":")
@@ -431,6 +435,9 @@ def parse_outage(text: str) -> tuple[float, Optional[float]]:
         raise ValueError(f"--outage {text!r}: expected START_S or START_S:END_S") from None
     if not (math.isfinite(a) and a >= 0 and (b is None or (math.isfinite(b) and b > a))):
         raise ValueError(f"--outage {text!r}: need 0 <= START_S < END_S")
+    if max(a, b or 0.0) > MAX_OUTAGE_S:
+        raise ValueError(f"--outage {text!r}: START_S and END_S must be at most "
+                         f"{MAX_OUTAGE_S:g} s")
     return a, b
 
 
