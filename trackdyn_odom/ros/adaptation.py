@@ -92,7 +92,8 @@ class OnlineAdaptation:
             self._pool = ProcessPoolExecutor(max_workers=1,
                                              mp_context=multiprocessing.get_context("spawn"))
         self._future = self._pool.submit(refit_models, window, dict(self.adapter.params),
-                                         self._cfg.rate_hz, self.adapter.settings)
+                                         self._cfg.rate_hz, self.adapter.settings,
+                                         dict(self.adapter.anchor))
 
     # -- diagnostics, service, shutdown ------------------------------------------------------
     def diagnostics(self, now_ns: int) -> dict[str, str]:

@@ -6,12 +6,20 @@ the last ``window_s`` seconds of sprocket samples and reference poses are kept a
 ``period_s``, the calibrated set is re-fitted on that window with :func:`calibration.calibrate`
 (the same residuals and parameters as ``calibrate``), warm-started from the values in use.
 
-A new set is accepted only if it lowers the window's cost — on the part of the window it was
-fitted to *and* on its most recent ``validate_fraction``, which the fit never saw (in-window
-cost alone always falls: a short, noisy window would be chased) — is well conditioned (every
-fitted parameter excited, finite uncertainty; a parameter the window does not determine keeps
-its current value) and lies inside its fit range; else the old set stays and the rejection is
-counted with its reason. The reference never moves the
+A new set is accepted only if it does no harm:
+
+* each parameter moves at most ``max_step`` of its fit range per update from the value in use,
+  and stays within ``max_drift`` of its fit range around the *calibrated* value (the set the
+  node started with): the fit's values are clamped so, and the clamped set is what is judged;
+* it lowers the window's cost on the part of the window it was fitted to, and *significantly*
+  on its most recent ``validate_fraction``, which the fit never saw: the per-residual
+  improvement d = r_old² − r_new² there must have a mean at least ``min_significance``
+  standard errors above zero (a paired test: a 0.1–1 % lower cost on a noisy window is not an
+  improvement; on the Warthog drives accepting those made the values random-walk);
+* it is well conditioned (every fitted parameter excited, finite uncertainty; a parameter the
+  window does not determine keeps its current value) and lies inside its fit range.
+
+Else the old set stays and the rejection is counted with its reason. The reference never moves the
 odometry: accepted sets switch in at a step boundary and the pose carries on (fusing is
 robot_localization's job). A reference that is not plausible — non-finite, jumping faster than
 the vehicle can move, or travelling a path that the wheel speeds cannot explain — is dropped
@@ -37,7 +45,7 @@ from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
 from ..model.stepping import NS
 from .bagio import BagData, BagError, Samples, Truth, teleport
 from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
-                          model_at_truth, objective_cost, prepare, run_rows)
+                          model_at_truth, objective_cost, prepare, run_rows, scaled_residuals)
 from .evaluation import path_length
 
 __all__ = ["AdaptSettings", "Adapter", "Outcome", "WindowBuffer", "outage_replay",
@@ -61,6 +69,9 @@ class AdaptSettings:
     objective: str = "rates"          # calibration.OBJECTIVES
     max_speed_mps: float = _node_default("max_track_speed_mps")   # faster reference: garbage
     validate_fraction: float = 0.3    # the window's most recent part, held out of the fit
+    min_significance: float = 2.0     # held-out improvement, in standard errors (paired)
+    max_step: float = 0.15            # per update, as a fraction of each fit range
+    max_drift: float = 0.25           # from the calibrated value, as a fraction of the range
     dynamics_fit: tuple[str, ...] = DEFAULT_FIT
     kinematic_fit: Optional[tuple[str, ...]] = None   # default: the baseline's own set
 
@@ -163,9 +174,44 @@ def _plausible(window: BagData, params: Parameters) -> Optional[str]:
     return None
 
 
+def _bounded(values: dict[str, float], current: Parameters, anchor: Parameters,
+             settings: AdaptSettings) -> dict[str, float]:
+    """The fit's values moved at most ``max_step`` from ``current`` and kept within
+    ``max_drift`` of ``anchor`` (fractions of each fit range)."""
+    out = {}
+    for n, v in values.items():
+        lo, hi = BOUNDS[n]
+        span = hi - lo
+        cur, cal = _value(current, n), _value(anchor, n)
+        v = min(max(v, cur - settings.max_step * span), cur + settings.max_step * span)
+        out[n] = min(max(v, cal - settings.max_drift * span), cal + settings.max_drift * span)
+    return out
+
+
+def _value(params: Parameters, name: str) -> float:
+    v = params.get(name)
+    if v is None and name in ("kinematic.icr_left_m", "kinematic.icr_right_m"):
+        v = params.icr_lateral_m()[0 if name.endswith("left_m") else 1]
+    return float(v)
+
+
+def significance(r_old: np.ndarray, r_new: np.ndarray) -> float:
+    """How many standard errors the mean per-residual improvement r_old² − r_new² lies above
+    zero (a paired test; +inf for an exact, positive improvement)."""
+    d = r_old ** 2 - r_new ** 2
+    if d.size < 2:
+        return 0.0
+    mean, sd = float(np.mean(d)), float(np.std(d, ddof=1))
+    if sd == 0.0:
+        return math.inf if mean > 0 else 0.0
+    return mean / (sd / math.sqrt(d.size))
+
+
 def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
-          settings: AdaptSettings) -> Outcome:
-    """Re-fit ``model``'s calibrated set on one window, warm-started from ``current``."""
+          settings: AdaptSettings, anchor: Optional[Parameters] = None) -> Outcome:
+    """Re-fit ``model``'s calibrated set on one window, warm-started from ``current``, each
+    value bounded around ``anchor`` (the calibrated set; default ``current``)."""
+    anchor = anchor if anchor is not None else current
     reason = _plausible(window, current)
     if reason is not None:
         return Outcome(model, False, reason, current)
@@ -195,22 +241,33 @@ def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
             break
         held += weak
         names = [n for n in names if n not in weak]
-    values = {n: float(v) for n, v in zip(fit.names, fit.values)}
-    out = Outcome(model, False, "", current, fit.cost_before, fit.cost_after, values)
-    kept = f" ({', '.join(held)} kept)" if held else ""
+    values = _bounded({n: float(v) for n, v in zip(fit.names, fit.values)}, current, anchor,
+                      settings)
     kind = "dynamics" if model == "dynamics" else "kinematic"
-    if not (math.isfinite(fit.cost_after) and fit.cost_after < fit.cost_before * (1 - 1e-3)):
+    try:
+        candidate = current.replace(values)
+        cost_after = objective_cost(candidate, [run], rate_hz, kind, settings.objective)
+    except ValueError as exc:
+        return Outcome(model, False, f"bounded set not usable: {exc}", current)
+    out = Outcome(model, False, "", current, fit.cost_before, cost_after, values)
+    kept = f" ({', '.join(held)} kept)" if held else ""
+    sig = significance(
+        scaled_residuals(current, [held_out], rate_hz, kind, settings.objective),
+        scaled_residuals(candidate, [held_out], rate_hz, kind, settings.objective)) \
+        if math.isfinite(cost_after) else 0.0
+    if not (math.isfinite(cost_after) and cost_after < fit.cost_before * (1 - 1e-3)):
         out.reason = "does not lower the window cost" + kept
-    elif not (objective_cost(fit.params, [held_out], rate_hz, kind, settings.objective)
-              < objective_cost(current, [held_out], rate_hz, kind, settings.objective)):
-        out.reason = "does not lower the cost of the window's recent, held-out part" + kept
+    elif not sig >= settings.min_significance:
+        out.reason = (f"not a significant improvement on the window's recent, held-out part "
+                      f"({sig:.1f} standard errors, {settings.min_significance:g} needed)"
+                      + kept)
     elif weak:
         out.reason = f"ill-conditioned: {', '.join(weak)} not determined by the window"
     elif not all(math.isfinite(v) and BOUNDS[n][0] <= v <= BOUNDS[n][1]
                  for n, v in values.items()):
         out.reason = "a value outside its fit range"
     else:
-        out.accepted, out.reason, out.params = True, "accepted" + kept, fit.params
+        out.accepted, out.reason, out.params = True, "accepted" + kept, candidate
     return out
 
 
@@ -227,10 +284,13 @@ def _on_bound(name: str, value: float) -> bool:
 
 
 def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
-                 settings: AdaptSettings) -> dict[str, Outcome]:
+                 settings: AdaptSettings, anchors: Optional[dict[str, Parameters]] = None
+                 ) -> dict[str, Outcome]:
     """:func:`refit` of every model (a module-level function: the node runs it in a worker
-    process, so that the fit never blocks its stepping timer)."""
-    return {m: refit(window, p, m, rate_hz, settings) for m, p in params.items()}
+    process, so that the fit never blocks its stepping timer); ``anchors``: each model's
+    calibrated set (default: the sets in use)."""
+    return {m: refit(window, p, m, rate_hz, settings, (anchors or {}).get(m))
+            for m, p in params.items()}
 
 
 class Adapter:
@@ -242,6 +302,7 @@ class Adapter:
         self.rate_hz = rate_hz
         self.buffer = WindowBuffer(settings.window_s, settings.max_speed_mps)
         self.params = {m: params for m in models}
+        self.anchor = dict(self.params)          # the calibrated sets: updates stay near them
         self.accepted = {m: 0 for m in models}
         self.rejected = {m: 0 for m in models}
         self.last: dict[str, Optional[Outcome]] = {m: None for m in models}
@@ -266,7 +327,7 @@ class Adapter:
         window = self.take_window(now_ns)
         if window is None:
             return {}
-        outcomes = refit_models(window, self.params, self.rate_hz, self.settings)
+        outcomes = refit_models(window, self.params, self.rate_hz, self.settings, self.anchor)
         self.apply(outcomes, now_ns)
         return outcomes
 

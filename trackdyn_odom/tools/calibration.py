@@ -313,12 +313,17 @@ def _scaled(groups: dict[str, np.ndarray], goal: Objective) -> np.ndarray:
                            for k in goal.scales])
 
 
+def scaled_residuals(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
+                     model: str = "dynamics", objective: str = "rates") -> np.ndarray:
+    """The fit's residual vector of ``params`` on ``runs`` (its squares sum to the cost)."""
+    goal = OBJECTIVES[objective]
+    return _scaled(residual_groups(params, runs, rate_hz, model, goal.window_s), goal)
+
+
 def objective_cost(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
                    model: str = "dynamics", objective: str = "rates") -> float:
     """The fit's cost (sum of squared scaled residuals) of ``params`` on ``runs``."""
-    goal = OBJECTIVES[objective]
-    return float(np.sum(_scaled(residual_groups(params, runs, rate_hz, model, goal.window_s),
-                                goal) ** 2))
+    return float(np.sum(scaled_residuals(params, runs, rate_hz, model, objective) ** 2))
 
 
 def _check_fit_names(names: Sequence[str]) -> None:
