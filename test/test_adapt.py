@@ -145,3 +145,50 @@ def test_evaluate_outage_reports_fixed_and_adaptive_models(cli_cmd, tmp_path):
                           str(peer / "pivot"), "--outage", "1.5"], capture_output=True,
                          text=True, timeout=120)
     assert res.returncode == 2 and "--outage" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_an_update_must_be_significant_and_stay_near_the_calibrated_set(sand):
+    """The acceptance rules of the gyro issue: a paired test on the held-out residuals, a
+    bounded step and a bounded drift from the calibrated values."""
+    from trackdyn_odom.tools.adapt import _bounded, significance
+
+    rng = np.random.default_rng(0)
+    old = rng.standard_normal(400)
+    assert significance(old, 0.5 * old) > 10              # a real improvement
+    noisy = old + 0.05 * rng.standard_normal(400)          # a 0.1-1 % change: noise
+    assert abs(significance(old, noisy)) < 3
+    assert significance(old, old) == 0.0 and significance(old[:1], old[:1]) == 0.0
+    s = AdaptSettings()
+    lo, hi = BOUNDS["terrain.lateral_shear_ratio"]
+    cal = sand.replace({"terrain.lateral_shear_ratio": 0.5})
+    v = _bounded({"terrain.lateral_shear_ratio": 1.9}, cal, cal, s)
+    assert v["terrain.lateral_shear_ratio"] == pytest.approx(0.5 + s.max_step * (hi - lo))
+    far = cal.replace({"terrain.lateral_shear_ratio": 0.9})    # already drifted
+    v = _bounded({"terrain.lateral_shear_ratio": 1.9}, far, cal, s)
+    assert v["terrain.lateral_shear_ratio"] == pytest.approx(0.5 + s.max_drift * (hi - lo))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("params, train, test", [
+    ("marmotte.yaml", ["marmotte_boreal/marmotte_boreal_run1_part1",
+                       "marmotte_boreal/marmotte_boreal_run1_part2",
+                       "marmotte_boreal/marmotte_boreal_run2_part1"],
+     [f"marmotte_boreal/marmotte_boreal_run3_part{k}" for k in (1, 2, 3)]),
+    ("warthog.yaml", ["warthog_drive/grass_2024_7_18*"], ["warthog_drive/grass_2024_7_29*"]),
+    ("warthog.yaml", ["warthog_drive/grass_2024_7_29*"], ["warthog_drive/grass_2024_7_18*"]),
+], ids=["marmotte", "warthog_0718_0729", "warthog_0729_0718"])
+def test_adaptation_does_no_harm_in_the_outage_protocol(cli_cmd, tmp_path, params, train, test):
+    """The README's outage table: the adaptive dynamics model at most 1.05x the fixed one."""
+    data = REPO / "test" / "data"
+
+    def bags(patterns):
+        return [str(p) for pat in patterns for p in sorted(data.glob(pat))]
+
+    out = tmp_path / "o.json"
+    res = subprocess.run([*cli_cmd, "evaluate", "--params", str(REPO / "config" / params),
+                          "--train", *bags(train), "--test", *bags(test), "--outage", "0.5",
+                          "--jobs", "2", "--output", str(out)],
+                         capture_output=True, text=True, timeout=3000)
+    assert res.returncode == 0, res.stderr
+    s = json.loads(out.read_text())["outage_summary"]
+    assert s["dynamics_adaptive"]["mean_error_m"] <= 1.05 * s["dynamics"]["mean_error_m"]
