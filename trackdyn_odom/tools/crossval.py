@@ -38,7 +38,7 @@ from ..model.covariance import CHI2_2D_95
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import BagData, BagError
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, default_fit, held_out_d2,
-                          model_of, prepare, run_model, twist_variance)
+                          model_of, prepare, run_model, twist_noise, twist_variance)
 from .evaluation import TruthTrack, trajectory_metrics
 
 __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
@@ -54,10 +54,11 @@ MapFn = Callable[..., Iterable[Any]]
 
 
 def split_in_time(data: BagData, parts: int) -> list[BagData]:
-    """``data`` cut into ``parts`` pieces of equal duration (samples, truth and gyro)."""
-    t0 = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
-    t1 = max(int(data.left.t_ns[-1]), int(data.right.t_ns[-1]))
-    edges = [t0 + (t1 - t0) * k // parts for k in range(parts)] + [t1 + 1]
+    """``data`` cut in time into ``parts`` pieces with equal shares of its sprocket samples
+    (samples, truth and gyro; a long silence does not leave a piece empty)."""
+    t = np.sort(np.concatenate([data.left.t_ns, data.right.t_ns]))
+    edges = [int(t[0])] + [int(t[(t.size * k) // parts]) for k in range(1, parts)] + \
+        [int(t[-1]) + 1]
     out = []
     for k in range(parts):
         a, b = edges[k], edges[k + 1]
@@ -117,6 +118,10 @@ class CVChoice:
                 tau_key: float(f"{self.correlation_s:.4g}")}
 
     def line(self, model: str) -> str:
+        if not self.scores:
+            return (f"{model}: objective {self.objective}, not cross-validated (the bag is too "
+                    "short to cut into pieces that can be fitted and scored): nothing could be "
+                    "refused")
         best = min(self.scores.values())
         start = self.scores["start"]
         if self.refused:
@@ -175,7 +180,7 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     """
     k_folds = len(fit_folds)
     if k_folds < 2:
-        raise BagError("cross-validation needs at least two folds")
+        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0])
     jobs = []
     for name, spec in models.items():
         for k in range(k_folds):
@@ -222,6 +227,21 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     return choices
 
 
+def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
+                   map_fn: MapFn, objective: str) -> dict[str, CVChoice]:
+    """Too little data to cross-validate: each model fitted on all of it with ``objective``,
+    its noise sized on the same data (in-sample), and nothing refused (said in the report)."""
+    names = list(models)
+    fits = list(map_fn(_fit_job, [(list(fit_all), models[n], objective, rate_hz)
+                                  for n in names]))
+    out = {}
+    for name, fit in zip(names, fits):
+        noise = twist_noise(fit.params, fit_all, rate_hz, models[name].kernel)
+        out[name] = CVChoice(models[name].kernel, objective, 1.0, {}, False, fit, fit.params,
+                             noise.variance, noise.correlation_s, None)
+    return out
+
+
 def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
               fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
               fit_all: Sequence[Run], kernel: str, rate_hz: float
@@ -249,20 +269,33 @@ def folds_note(datas: Sequence[BagData]) -> str:
     return f"{len(datas)} train bags in {n} folds (leave one fold out)"
 
 
-def _prepare_job(args: tuple) -> tuple[Run, Run]:
-    data, rate_hz, settle_s, settings = args
-    return (prepare(data, rate_hz, settle_s, settings),
-            prepare(data, rate_hz, 0.0, settings, stale_samples=True))
+def _prepare_job(args: tuple) -> Optional[tuple[Run, Run]]:
+    """A fold's runs for fitting and for scoring; None for a piece of a bag too short for
+    either (raised for a whole bag)."""
+    data, rate_hz, settle_s, settings, piece = args
+    try:
+        return (prepare(data, rate_hz, settle_s, settings),
+                prepare(data, rate_hz, 0.0, settings, stale_samples=True))
+    except BagError:
+        if piece:
+            return None
+        raise
 
 
 def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
                   settings: Optional[NodeSettings] = None, map_fn: MapFn = map
                   ) -> tuple[list[list[Run]], list[list[Run]], list[Run]]:
     """The train bags as folds (:func:`fold_pieces`): runs for fitting and for scoring per
-    fold, and all train bags' fitting runs (whole bags, for the final fit)."""
+    fold, and all train bags' fitting runs (whole bags, for the final fit). A single bag whose
+    pieces are too short to fit or score (fewer than 10 truth samples after settling) gives no
+    folds: it is fitted without cross-validation (:func:`cross_validate` says so)."""
     folds = fold_pieces(datas)
     pieces = [d for fold in folds for d in fold]
-    prepared = list(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings) for d in pieces]))
+    single = len(datas) == 1
+    prepared = list(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings, single)
+                                          for d in pieces]))
+    if any(p is None for p in prepared):
+        return [], [], [prepare(datas[0], rate_hz, settle_s, settings)]
     fit_folds, eval_folds, k = [], [], 0
     for fold in folds:
         fit_folds.append([prepared[k + i][0] for i in range(len(fold))])
@@ -300,11 +333,14 @@ def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[st
     lines = [f"cross-validation: {folds_note(datas)}"]
     for kernel, c in choices.items():
         lines.append(f"  {c.line(kernel)}")
-        lines.append("    held-out mean position error [% of distance]: " + ", ".join(
-            f"{k} {v:.2f}" for k, v in c.scores.items()))
+        if c.scores:
+            lines.append("    held-out mean position error [% of distance]: " + ", ".join(
+                f"{k} {v:.2f}" for k, v in c.scores.items()))
         sd = [math.sqrt(v) for v in c.variance]
+        sized = ("chosen so that the held-out folds' 95 % ellipses hold 95 % of their truth "
+                 f"samples ({100 * (c.coverage_cv or 0):.1f} %)" if c.coverage_cv is not None
+                 else "chosen on the train bag itself (in-sample)")
         lines.append(f"    twist noise: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, omega "
                      f"{math.degrees(sd[5]):.2f} deg/s; correlation time {c.correlation_s:.4g} s, "
-                     "chosen so that the held-out folds' 95 % ellipses hold 95 % of their "
-                     f"truth samples ({100 * (c.coverage_cv or 0):.1f} %)")
+                     + sized)
     return lines
