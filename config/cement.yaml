@@ -6,7 +6,7 @@
 # deformation modulus (stiff ground, K = 5 mm), rolling resistance 0.03 and reduced lateral
 # shear (kappa = 0.6). Run `trackdyn-odom calibrate` on a few minutes of RTK on your pavement
 # before relying on them; the vehicle is the paper's (Table 1).
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 13000.0

@@ -6,7 +6,7 @@
 # mu = 0.1 (phi = atan 0.1 = 5.71 deg) and K = 1 mm, and no rolling resistance. Four road
 # wheels of 0.125 m spread the track's contact evenly over its length.
 # Terrain values are starting points: `trackdyn-odom calibrate` fits K, kappa, f and phi.
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 61.05

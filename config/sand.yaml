@@ -5,7 +5,7 @@
 # evenly spaced road wheels, isotropic lateral shear (kappa = 1).
 # Note (MODEL.md section 7): with these uncalibrated values the model under-predicts turning on
 # the paper's own circle runs; calibrate K and kappa for real use.
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 13000.0

@@ -24,7 +24,7 @@
 # warning: terrain.friction_angle_deg = 45 ended at its bound [5, 45]
 # warning: terrain.shear_modulus_m and terrain.friction_angle_deg are strongly correlated (+0.99): the bags cannot separate them
 # (77 model evaluations)
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 13000.0

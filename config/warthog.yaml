@@ -7,7 +7,7 @@
 # Terrain values are starting points for grass (mu ~ 0.6: phi 31 deg; K 2 cm; f 0.05):
 # `trackdyn-odom calibrate` fits them, and the kinematic baseline's multipliers, on drives
 # with ground truth (the effective tread of this vehicle on grass is 1.8-2.1 m: heavy skid).
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 280.0

@@ -276,14 +276,14 @@ def _bomb(levels: int, width: int, leaf: str = "x") -> str:
 
 HOSTILE_YAML = {
     "alias_bomb": (_bomb(10, 9) + "trackdyn_odom:\n  ros__parameters:\n    vehicle: "
-                   "{mass_kg: *a9}\n", "aliases expand"),
+                   "{mass_kg: *a9}\n", "aliases"),
     "bomb_in_message": (_bomb(9, 4, "x" * 16) + "trackdyn_odom:\n  ros__parameters:\n    "
-                        "bogus: *a8\n", "aliases expand"),
+                        "bogus: *a8\n", "aliases"),
     "deep_nesting": ("trackdyn_odom:\n  ros__parameters:\n    x: " + "[" * 50000 + "]" * 50000
                      + "\n", "nested deeper"),
     "deep_mapping": ("trackdyn_odom:\n  ros__parameters:\n    x: " + "{a: " * 3000 + "1"
                      + "}" * 3000 + "\n", "nested deeper"),
-    "recursive_alias": ("a: &a [*a]\ntrackdyn_odom:\n  ros__parameters: {}\n", "recursive"),
+    "recursive_alias": ("a: &a [*a]\ntrackdyn_odom:\n  ros__parameters: {}\n", "aliases"),
     "duplicate_key": ("trackdyn_odom:\n  ros__parameters:\n    vehicle:\n      mass_kg: 13000\n"
                       "      mass_kg: 1300\n", "duplicate key 'mass_kg'"),
     "nested_and_dotted": ("trackdyn_odom:\n  ros__parameters:\n    vehicle.mass_kg: 13000\n"

@@ -18,6 +18,7 @@ No files are read here: this module is pure data and checks.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Optional
@@ -25,6 +26,37 @@ from typing import Any, Iterator, Mapping, Optional
 NODE_NAME = "trackdyn_odom"
 #: Keys a ROS parameter file may carry that the package itself does not define.
 ROS_KEYS = frozenset({"use_sim_time", "start_type_description_service"})
+
+#: Names users of diff_drive_controller and robot_localization (Jazzy) look for:
+#: ``{their name: (their package, what this package has instead)}``. The did-you-mean of an
+#: unknown name and the README's mapping table both come from here.
+OTHER_PACKAGE_NAMES: dict[str, tuple[str, str]] = {
+    "wheel_separation": ("diff_drive_controller", "`vehicle.tread_m`"),
+    "wheel_radius": ("diff_drive_controller", "`vehicle.sprocket_radius_m` (with "
+                     "`input_unit: radps` or `input: joint_states`)"),
+    "wheel_separation_multiplier": ("diff_drive_controller", "`kinematic.tread_multiplier`"),
+    "left_wheel_radius_multiplier": ("diff_drive_controller",
+                                     "`kinematic.left_speed_multiplier`"),
+    "right_wheel_radius_multiplier": ("diff_drive_controller",
+                                      "`kinematic.right_speed_multiplier`"),
+    "left_wheel_names": ("diff_drive_controller", "`left_joint` (with `input: joint_states`)"),
+    "right_wheel_names": ("diff_drive_controller", "`right_joint` (with `input: joint_states`)"),
+    "position_feedback": ("diff_drive_controller", "`input_field` (`position` or `velocity`)"),
+    "odom_frame_id": ("diff_drive_controller", "`odom_frame`"),
+    "base_frame_id": ("diff_drive_controller", "`base_frame`"),
+    "enable_odom_tf": ("diff_drive_controller", "`publish_tf` (and `tf_model`)"),
+    "publish_rate": ("diff_drive_controller", "`publish_rate_hz` (the model steps at "
+                     "`rate_hz`)"),
+    "frequency": ("robot_localization", "`publish_rate_hz` (the model steps at `rate_hz`)"),
+    "sensor_timeout": ("robot_localization", "`input_timeout_s`"),
+    "base_link_frame": ("robot_localization", "`base_frame`"),
+    "print_diagnostics": ("robot_localization", "`diagnostics_period_s` (always on)"),
+    "queue_size": ("robot_localization", "`input_queue_size`"),
+    "reset_on_time_jump": ("robot_localization", "`reset_on_time_jump` (the same)"),
+}
+#: for the did-you-mean: their name -> ours (the first `name` of the text)
+OTHER_NAMES: dict[str, str] = {k: "'" + v[1].split("`")[1] + "'"
+                               for k, v in OTHER_PACKAGE_NAMES.items()}
 
 
 class ParameterError(ValueError):
@@ -600,3 +632,22 @@ def markdown_table(specs: tuple[Spec, ...]) -> str:
         rows.append(f"| `{s.name}` | {s.unit} | {s.doc_default()} | {bounds or '–'} | "
                     f"{s.text} |")
     return "\n".join(rows)
+
+
+def did_you_mean(name: str) -> str:
+    """`` (did you mean 'x'?)`` for a mistyped name of ours or a name of diff_drive_controller
+    or robot_localization (:data:`OTHER_PACKAGE_NAMES`); else empty."""
+    other = OTHER_NAMES.get(name) or OTHER_NAMES.get(name.rsplit(".", 1)[-1])
+    if other is not None:
+        return f" (did you mean {other}?)"
+    names = sorted(s.name for s in MODEL_SPECS + NODE_SPECS)
+    close = difflib.get_close_matches(name, names, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def other_names_table() -> str:
+    """The README's table of diff_drive_controller's and robot_localization's names."""
+    rows = ["| their name | package | here |", "|---|---|---|"]
+    rows += [f"| `{name}` | {pkg} | {ours} |"
+             for name, (pkg, ours) in OTHER_PACKAGE_NAMES.items()]
+    return "\n".join(rows) + "\n"

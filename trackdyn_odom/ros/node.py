@@ -125,7 +125,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     from .params import check_params_files
 
     try:
-        check_params_files(argv)
+        files = [name for name, _ in check_params_files(argv)]
     except ParameterError as exc:
         return _error(str(exc))
     from rclpy.utilities import remove_ros_args
@@ -149,7 +149,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     node = None
     try:
         if not stop.requested:
-            node = OdometryNode()
+            node = OdometryNode(params_files=files)
     except StartupError as exc:
         rclpy.try_shutdown()
         return _error(str(exc))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -18,6 +18,7 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -25,9 +26,12 @@ from std_srvs.srv import Trigger
 from .adaptation import OnlineAdaptation
 from ..model.covariance import STALE_TWIST_VARIANCE, twist_covariance_6x6
 from ..model.models import OdometryModel
-from ..model.parameters import NODE_NAME, NodeSettings, ParameterError, Parameters
+from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_NAME, NodeSettings, ParameterError,
+                                Parameters)
 from ..model.stepping import NS, FixedRateStepper, PositionDifferentiator
-from .params import declare_all, refuse_unknown
+from ..tools.paramfile import (foreign_names, key_matches, merge_sections, no_entry_message,
+                               parameter_sections, resolve)
+from .params import declare_all, params_files as ros_params_files, refuse_unknown
 
 
 class StartupError(Exception):
@@ -49,12 +53,30 @@ def _quaternion_z(theta: float) -> tuple[float, float]:
 class OdometryNode(Node):
     """Publishes the dynamics-model odometry and the kinematic baseline."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, params_files: Sequence[str] = (), **kwargs: Any) -> None:
+        """``params_files``: the ``--params-file`` paths of the process's ROS arguments (those of
+        ``cli_args`` are found here), read as rcl reads them to know which names came from a
+        shared key and to refuse a file without an entry for this node."""
         # every name given by -p or a params file becomes visible (refuse_unknown)
         kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(NODE_NAME, **kwargs)
         try:
-            refuse_unknown(self)
+            foreign = self._read_params_files(
+                list(params_files) + ros_params_files(kwargs.get("cli_args") or []))
+        except ParameterError as exc:
+            raise StartupError(str(exc)) from None
+        try:
+            given = refuse_unknown(self, foreign)
+            if foreign:
+                self.get_logger().info(
+                    f"ignoring {len(foreign)} parameters of other nodes under shared keys of "
+                    f"the params files: {', '.join(sorted(foreign)[:6])}"
+                    + (", ..." if len(foreign) > 6 else ""))
+            if not any(n in MODEL_SPEC_BY_NAME for n in given):
+                self.get_logger().warning(
+                    "no vehicle or terrain parameters given: running the paper's Table 1 "
+                    "vehicle (13 t on sand); pass --params-file with your vehicle's file "
+                    "(config/, or one written by `trackdyn-odom calibrate`)")
             model_values, node_values = declare_all(self)
             self.params = Parameters().replace(model_values)
             self.cfg = NodeSettings.from_values(node_values)
@@ -112,16 +134,21 @@ class OdometryNode(Node):
         self._odom = (self._template(), self._template())
         # no QoS-event handlers: each one is polled in every executor wake-up
         pub_events = PublisherEventCallbacks(use_default_callbacks=False)
+        # qos_overrides./topic.publisher.<policy> params, as rclpy reads them (read-only)
+        qos_opts = QoSOverridingOptions.with_default_policies()
         sub_events = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._pubs = (self.create_publisher(Odometry, "odom", 10,
-                                            event_callbacks=pub_events),
+                                            event_callbacks=pub_events,
+                                            qos_overriding_options=qos_opts),
                       self.create_publisher(Odometry, "odom_kinematic", 10,
-                                            event_callbacks=pub_events))
+                                            event_callbacks=pub_events,
+                                            qos_overriding_options=qos_opts))
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10,
-                                               event_callbacks=pub_events)
+                                               event_callbacks=pub_events,
+                                               qos_overriding_options=qos_opts)
         self._pub_tf: Optional[Publisher] = None
         if cfg.publish_tf:
-            self._setup_tf(pub_events)
+            self._setup_tf(pub_events, qos_opts)
         # the sensor-data profile (best effort, volatile) with the configured depth
         sensor = qos_profile_sensor_data
         input_qos = QoSProfile(history=sensor.history, depth=cfg.input_queue_size,
@@ -130,12 +157,21 @@ class OdometryNode(Node):
             self._diff = tuple(PositionDifferentiator(self._max_speed / radius,
                                                       self._timeout_ns) for _ in range(2))
             self.create_subscription(JointState, "joint_states", self._on_joints,
-                                     input_qos, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events,
+                                     qos_overriding_options=qos_opts)
         else:
             self.create_subscription(Float64, "left_sprocket_speed", self._on_left,
-                                     input_qos, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events,
+                                     qos_overriding_options=qos_opts)
             self.create_subscription(Float64, "right_sprocket_speed", self._on_right,
-                                     input_qos, event_callbacks=sub_events)
+                                     input_qos, event_callbacks=sub_events,
+                                     qos_overriding_options=qos_opts)
+        unused = sorted(n for n in given if n.startswith("qos_overrides.")
+                        and not self.has_parameter(n))
+        if unused:
+            self.get_logger().warning(
+                f"{len(unused)} qos_overrides for no publisher or subscription of this node "
+                f"(ignored): {', '.join(unused[:4])}" + (", ..." if len(unused) > 4 else ""))
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(1.0 / cfg.publish_hz, self._on_timer)
         # steady clock: diagnostics (and the /clock watch) go on when simulated time stops
@@ -150,7 +186,18 @@ class OdometryNode(Node):
             + (f", tf {cfg.odom_frame} -> {cfg.base_frame} from the {cfg.tf_model} model"
                if cfg.publish_tf else ""))
 
-    def _setup_tf(self, pub_events) -> None:
+    def _read_params_files(self, files: Sequence[str]) -> frozenset[str]:
+        """Names of other nodes that shared keys of ``files`` give (ignored); raises
+        ParameterError for a file without an entry for this node."""
+        fqn = self.get_fully_qualified_name()
+        per_file = [(f, parameter_sections(f)) for f in files]
+        for f, sections in per_file:
+            if not any(key_matches(k, fqn) for k in sections):
+                raise ParameterError(no_entry_message(f, sections, fqn))
+        resolved = resolve(merge_sections(s for _, s in per_file), fqn)
+        return foreign_names(resolved.shared_only, ())
+
+    def _setup_tf(self, pub_events, qos_opts) -> None:
         try:
             from geometry_msgs.msg import TransformStamped
             from tf2_msgs.msg import TFMessage
@@ -164,7 +211,8 @@ class OdometryNode(Node):
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
         self._pub_tf = self.create_publisher(TFMessage, "/tf", qos,
-                                             event_callbacks=pub_events)
+                                             event_callbacks=pub_events,
+                                             qos_overriding_options=qos_opts)
         tf = TransformStamped()
         tf.header.frame_id = self.cfg.odom_frame
         tf.child_frame_id = self.cfg.base_frame

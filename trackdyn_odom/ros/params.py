@@ -12,17 +12,17 @@ malformed file gives one line instead of rcl's error and a traceback.
 """
 from __future__ import annotations
 
-import difflib
 import sys
-from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..model.parameters import MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec
+from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec,
+                                did_you_mean)
+from ..tools.paramfile import is_ros_name, parameter_sections
 
 __all__ = ["check_params_files", "declare_all", "descriptor", "params_files", "refuse_unknown"]
 
@@ -89,26 +89,29 @@ def declare_all(node: Node) -> tuple[dict[str, Any], dict[str, Any]]:
     return model, settings
 
 
-def refuse_unknown(node: Node) -> None:
-    """Raise ParameterError naming the first given parameter that no spec defines.
+def refuse_unknown(node: Node, foreign: Iterable[str] = ()) -> list[str]:
+    """Raise ParameterError naming the first given parameter that no spec defines; returns
+    the names given.
 
     ``node`` must have been created with ``automatically_declare_parameters_from_overrides``
     (the public way to see every name given by ``-p`` and params files); the declarations made
-    that way are taken back here, so that :func:`declare_all` declares them with their specs.
+    that way are taken back here, so that :func:`declare_all` declares them with their specs
+    (and rclpy the ``qos_overrides.*`` with the entities they are for). ``foreign`` are names
+    of other nodes that a shared key (``/**``) of a params file gave: they are taken back too.
     """
     names = node.list_parameters([], 0).names
-    unknown = sorted(n for n in names if n not in KNOWN_NAMES)
+    skip = frozenset(foreign)
+    unknown = sorted(n for n in names if n not in KNOWN_NAMES and not is_ros_name(n)
+                     and n not in skip)
     if unknown:
         name = unknown[0]
-        close = difflib.get_close_matches(name, sorted(KNOWN_NAMES), n=1)
-        more = f" (and {len(unknown) - 1} more: {', '.join(unknown[1:4])})" if len(unknown) > 1 \
-            else ""
-        raise ParameterError(f"'{name}': unknown name"
-                             + (f" (did you mean '{close[0]}'?)" if close else "") + more
-                             + ", it would be ignored; check -p and the params file")
+        raise ParameterError(f"'{name}': unknown name" + did_you_mean(name) + (
+            f" (and {len(unknown) - 1} more: {', '.join(unknown[1:4])})"
+            if len(unknown) > 1 else "") + ", it would be ignored; check -p and the params file")
     for name in names:
-        if name in KNOWN_NAMES and name not in ROS_KEYS:
+        if name not in ROS_KEYS:
             node.undeclare_parameter(name)
+    return list(names)
 
 
 def params_files(args: Sequence[str]) -> list[str]:
@@ -128,43 +131,8 @@ def params_files(args: Sequence[str]) -> list[str]:
     return files
 
 
-def check_params_files(args: Sequence[str]) -> None:
-    """Raise ParameterError (one line) for a params file rcl could not read or parse: missing,
-    a directory, unreadable, binary, not YAML, or not a ROS parameter file."""
-    import yaml
-    from rclpy.parameter import parameter_dict_from_yaml_file
-
-    for name in params_files(args):
-        path = Path(name)
-        if not path.exists():
-            raise ParameterError(f"params file {name}: not found")
-        if path.is_dir():
-            raise ParameterError(f"params file {name}: is a directory")
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise ParameterError(f"params file {name}: cannot be read ({exc.strerror})") \
-                from None
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError:
-            raise ParameterError(f"params file {name}: not a text file (binary?)") from None
-        if "\x00" in text:
-            raise ParameterError(f"params file {name}: not a text file (binary?)")
-        try:
-            doc = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            where = getattr(exc, "problem_mark", None)
-            line = f" (line {where.line + 1})" if where is not None else ""
-            raise ParameterError(f"params file {name}: not valid YAML{line}") from None
-        if doc is None:
-            continue                          # empty: rcl accepts it, nothing is set
-        if not isinstance(doc, dict):
-            raise ParameterError(f"params file {name}: not a ROS parameter file (expected "
-                                 "'node_name: ros__parameters: ...')")
-        try:
-            parameter_dict_from_yaml_file(str(path))
-        except Exception as exc:     # rclpy raises RuntimeError, TypeError, ... by content
-            lines = str(exc).strip().splitlines()
-            raise ParameterError(f"params file {name}: not a ROS parameter file "
-                                 f"({lines[0] if lines else type(exc).__name__})") from None
+def check_params_files(args: Sequence[str]) -> list[tuple[str, dict[str, dict[str, Any]]]]:
+    """The sections of each ``--params-file`` of ``args`` (:func:`parameter_sections`, the
+    reader of the offline tools), read before rcl parses them: a missing, binary or malformed
+    file, or one rcl would spend minutes on (aliases), raises ParameterError with one line."""
+    return [(name, parameter_sections(name)) for name in params_files(args)]

@@ -2,15 +2,20 @@
 
 A parameter file is a ROS 2 parameter YAML::
 
-    trackdyn_odom:
+    /**:                        # or trackdyn_odom:, /ugv1/trackdyn_odom:, /**/trackdyn_odom:
       ros__parameters:
         vehicle: {mass_kg: 13000.0, ...}
         terrain: {...}
         model: {...}
         rate_hz: 100.0          # node parameters, plain names
 
-Nested or dotted keys are both accepted, and ``/**`` or ``/trackdyn_odom`` work as the node key.
-Anything malformed is refused with one :class:`ParameterError` naming the key and the value.
+read the way rcl reads it for the node (one reader for the node's check and every offline
+tool, :func:`resolve`): every key that matches the node's fully qualified name applies, in the
+order the keys first appear, a later one over an earlier one; ``*`` is one name, ``**`` any
+number. Under a shared key (``/**``, ``/ns/*``) names of other nodes are ignored; under the
+node's own key, and for names of ours anywhere, unknown names are refused. Nested or dotted
+keys are both accepted. Anything malformed is refused with one :class:`ParameterError` naming
+the key and the value.
 
 Hostile files are refused before they cost time or memory (:func:`safe_yaml`): more than
 :data:`MAX_YAML_BYTES`, bytes that are not UTF-8, nesting deeper than :data:`MAX_YAML_DEPTH`,
@@ -20,6 +25,8 @@ unique; PyYAML silently keeps the last one, so a typo'd copy would win unnoticed
 """
 from __future__ import annotations
 
+import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Optional
 
@@ -27,15 +34,19 @@ import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from .files import write_text_atomic
-from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_NAME, NODE_SPEC_BY_NAME, ROS_KEYS,
-                                ParameterError, Parameters, model_keys)
+from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_KEYS, NODE_NAME, NODE_SPEC_BY_NAME,
+                                ROS_KEYS, ParameterError, Parameters, did_you_mean,
+                                model_keys)
 
 __all__ = ["read_ros_parameters", "load", "parse_assignments", "write_parameter_file",
-           "safe_yaml", "read_yaml_file", "YamlRefused"]
+           "safe_yaml", "read_yaml_file", "YamlRefused", "parameter_sections", "resolve",
+           "merge_sections", "key_matches", "Resolved"]
 
 MAX_YAML_BYTES = 1_000_000      # parameter files are a few kB; bag metadata a few tens
 MAX_YAML_DEPTH = 64             # nesting levels (ROS parameter files use 3-4)
 MAX_YAML_NODES = 100_000        # nodes after alias expansion
+#: the node key of the files written here (calibrate, ~/save_parameters, demo)
+WRITE_KEY = "/**"
 
 
 class YamlRefused(ValueError):
@@ -151,29 +162,190 @@ def read_yaml_file(path: str | Path, what: str = "file") -> Any:
     return safe_yaml(text)
 
 
-def read_ros_parameters(path: str | Path) -> dict[str, Any]:
-    """Read the ``trackdyn_odom: ros__parameters:`` block of a YAML file as dotted keys."""
+#: ROS-defined parameters of every node beside :data:`ROS_KEYS`: rclpy's QoS overrides
+#: (``qos_overrides./topic.publisher.reliability``), accepted under any key
+ROS_PREFIXES = ("qos_overrides.",)
+#: first components of this package's own names: under a shared key (``/**``) an unknown
+#: name with one of these is a typo of ours, not another node's parameter
+OWN_GROUPS = frozenset(name.split(".", 1)[0] for name in model_keys())
+_TOKEN = re.compile(r"[A-Za-z0-9_]+|\*\*?")
+
+
+def is_ros_name(name: str) -> bool:
+    """A name ROS defines for every node (``use_sim_time``, ``qos_overrides.*``, ...)."""
+    return name in ROS_KEYS or name.startswith(ROS_PREFIXES)
+
+
+def _check_node_key(key: Any) -> str:
+    """``key`` if rcl accepts it as a node name pattern; raises ParameterError (rcl's rule:
+    ``/``-separated tokens of letters, digits and ``_``, or the wildcards ``*`` and ``**``)."""
+    if not isinstance(key, str) or not key.strip("/"):
+        raise ParameterError(f"node key {_short(key)} is not a node name")
+    for token in key.strip("/").split("/"):
+        if not _TOKEN.fullmatch(token):
+            raise ParameterError(f"node key {_short(key)}: {_short(token)} is not a node name "
+                                 "(letters, digits, '_', or the wildcards '*' and '**')")
+    return key
+
+
+def key_matches(key: str, fqn: str) -> bool:
+    """Whether the node key ``key`` of a parameter file applies to the node ``fqn`` as rcl
+    matches them: a key without a leading ``/`` is absolute, ``*`` is one name, ``**`` any
+    number of them (``/**`` every node, ``/**/trackdyn_odom`` that name in any namespace)."""
+    regex = ""
+    for token in key.strip("/").split("/"):
+        regex += "(?:/[^/]+)*" if token == "**" else "/[^/]+" if token == "*" \
+            else "/" + re.escape(token)
+    return re.fullmatch(regex, fqn) is not None
+
+
+def is_own_key(key: str) -> bool:
+    """A key that names its node (its last token is a name, not a wildcard): an unknown
+    parameter under it is refused; under a shared key (``/**``, ``/ns/*``) it may belong to
+    another node."""
+    return not key.rstrip("/").rsplit("/", 1)[-1].startswith("*")
+
+
+def parameter_sections(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The node sections of a ROS parameter file, in file order: ``{node key: {dotted name:
+    value}}``. The file is read with every limit of :func:`read_yaml_file` and YAML aliases
+    refused (rcl refuses them too, after expanding them: an alias bomb would take minutes and
+    gigabytes there); raises ParameterError with one line naming the file."""
     path = Path(path)
     try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)
+        if b"*" in raw or b"&" in raw:
+            _refuse_aliases(raw)
         doc = read_yaml_file(path, "parameter file")
     except FileNotFoundError:
         raise ParameterError(f"parameter file not found: {path}") from None
+    except IsADirectoryError:
+        raise ParameterError(f"parameter file {path}: is a directory") from None
     except OSError as exc:
         raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from None
     except YamlRefused as exc:
         raise ParameterError(f"{path}: {exc}") from None
+    if doc is None:
+        return {}
     if not isinstance(doc, dict):
-        raise ParameterError(f"{path}: expected a mapping '{NODE_NAME}: ros__parameters: ...'")
-    for key in (NODE_NAME, "/" + NODE_NAME, "/**"):
-        block = doc.get(key)
-        if isinstance(block, dict) and isinstance(block.get("ros__parameters"), dict):
-            try:
-                return _flatten(block["ros__parameters"])
-            except ParameterError as exc:
-                raise ParameterError(f"{path}: {exc}") from None
-    found = _short(", ".join(map(str, doc)), 200) or "none"
-    raise ParameterError(f"{path}: no '{NODE_NAME}: ros__parameters:' block "
-                         f"(found top-level keys: {found})")
+        raise ParameterError(f"{path}: not a ROS parameter file (expected a mapping "
+                             f"'{NODE_NAME}: ros__parameters: ...')")
+    sections: dict[str, dict[str, Any]] = {}
+    try:
+        for key, block in doc.items():
+            _check_node_key(key)
+            if not isinstance(block, dict) or not isinstance(block.get("ros__parameters"),
+                                                              dict):
+                raise ParameterError(f"node key {_short(key)}: expected 'ros__parameters:' "
+                                     "with a mapping of parameters under it")
+            sections[key] = _flatten(block["ros__parameters"])
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+    return sections
+
+
+def _refuse_aliases(raw: bytes) -> None:
+    """Raise YamlRefused at the first anchor or alias (found by the scanner: nothing is
+    composed or expanded)."""
+    try:
+        text = raw[:MAX_YAML_BYTES].decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return                                   # read_yaml_file says so
+    try:
+        for token in yaml.scan(text, Loader=yaml.SafeLoader):
+            if isinstance(token, (yaml.AliasToken, yaml.AnchorToken)):
+                mark = "&" if isinstance(token, yaml.AnchorToken) else "*"
+                raise YamlRefused(f"YAML anchors and aliases ({mark}{_short(token.value, 20)} at "
+                                  f"line {token.start_mark.line + 1}) are not allowed in a "
+                                  "parameter file: rcl refuses them")
+    except yaml.YAMLError:
+        return                                   # read_yaml_file says where
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """What a node gets from its parameter files, as rcl gives it (:func:`resolve`)."""
+
+    fqn: str                              # the node they were resolved for
+    values: dict[str, Any]                # {dotted name: value}, precedence applied
+    shared_only: frozenset[str]           # names only shared keys (/**, /ns/*) gave
+    keys: tuple[str, ...]                 # the matching keys, in the order applied
+
+
+def merge_sections(files: Iterable[Mapping[str, Mapping[str, Any]]]
+                   ) -> dict[str, dict[str, Any]]:
+    """Several files' sections merged as rcl merges ``--params-file`` arguments: a key keeps
+    the place it first appeared at, a later file's values replace an earlier one's."""
+    merged: dict[str, dict[str, Any]] = {}
+    for sections in files:
+        for key, values in sections.items():
+            merged.setdefault(key, {}).update(values)
+    return merged
+
+
+def resolve(sections: Mapping[str, Mapping[str, Any]], fqn: str) -> Resolved:
+    """The parameters of the node ``fqn`` from merged sections, with rcl's precedence: every
+    matching key applies in the order the keys first appeared, a later one over an earlier
+    one (``/**:`` before ``trackdyn_odom:`` gives the latter's values, after it the former's)."""
+    values: dict[str, Any] = {}
+    own: set[str] = set()
+    keys = tuple(k for k in sections if key_matches(k, fqn))
+    for key in keys:
+        values.update(sections[key])
+        if is_own_key(key):
+            own.update(sections[key])
+    return Resolved(fqn, values, frozenset(values) - own, keys)
+
+
+def file_node_fqn(sections: Mapping[str, Any]) -> str:
+    """The node an offline tool reads a file for: the one node named ``trackdyn_odom`` that
+    the file's keys spell out (``/ugv1/trackdyn_odom``), else ``/trackdyn_odom``; raises
+    ParameterError when the keys name several."""
+    named = sorted({"/" + k.strip("/") for k in sections if "*" not in k
+                    and k.rstrip("/").rsplit("/", 1)[-1] == NODE_NAME})
+    if len(named) > 1:
+        raise ParameterError(f"keys for {len(named)} {NODE_NAME} nodes ({', '.join(named)}): "
+                             "the offline tools read one node's parameters; give them a file "
+                             "for one")
+    return named[0] if named else "/" + NODE_NAME
+
+
+def no_entry_message(path: str | Path, sections: Mapping[str, Any], fqn: str) -> str:
+    """One line: the file has no key that applies to ``fqn``."""
+    found = _short(", ".join(map(str, sections)), 200) or "none"
+    return (f"{path}: no entry for the node {fqn} (keys: {found}); key its parameters "
+            f"'/**:' (any node, as launch_ros writes them) or '/**/{fqn.rsplit('/', 1)[-1]}:' "
+            "(that name in any namespace)")
+
+
+def read_ros_parameters(path: str | Path, fqn: Optional[str] = None) -> dict[str, Any]:
+    """The parameters a file gives the node ``fqn`` (default: :func:`file_node_fqn`), as
+    dotted keys, as rcl resolves them; names that only shared keys give and that belong to
+    other nodes are left out (see :func:`foreign_names`)."""
+    sections = parameter_sections(path)
+    fqn = fqn or _in_file(path, file_node_fqn, sections)
+    resolved = resolve(sections, fqn)
+    if not resolved.keys:
+        raise ParameterError(no_entry_message(path, sections, fqn))
+    foreign = foreign_names(resolved.shared_only, ())
+    return {k: v for k, v in resolved.values.items() if k not in foreign}
+
+
+def _in_file(path: str | Path, fn: Any, *args: Any) -> Any:
+    try:
+        return fn(*args)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def foreign_names(shared_only: Iterable[str], known: Iterable[str]) -> frozenset[str]:
+    """Of the names only shared keys gave, those that belong to other nodes and are ignored:
+    not ours (``known`` and the model's), not ROS's, and not in one of our groups
+    (``vehicle.*``, ``terrain.*``, ...: a typo of ours is refused wherever it is)."""
+    ours = frozenset(known) | model_keys() | NODE_KEYS
+    return frozenset(n for n in shared_only if n not in ours and not is_ros_name(n)
+                     and n.split(".", 1)[0] not in OWN_GROUPS)
 
 
 def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -229,11 +401,11 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
         for name, value in values.items():
             if name in known:
                 model_values[name] = value
-            elif name in allowed:
+            elif name in allowed or is_ros_name(name):
                 extras[name] = value
             else:
                 raise ParameterError(f"unknown parameter {_short(name)}{where} (value "
-                                     f"{_short(value)})")
+                                     f"{_short(value)}){did_you_mean(str(name))}")
         try:
             params = params.replace(model_values)
         except ParameterError as exc:
@@ -260,7 +432,8 @@ def parse_assignments(items: Iterable[str]) -> dict[str, str]:
 
 def write_parameter_file(path: str | Path, params: Parameters, header: str,
                          extras: Optional[dict[str, Any]] = None) -> None:
-    """A complete ROS parameter YAML that the node and the tools load."""
+    """A complete ROS parameter YAML that the node and the tools load, keyed
+    :data:`WRITE_KEY`."""
     tree: dict[str, Any] = {}
     for name, value in params.to_flat().items():
         if value is None:
@@ -270,6 +443,7 @@ def write_parameter_file(path: str | Path, params: Parameters, header: str,
             else value
     for k, v in (extras or {}).items():
         tree[k] = list(v) if isinstance(v, tuple) else v
-    body = yaml.safe_dump({NODE_NAME: {"ros__parameters": tree}}, sort_keys=False)
+    # keyed "/**": applies to the node under any name and namespace, as launch_ros's own files
+    body = yaml.safe_dump({WRITE_KEY: {"ros__parameters": tree}}, sort_keys=False)
     comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
     write_text_atomic(path, comment + body)
