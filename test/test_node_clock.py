@@ -136,3 +136,25 @@ def test_no_clock_or_a_stopped_clock_is_diagnosed_and_the_queue_bounded(harness)
                              for d in h.got.diagnostics), timeout_s=5.0,
                  what="/clock stopped diagnostic")
     assert h.node.stepper.pending_samples == pending
+
+
+@pytest.mark.parametrize("reset", [True, False])
+def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset):
+    """Issue 17.4: one sample stamped between the last timer call and the jump hid it (no
+    warning, no reset, and the pose drove on for input_timeout_s into the gap: +0.53 m)."""
+    h = harness(interpolate_sim_time=True, reset_on_time_jump=reset)
+    drive_straight(h, 0.0, 2.0)
+    h.settle()
+    before = pose_of(h.got.odom[-1])
+    assert before[0] > 1.5
+    # a sample received now is stamped after the last tick (and the last timer call)
+    h.spin_until(lambda: h.node._sample_time_ns() > h.now_ns, what="steady time to pass")
+    h.send(1.0, 1.2)
+    h.set_clock(62 * NS)                            # /clock leaps 60 s ahead
+    h.settle()
+    assert h.node.jumps == 1
+    after = pose_of(h.got.odom[-1])
+    if reset:
+        assert after == (0.0, 0.0, 0.0)
+    else:                # held over the gap: at most the one sample's 25 ms before it
+        assert after[0] == pytest.approx(before[0], abs=0.05)

@@ -125,7 +125,10 @@ class OdometryNode(Node):
         self._tick_wall_s = 0.0
         self._tick_interval_ns = 0
         self._tick_ratio = 1.0
-        if self._sim and cfg.interpolate_sim_time:
+        # a forward jump of simulated time, seen at the /clock tick that makes it (ros ns
+        # before it), handled by the next timer call (_on_timer)
+        self._jumped_from: Optional[int] = None
+        if self._sim:
             self._jump_handle = self.get_clock().create_jump_callback(
                 JumpThreshold(min_forward=Duration(nanoseconds=1),
                               min_backward=Duration(nanoseconds=-1), on_clock_change=True),
@@ -233,6 +236,13 @@ class OdometryNode(Node):
         now = self.get_clock().now().nanoseconds
         wall = time.monotonic()
         interval = now - self._tick_ros_ns if self._tick_ros_ns is not None else 0
+        if interval > self._timeout_ns and \
+                interval > JUMP_SPEEDUP * (wall - self._tick_wall_s) * NS:
+            # one tick leapt past input_timeout_s (a bag skipped ahead, `play --max-gap`): a
+            # jump, whatever samples arrive before the timer sees it; ticks that stalled with
+            # the process (dropped from /clock's depth-1 queue) advance with the steady clock
+            if self._jumped_from is None:          # the first of several: its start
+                self._jumped_from = self._tick_ros_ns
         if 0 < interval <= self._timeout_ns:
             self._tick_interval_ns = interval
             # simulated seconds per steady second (a bag played at --rate 5 gives 5)
@@ -248,7 +258,8 @@ class OdometryNode(Node):
     def _sample_time_ns(self) -> int:
         """Node-clock time of a sample received now (see _on_clock_tick)."""
         now = self._now_ns()
-        if self._tick_ros_ns is None or now != self._tick_ros_ns:
+        if not self.cfg.interpolate_sim_time or self._tick_ros_ns is None or \
+                now != self._tick_ros_ns:
             return now
         ahead = int((time.monotonic() - self._tick_wall_s) * self._tick_ratio * NS)
         return now + max(0, min(ahead, self._tick_interval_ns - 1))
@@ -344,14 +355,21 @@ class OdometryNode(Node):
         wall = time.monotonic()
         last = self._last_timer
         self._last_timer = (now, wall)
-        # a jump, not a burst of late /clock ticks under load: no sample was stamped inside
-        # the gap (a burst carries the samples that arrived with its ticks)
-        if last is not None and now - last[0] > self._timeout_ns and \
+        jumped_from, self._jumped_from = self._jumped_from, None
+        # on the system clock (no jump callbacks): a jump, not a burst of late timer calls
+        # under load, when no sample was stamped inside the gap
+        if jumped_from is None and not self._sim and last is not None and \
+                now - last[0] > self._timeout_ns and \
                 now - last[0] > JUMP_SPEEDUP * (wall - last[1]) * NS and \
                 not self.stepper.has_samples_between(last[0], now - self._timeout_ns):
+            jumped_from = last[0]
+        if jumped_from is not None and jumped_from < now:
             self.jumps += 1
+            # the samples from before the jump up to its start, then no time in the gap
+            before = self.stepper.advance_to(jumped_from)
             res = self.stepper.jump_forward(now)
-            log.warning(f"clock jumped forward by {(now - last[0]) / NS:.3f} s: "
+            res.steps += before.steps
+            log.warning(f"clock jumped forward by {(now - jumped_from) / NS:.3f} s: "
                         + ("both models reset to the origin" if self.stepper.reset_on_time_jump
                            else "pose held over the gap (reset_on_time_jump false)"))
         else:
