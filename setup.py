@@ -38,6 +38,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{PACKAGE}/launch", ["resource/launch/trackdyn_odom.launch.py"]),
         # the bundled driving bags (demo, evaluate) with their license notices
         (f"share/{PACKAGE}/bags", ["test/data/README.md"]),
     ] + [(f"share/{PACKAGE}/bags/{d[len('test/data/'):]}", sorted(glob(f"{d}/*")))

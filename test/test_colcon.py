@@ -44,21 +44,25 @@ def test_colcon_install_layout(install_space):
     assert node.is_file() and os.access(node, os.X_OK)
     assert (pkg / "share" / "trackdyn_odom" / "package.xml").is_file()
     assert (pkg / "share" / "trackdyn_odom" / "config" / "sand.yaml").is_file()
+    assert (pkg / "share" / "trackdyn_odom" / "config" / "node_example.yaml").is_file()
+    launch = pkg / "share" / "trackdyn_odom" / "launch" / "trackdyn_odom.launch.py"
+    compile(launch.read_text(), str(launch), "exec")
     assert (pkg / "share" / "ament_index" / "resource_index" / "packages" /
             "trackdyn_odom").is_file()
 
 
 def test_installed_node_runs_with_params_file(install_space):
+    """In a namespace, with the installed ``/**``-keyed file (as on a robot)."""
     ctx = new_context(int(os.environ["ROS_DOMAIN_ID"]))
     node = install_space / "trackdyn_odom" / "lib" / "trackdyn_odom" / "node"
     params = install_space / "trackdyn_odom" / "share" / "trackdyn_odom" / "config" / "sand.yaml"
     cmd = (f"source '{install_space}/setup.bash' && exec '{node}' --ros-args "
-           f"--params-file '{params}'")
+           f"--params-file '{params}' -r __ns:=/ugv7")
     proc = subprocess.Popen(["bash", "-c", cmd], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PATH=f"{Path(sys.executable).parent}:"
                                                       f"{os.environ.get('PATH', '')}"))
-    listener = Listener(ctx, "colcon_listener")
+    listener = Listener(ctx, "colcon_listener", namespace="/ugv7")
     try:
         deadline = time.monotonic() + 180       # a new install path compiles the kernels anew
         while listener.left.get_subscription_count() == 0:

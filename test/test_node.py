@@ -239,8 +239,8 @@ def node_cmd(cli_cmd):
 
 
 class Listener:
-    def __init__(self, context, name="listener"):
-        self.node = Node(name, context=context)
+    def __init__(self, context, name="listener", namespace=None):
+        self.node = Node(name, context=context, namespace=namespace)
         self.odom, self.kin = [], []
         self.node.create_subscription(Odometry, "odom", self.odom.append, 100)
         self.node.create_subscription(Odometry, "odom_kinematic", self.kin.append, 100)
