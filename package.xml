@@ -23,11 +23,11 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
-  <!-- Python: the models, the bag tools, calibration and plots. python3-numba has no rule for
-       Ubuntu 24.04 in rosdistro and rosbags none at all: resource/rosdep.yaml gives pip
-       rules for both (see the README, "Installing on a ROS machine") -->
+  <!-- Python: the models, the bag tools, calibration and plots, by their rosdistro keys;
+       only mcap (tests) has none: resource/rosdep.yaml gives a pip rule for it (README,
+       "Installing on a ROS 2 Jazzy machine") -->
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-numba-pip</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
@@ -38,7 +38,7 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-mcap-pip</test_depend>
-  <test_depend>python3-mcap-ros2-support-pip</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
   <test_depend>ament_cmake</test_depend>
   <test_depend>rosidl_default_generators</test_depend>

@@ -1,21 +1,8 @@
-# rosdep rules for the keys of package.xml that rosdistro's rosdep/python.yaml does not have
-# (python3-numba has rules only up to Ubuntu 20.04; rosbags and mcap have none). Use with
-#   echo "yaml file://$PWD/rosdep/trackdyn_odom.yaml" | \
+# rosdep rule for the one key of package.xml that rosdistro's rosdep/python.yaml does not have
+# (mcap, a test dependency; python3-numba, python3-rosbags-pip and mcap-ros2-support come from
+# rosdistro). Use with
+#   echo "yaml file://$PWD/resource/rosdep.yaml" | \
 #     sudo tee /etc/ros/rosdep/sources.list.d/50-trackdyn-odom.list && rosdep update
-python3-numba-pip:
-  debian:
-    pip:
-      packages: [numba]
-  ubuntu:
-    pip:
-      packages: [numba]
-python3-rosbags-pip:
-  debian:
-    pip:
-      packages: [rosbags]
-  ubuntu:
-    pip:
-      packages: [rosbags]
 python3-mcap-pip:
   debian:
     pip:
@@ -23,10 +10,3 @@ python3-mcap-pip:
   ubuntu:
     pip:
       packages: [mcap]
-python3-mcap-ros2-support-pip:
-  debian:
-    pip:
-      packages: [mcap-ros2-support]
-  ubuntu:
-    pip:
-      packages: [mcap-ros2-support]

@@ -42,6 +42,8 @@ def test_colcon_install_layout(install_space):
     pkg = install_space / "trackdyn_odom"
     node = pkg / "lib" / "trackdyn_odom" / "node"
     assert node.is_file() and os.access(node, os.X_OK)
+    warmup = pkg / "lib" / "trackdyn_odom" / "warmup"       # ros2 run trackdyn_odom warmup
+    assert warmup.is_file() and os.access(warmup, os.X_OK)
     assert (pkg / "share" / "trackdyn_odom" / "package.xml").is_file()
     assert (pkg / "share" / "trackdyn_odom" / "config" / "sand.yaml").is_file()
     assert (pkg / "share" / "trackdyn_odom" / "config" / "node_example.yaml").is_file()

@@ -452,6 +452,24 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.output, args.rate, args.train, args.test, args.params)
 
 
+def cmd_warmup(args: argparse.Namespace) -> int:
+    """Build the numba cache now (after an install, or in a deployment step), so that the
+    node's and the demo's first start loads the kernels instead of compiling them."""
+    from .model._numba_cache import cache_dir, compile_notice
+    from .model.stepping import warm_up_kernels
+
+    with compile_notice(lambda text: print(text, file=sys.stderr, flush=True)) as compiled:
+        seconds = warm_up_kernels()
+    state = "compiled" if compiled else "already cached, loaded"
+    print(f"model kernels {state} in {seconds:.1f} s ({cache_dir()})")
+    return 0
+
+
+def warmup_main() -> int:
+    """``ros2 run trackdyn_odom warmup`` (colcon installs it beside ``node``)."""
+    return main(["warmup", *sys.argv[1:]])
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
@@ -656,6 +674,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=2.0, help="playback speed (default 2)")
     p.set_defaults(func=cmd_demo)
 
+    p = sub.add_parser("warmup", help="compile the model kernels into the numba cache once "
+                       "(after an install), so that the node's first start is warm")
+    p.set_defaults(func=cmd_warmup)
+
     sub.add_parser("node", help="run the ROS 2 odometry node (what `ros2 run trackdyn_odom node` "
                                 "runs): trackdyn-odom node [--ros-args ...]", add_help=False)
     for extra in EXTRA_COMMANDS:
@@ -701,6 +723,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:
+        if not (exc.name or "").startswith(ROS_MODULES):
+            raise
+        from .ros.node import NO_RCLPY
+
+        print(f"{PROG} {args.command}: error: {NO_RCLPY} (no module {exc.name})",
+              file=sys.stderr)
+        return 2
+
+
+#: top-level modules of rclpy and the message packages the ROS commands import
+ROS_MODULES = ("rclpy", "rcl_interfaces", "rosgraph_msgs", "std_msgs", "nav_msgs",
+               "sensor_msgs", "diagnostic_msgs", "geometry_msgs", "std_srvs",
+               "builtin_interfaces")
 
 
 def _broken_pipe() -> int:

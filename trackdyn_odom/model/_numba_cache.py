@@ -6,8 +6,12 @@ module must be imported before any ``@njit(cache=True)`` decorator runs.
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
+import time
 from pathlib import Path
+from typing import Callable, Iterator
 
 
 def cache_dir() -> Path:
@@ -33,6 +37,34 @@ def configure() -> None:
 
     # CACHE_DIR is set by numba's config loader at import, unknown to a type checker
     numba_config.CACHE_DIR = str(path)  # type: ignore[attr-defined]
+
+
+
+#: a kernel load that takes longer than this is a compile (a warm load takes ~0.1-0.3 s)
+COMPILE_NOTICE_S = 1.0
+#: what a first start costs here (README, "First start"), said when it compiles
+COLD_START_TEXT = ("compiling the model kernels into the numba cache {dir} (empty or stale): "
+                   "12-40 s on a first start, once; `trackdyn-odom warmup` (colcon: `ros2 run "
+                   "trackdyn_odom warmup`) builds the cache ahead, as the user that runs the node")
+
+
+@contextlib.contextmanager
+def compile_notice(say: Callable[[str], None]) -> Iterator[list[float]]:
+    """Around a kernel load: ``say`` one line once it has taken :data:`COMPILE_NOTICE_S`
+    (numba is compiling, not loading); yields a list that holds the compile time [s] after
+    the block when it did (empty when the load was warm)."""
+    t0 = time.monotonic()
+    timer = threading.Timer(COMPILE_NOTICE_S,
+                            lambda: say(COLD_START_TEXT.format(dir=cache_dir())))
+    timer.daemon = True
+    timer.start()
+    compiled: list[float] = []
+    try:
+        yield compiled
+    finally:
+        timer.cancel()
+        if time.monotonic() - t0 >= COMPILE_NOTICE_S:
+            compiled.append(time.monotonic() - t0)
 
 
 configure()

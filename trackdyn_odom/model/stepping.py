@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import time
 from dataclasses import dataclass
 from typing import Optional
 
@@ -303,6 +304,16 @@ class FixedRateStepper:
     def time_ns(self) -> Optional[int]:
         """Start time of the next step (the time the published state refers to)."""
         return self._t_ns
+
+
+def warm_up_kernels() -> float:
+    """Load, or compile into the numba cache, every kernel the node and the tools step with
+    (the dynamics model, the kinematic baseline, both covariances); returns the seconds it
+    took. ``trackdyn-odom warmup`` runs it once after an install, so that a vehicle's first
+    start loads instead of compiling."""
+    t0 = time.monotonic()
+    FixedRateStepper(Parameters()).warm_up()
+    return time.monotonic() - t0
 
 
 class PositionDifferentiator:

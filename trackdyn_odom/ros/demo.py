@@ -33,6 +33,8 @@ from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_met
                                 write_plots)
 from ..tools.evaluate import model_parameters
 from ..tools.files import json_text, replace_dir, write_text_atomic
+from ..model._numba_cache import compile_notice
+from ..model.stepping import warm_up_kernels
 from ..tools.paramfile import load, write_parameter_file
 from ..tools.resources import bag_path, config_path
 
@@ -166,6 +168,8 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
     data = read_bag(test_bag)
     if data.truth is None:
         raise BagError(f"{test_bag}: no ground truth: the demo compares the node with it")
+    with compile_notice(lambda text: print(text, flush=True)):
+        warm_up_kernels()          # a cold cache compiles here, and says so, once
     print(f"1/3 calibrating both models on {train_bag.name} ({base_file.name} as the start)...")
     fitted, fits = calibrate_models([prepare(read_bag(train_bag))], base)
     calibrated = work / "calibrated.yaml"

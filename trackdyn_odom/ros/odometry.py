@@ -24,6 +24,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from .adaptation import OnlineAdaptation
+from ..model._numba_cache import compile_notice
 from ..model.covariance import STALE_TWIST_VARIANCE, twist_covariance_6x6
 from ..model.models import OdometryModel
 from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_NAME, NodeSettings, ParameterError,
@@ -85,7 +86,12 @@ class OdometryNode(Node):
         cfg = self.cfg
         self._sim = bool(self.get_parameter("use_sim_time").value)
         self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s, cfg)
-        self.stepper.warm_up()      # kernels loaded before the first cycle, not during it
+        # kernels loaded before the first cycle, not during it; a cold cache says so
+        with compile_notice(self.get_logger().warning) as compiled:
+            self.stepper.warm_up()
+        if compiled:
+            self.get_logger().info(f"model kernels compiled in {compiled[0]:.1f} s (cached "
+                                   "for the next start)")
         self._adapt: Optional[OnlineAdaptation] = None
         if cfg.adapt:
             self._adapt = OnlineAdaptation(self, self.params, cfg, self.stepper, self._now_ns)

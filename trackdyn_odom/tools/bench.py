@@ -29,9 +29,8 @@ MAX_NODE_SECONDS = 3600.0
 _START_PROBE = """
 import time
 t0 = time.perf_counter()
-from trackdyn_odom.model import DynamicsModel, Parameters
-m = DynamicsModel(Parameters())
-m.advance(1.0, 1.2)
+from trackdyn_odom.model.stepping import warm_up_kernels
+warm_up_kernels()       # every kernel the node loads before its first cycle
 print(time.perf_counter() - t0)
 """
 
@@ -71,7 +70,8 @@ def speed(hours: float = 1.0, rate_hz: float = 100.0, seed: int = 1) -> dict[str
 
 
 def start_times() -> dict[str, float]:
-    """Import + first step [s] in a fresh interpreter, with an empty and with a warm cache."""
+    """Import + loading every kernel the node steps with [s] in a fresh interpreter, with an
+    empty cache (a first start: numba compiles) and then with the cache that run built."""
     with tempfile.TemporaryDirectory(prefix="trackdyn_bench_cache_") as cache:
         env = dict(os.environ, TRACKDYN_ODOM_CACHE_DIR=cache)
         env.pop("NUMBA_CACHE_DIR", None)
