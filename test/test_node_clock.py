@@ -148,7 +148,7 @@ def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset):
     before = pose_of(h.got.odom[-1])
     assert before[0] > 1.5
     # a sample received now is stamped after the last tick (and the last timer call)
-    h.spin_until(lambda: h.node._sample_time_ns() > h.now_ns, what="steady time to pass")
+    h.spin_until(lambda: h.node.clock.sample_time_ns() > h.now_ns, what="steady time to pass")
     h.send(1.0, 1.2)
     h.set_clock(62 * NS)                            # /clock leaps 60 s ahead
     h.settle()

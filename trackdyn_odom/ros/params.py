@@ -24,7 +24,12 @@ from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterErro
                                 did_you_mean)
 from ..tools.paramfile import is_ros_name, parameter_sections
 
-__all__ = ["check_params_files", "declare_all", "descriptor", "params_files", "refuse_unknown"]
+__all__ = ["StartupError", "check_params_files", "declare_all", "descriptor", "params_files",
+           "refuse_unknown"]
+
+class StartupError(Exception):
+    """Configuration the node cannot honour: one line, exit status 2."""
+
 
 #: every name the node accepts: the spec's and the standard ROS ones
 KNOWN_NAMES = frozenset(s.name for s in MODEL_SPECS + NODE_SPECS) | ROS_KEYS

@@ -1,0 +1,136 @@
+"""The node's outputs: both models' nav_msgs/Odometry with their covariances, and /tf."""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
+
+from ..model.covariance import STALE_TWIST_VARIANCE, twist_covariance_6x6
+from ..model.models import OdometryModel
+from ..model.parameters import NodeSettings
+from ..model.stepping import NS, FixedRateStepper
+from .params import StartupError
+
+#: indices of (x, y, yaw) in the row-major 6x6 Odometry covariance
+_PLANAR = [0, 1, 5, 6, 7, 11, 30, 31, 35]
+
+
+def quaternion_z(theta: float) -> tuple[float, float]:
+    return math.sin(0.5 * theta), math.cos(0.5 * theta)
+
+
+def publisher_options() -> dict:
+    """No QoS-event handlers (each one is polled in every executor wake-up); QoS overrides
+    (qos_overrides./topic.publisher.<policy>) as rclpy reads them."""
+    return {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False),
+            "qos_overriding_options": QoSOverridingOptions.with_default_policies()}
+
+
+class TfBroadcaster:
+    """``odom_frame`` -> ``base_frame`` on /tf from one model's pose (``tf_model``)."""
+
+    def __init__(self, node: Node, cfg: NodeSettings) -> None:
+        try:
+            from geometry_msgs.msg import TransformStamped
+            from tf2_msgs.msg import TFMessage
+        except ImportError as exc:
+            raise StartupError(
+                f"publish_tf is true but the message package tf2_msgs is missing ({exc}): "
+                "install it (ros-jazzy-tf2-msgs) or set publish_tf:=false") from None
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        # tf2's broadcaster QoS: reliable, volatile, depth 100
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self._pub = node.create_publisher(TFMessage, "/tf", qos, **publisher_options())
+        tf = TransformStamped()
+        tf.header.frame_id = cfg.odom_frame
+        tf.child_frame_id = cfg.base_frame
+        self._msg = TFMessage(transforms=[tf])
+        self.model_index = 0 if cfg.tf_model == "dynamics" else 1
+
+    def publish(self, sec: int, nanosec: int, pose: Sequence[float]) -> None:
+        x, y, th = pose[:3]
+        tf = self._msg.transforms[0]
+        tf.header.stamp.sec = sec
+        tf.header.stamp.nanosec = nanosec
+        tf.transform.translation.x = x
+        tf.transform.translation.y = y
+        tf.transform.rotation.z, tf.transform.rotation.w = quaternion_z(th)
+        self._pub.publish(self._msg)
+
+
+class OdometryOutputs:
+    """``odom`` (dynamics model) and ``odom_kinematic`` (baseline) with the propagated pose
+    covariance (inflated while the inputs are stale), and /tf with ``publish_tf``."""
+
+    def __init__(self, node: Node, cfg: NodeSettings) -> None:
+        self._node = node
+        self._stale_factor = cfg.stale_covariance_factor
+        self._msgs = tuple(self._template(cfg) for _ in range(2))
+        self._pubs = tuple(node.create_publisher(Odometry, topic, 10, **publisher_options())
+                           for topic in ("odom", "odom_kinematic"))
+        self._twist_cov = {False: (twist_covariance_6x6(cfg.twist_covariance_diagonal),
+                                   twist_covariance_6x6(
+                                       cfg.kinematic_twist_covariance_diagonal)),
+                           True: (twist_covariance_6x6([STALE_TWIST_VARIANCE] * 6),) * 2}
+        self._pose_other = [cfg.pose_covariance_diagonal[k] for k in (2, 3, 4)]
+        self._twist_state: dict[int, bool] = {}
+        self._tf = TfBroadcaster(node, cfg) if cfg.publish_tf else None
+        self.last_published_ns: Optional[int] = None     # stamp of the last odometry sent
+
+    @staticmethod
+    def _template(cfg: NodeSettings) -> Odometry:
+        msg = Odometry()
+        msg.header.frame_id = cfg.odom_frame
+        msg.child_frame_id = cfg.base_frame
+        return msg
+
+    def publish(self, st: FixedRateStepper) -> None:
+        """Both models' state at the stepper's time (nothing before the first step; a state
+        that is not finite resets both models instead)."""
+        if not self._node.context.ok():       # shutting down: nothing to publish to
+            return
+        if st.time_ns is None:
+            return
+        sec, nanosec = divmod(st.time_ns, NS)
+        stale = st.stale
+        factor = self._stale_factor if stale else 1.0
+        models: tuple[OdometryModel, OdometryModel] = (st.dynamics, st.kinematic)
+        covs = (st.dynamics_cov, st.kinematic_cov)
+        states = []
+        for model, cov in zip(models, covs):
+            state = model.pose + model.twist
+            if not (math.isfinite(sum(state)) and np.all(np.isfinite(cov.matrix))):
+                self._node.get_logger().error("model state is not finite: both models reset")
+                st.reset()
+                return
+            states.append(state)
+        for k, (msg, pub) in enumerate(zip(self._msgs, self._pubs)):
+            x, y, th, vx, vy, om = states[k]
+            msg.header.stamp.sec = sec
+            msg.header.stamp.nanosec = nanosec
+            position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
+            position.x = x
+            position.y = y
+            orientation.z, orientation.w = quaternion_z(th)
+            msg.twist.twist.linear.x = vx
+            msg.twist.twist.linear.y = vy
+            msg.twist.twist.angular.z = om
+            pose_cov = msg.pose.covariance       # numpy float64[36]: written in place
+            pose_cov[_PLANAR] = covs[k].matrix.ravel() * factor
+            pose_cov[14] = self._pose_other[0] * factor
+            pose_cov[21] = self._pose_other[1] * factor
+            pose_cov[28] = self._pose_other[2] * factor
+            if self._twist_state.get(k) is not stale:     # only when staleness changes
+                msg.twist.covariance = self._twist_cov[stale][k]
+                self._twist_state[k] = stale
+            pub.publish(msg)
+        if self._tf is not None:
+            self._tf.publish(sec, nanosec, states[self._tf.model_index])
+        self.last_published_ns = st.time_ns
