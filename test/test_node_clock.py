@@ -138,11 +138,13 @@ def test_no_clock_or_a_stopped_clock_is_diagnosed_and_the_queue_bounded(harness)
     assert h.node.stepper.pending_samples == pending
 
 
-@pytest.mark.parametrize("reset", [True, False])
-def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset):
+@pytest.mark.parametrize("reset, timeout_s, jump_s", [(True, 0.5, 60.0), (False, 0.5, 60.0),
+                                                      (True, 3600.0, 7200.0)])
+def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset, timeout_s, jump_s):
     """Issue 17.4: one sample stamped between the last timer call and the jump hid it (no
-    warning, no reset, and the pose drove on for input_timeout_s into the gap: +0.53 m)."""
-    h = harness(interpolate_sim_time=True, reset_on_time_jump=reset)
+    warning, no reset, and the pose drove on for input_timeout_s into the gap: +0.53 m; with
+    input_timeout_s 3600 and a 2 h jump, 360 000 steps in one timer call, a 3.3 s stall)."""
+    h = harness(interpolate_sim_time=True, reset_on_time_jump=reset, input_timeout_s=timeout_s)
     drive_straight(h, 0.0, 2.0)
     h.settle()
     before = pose_of(h.got.odom[-1])
@@ -150,9 +152,11 @@ def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset):
     # a sample received now is stamped after the last tick (and the last timer call)
     h.spin_until(lambda: h.node.clock.sample_time_ns() > h.now_ns, what="steady time to pass")
     h.send(1.0, 1.2)
-    h.set_clock(62 * NS)                            # /clock leaps 60 s ahead
+    h.node.max_cycle_s = 0.0
+    h.set_clock(int((2.0 + jump_s) * NS))           # /clock leaps ahead
     h.settle()
     assert h.node.jumps == 1
+    assert h.node.max_cycle_s < 0.05, h.node.max_cycle_s       # no steps in the gap
     after = pose_of(h.got.odom[-1])
     if reset:
         assert after == (0.0, 0.0, 0.0)

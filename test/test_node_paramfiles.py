@@ -166,3 +166,23 @@ def test_diff_drive_names_get_a_did_you_mean(cli_cmd):
     one_error_line(res, ["wheel_separation_multiplier", "did you mean "
                                                         "'kinematic.tread_multiplier'"])
 
+
+
+def test_the_node_and_the_tools_read_a_file_alike(context, tmp_path):
+    """Issue 17.6: with a ``/**:`` and a ``trackdyn_odom:`` block the node applied both and
+    simulate/replay only the latter (the endpoint moved from (36.5, 22.1) to (91.9, 68.0))."""
+    from trackdyn_odom.tools.paramfile import load
+
+    path = tmp_path / "both.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    terrain.lateral_shear_ratio: 0.4\n"
+                    "    vehicle.mass_kg: 12000.0\n    rate_hz: 50.0\n"
+                    "trackdyn_odom:\n  ros__parameters:\n    vehicle.mass_kg: 12500.0\n")
+    node = OdometryNode(context=context, cli_args=["--ros-args", "--params-file", str(path)])
+    try:
+        params, extras = load(path, extra_keys=["rate_hz"])
+        assert node.params == params
+        assert node.params.terrain.lateral_shear_ratio == 0.4
+        assert node.params.vehicle.mass_kg == 12500.0
+        assert node.cfg.rate_hz == extras["rate_hz"] == 50.0
+    finally:
+        node.destroy_node()

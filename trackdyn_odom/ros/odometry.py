@@ -17,8 +17,8 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from .adaptation import OnlineAdaptation
-from .health import CycleStats, Diagnostics, SimClockTask, SteppingTask, TrackSpeedTask, \
-    ValuesTask
+from .health import CycleStats, Diagnostics, HealthTask, SimClockTask, SteppingTask, \
+    TrackSpeedTask, ValuesTask
 from .inputs import JUMP_SPEEDUP, InputClock, InputStats, JointStateInput, NodeInput, \
     TrackSpeedSink, track_speed_input
 from .params import StartupError, declare_all, params_files as ros_params_files, \
@@ -51,30 +51,17 @@ class OdometryNode(Node):
         self._sim = bool(self.get_parameter("use_sim_time").value)
         self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s, cfg)
         self._load_kernels()
-        timeout_ns = self.stepper.input_timeout_ns
-        # inputs
-        self.clock = InputClock(self, self._sim, cfg.interpolate_sim_time, timeout_ns)
+        self.clock = InputClock(self, self._sim, cfg.interpolate_sim_time,
+                                self.stepper.input_timeout_ns)
         self._adapt: Optional[OnlineAdaptation] = None
         if cfg.adapt:
             self._adapt = OnlineAdaptation(self, self.params, cfg, self.stepper,
                                            self.clock.now_ns)
         self.stats = InputStats(self.get_logger())
-        radius = self.params.vehicle.sprocket_radius_m
-        scale = radius if (cfg.input_unit == "radps" or cfg.input == "joint_states") else 1.0
-        sink = TrackSpeedSink(self.stepper, self.clock, self.stats,
-                              (cfg.left_sign * scale, cfg.right_sign * scale),
-                              cfg.max_track_speed_mps,
-                              self._adapt.on_sample if self._adapt is not None else None)
-        self.inputs: list[NodeInput] = [track_speed_input(self, cfg, sink, self.clock,
-                                                          self.stats, radius, timeout_ns)]
-        # outputs and health
+        self.inputs: list[NodeInput] = [self._track_speed_input()]
         self.outputs = OdometryOutputs(self, cfg)
         self.cycle = CycleStats()
-        tasks = ([SimClockTask(self, cfg, self.stepper)] if self._sim else []) + [
-            TrackSpeedTask(cfg, self.stepper, self.stats), SteppingTask(self.stepper, self.cycle)]
-        if self._adapt is not None:
-            tasks.append(ValuesTask(self._adapt.diagnostics))
-        self.health = Diagnostics(self, cfg, tasks)
+        self.health = Diagnostics(self, cfg, self._health_tasks())
         self._warn_unused_qos_overrides(given)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._waiting_logged = False
@@ -143,6 +130,24 @@ class OdometryNode(Node):
         if compiled:
             self.get_logger().info(f"model kernels compiled in {compiled[0]:.1f} s (cached "
                                    "for the next start)")
+
+    def _track_speed_input(self) -> NodeInput:
+        cfg, radius = self.cfg, self.params.vehicle.sprocket_radius_m
+        scale = radius if (cfg.input_unit == "radps" or cfg.input == "joint_states") else 1.0
+        sink = TrackSpeedSink(self.stepper, self.clock, self.stats,
+                              (cfg.left_sign * scale, cfg.right_sign * scale),
+                              cfg.max_track_speed_mps,
+                              self._adapt.on_sample if self._adapt is not None else None)
+        return track_speed_input(self, cfg, sink, self.clock, self.stats, radius,
+                                 self.stepper.input_timeout_ns)
+
+    def _health_tasks(self) -> list[HealthTask]:
+        cfg, st = self.cfg, self.stepper
+        tasks: list[HealthTask] = [SimClockTask(self, cfg, st)] if self._sim else []
+        tasks += [TrackSpeedTask(cfg, st, self.stats), SteppingTask(st, self.cycle)]
+        if self._adapt is not None:
+            tasks.append(ValuesTask(self._adapt.diagnostics))
+        return tasks
 
     # -- what tests and tools read -----------------------------------------------------------
     @property
