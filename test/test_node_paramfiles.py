@@ -118,6 +118,17 @@ def test_an_alias_bomb_is_refused_before_rcl_sees_it(cli_cmd, tmp_path):
     assert time.monotonic() - t0 < 20.0
 
 
+def test_an_alias_bomb_in_cli_args_is_refused_before_rcl_sees_it(context, tmp_path):
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 10)]
+    path = tmp_path / "bomb.yaml"
+    path.write_text("\n".join(lines) + "\n/**:\n  ros__parameters: {}\n")
+    t0 = time.monotonic()
+    with pytest.raises(StartupError, match="aliases"):
+        OdometryNode(context=context, cli_args=["--ros-args", "--params-file", str(path)])
+    assert time.monotonic() - t0 < 5.0
+
+
 def test_a_shared_bringup_file_with_other_nodes_and_qos_overrides(context, tmp_path):
     """Before: other nodes' names under ``/**`` and ``qos_overrides.*`` made the node exit 2."""
     path = tmp_path / "bringup.yaml"

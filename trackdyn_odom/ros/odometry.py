@@ -42,11 +42,15 @@ class OdometryNode(Node):
         """``params_files``: the ``--params-file`` paths of the process's ROS arguments (those of
         ``cli_args`` are found here), read as rcl reads them to know which names came from a
         shared key and to refuse a file without an entry for this node."""
+        files = list(params_files) + ros_params_files(kwargs.get("cli_args") or [])
+        try:        # read (and hostile ones refused) before rcl parses cli_args' files
+            sections = [(f, parameter_sections(f)) for f in files]
+        except ParameterError as exc:
+            raise StartupError(str(exc)) from None
         # every name given by -p or a params file becomes visible (refuse_unknown)
         kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(NODE_NAME, **kwargs)
-        given = self._configure(list(params_files)
-                                + ros_params_files(kwargs.get("cli_args") or []))
+        given = self._configure(sections)
         cfg = self.cfg
         self._sim = bool(self.get_parameter("use_sim_time").value)
         self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s, cfg)
@@ -78,11 +82,11 @@ class OdometryNode(Node):
                if cfg.publish_tf else ""))
 
     # -- configuration -----------------------------------------------------------------------
-    def _configure(self, files: list[str]) -> list[str]:
+    def _configure(self, sections: list[tuple[str, dict[str, dict[str, Any]]]]) -> list[str]:
         """``self.params`` and ``self.cfg`` from the declared parameters; returns the names
         given. Raises StartupError (one line) for anything the node cannot honour."""
         try:
-            foreign = self._read_params_files(files)
+            foreign = self._foreign_names(sections)
         except ParameterError as exc:
             raise StartupError(str(exc)) from None
         log = self.get_logger()
@@ -104,11 +108,11 @@ class OdometryNode(Node):
             raise StartupError(f"invalid parameter {exc}") from None
         return given
 
-    def _read_params_files(self, files: Sequence[str]) -> frozenset[str]:
-        """Names of other nodes that shared keys of ``files`` give (ignored); raises
+    def _foreign_names(self, per_file: list[tuple[str, dict[str, dict[str, Any]]]]
+                       ) -> frozenset[str]:
+        """Names of other nodes that shared keys of the params files give (ignored); raises
         ParameterError for a file without an entry for this node."""
         fqn = self.get_fully_qualified_name()
-        per_file = [(f, parameter_sections(f)) for f in files]
         for f, sections in per_file:
             if not any(key_matches(k, fqn) for k in sections):
                 raise ParameterError(no_entry_message(f, sections, fqn))
