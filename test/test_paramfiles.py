@@ -73,6 +73,21 @@ def test_reader_resolves_keys_as_rcl_does(context, tmp_path, files, namespace, n
     assert resolved.values == expected, (resolved.keys, fqn)
 
 
+@pytest.mark.parametrize("text, namespace", [
+    ("ugv1:\n  trackdyn_odom:\n    ros__parameters:\n      a: 1\n"
+     "/**:\n  ros__parameters:\n    a: 2\n    b: 2\n", "/ugv1"),
+    ("/ugv1:\n  '*':\n    ros__parameters:\n      a: 1\n"
+     "  trackdyn_odom:\n    ros__parameters:\n      a: 3\n", "/ugv1"),
+    ("/**:\n  ros__parameters:\n    a: 2\nugv1:\n  trackdyn_odom:\n    ros__parameters:\n"
+     "      a: 1\n", "/ugv1"),
+])
+def test_nested_namespaces_as_rcl_reads_them(context, tmp_path, text, namespace):
+    path = tmp_path / "nested.yaml"
+    path.write_text(text)
+    expected, fqn = _rcl_values(context, [path], namespace, "trackdyn_odom")
+    assert resolve(parameter_sections(path), fqn).values == expected
+
+
 def test_tools_read_a_wildcard_and_a_node_block_as_the_node_does(tmp_path):
     """Issue 17.6: simulate/replay took the trackdyn_odom block and ignored /** (endpoint
     (91.9, 68.0) instead of the node's (36.5, 22.1))."""

@@ -234,15 +234,30 @@ def parameter_sections(path: str | Path) -> dict[str, dict[str, Any]]:
     sections: dict[str, dict[str, Any]] = {}
     try:
         for key, block in doc.items():
-            _check_node_key(key)
-            if not isinstance(block, dict) or not isinstance(block.get("ros__parameters"),
-                                                              dict):
-                raise ParameterError(f"node key {_short(key)}: expected 'ros__parameters:' "
-                                     "with a mapping of parameters under it")
-            sections[key] = _flatten(block["ros__parameters"])
+            _node_sections(_check_node_key(key), block, sections)
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
     return sections
+
+
+def _node_sections(key: str, block: Any, out: dict[str, dict[str, Any]]) -> None:
+    """The sections under ``key``: its ``ros__parameters``, or, as rcl reads nested
+    namespaces (``ugv1: {trackdyn_odom: {ros__parameters: ...}}``), those of its children."""
+    if isinstance(block, dict) and "ros__parameters" in block:
+        if not isinstance(block["ros__parameters"], dict):
+            raise ParameterError(f"node key {_short(key)}: 'ros__parameters' must be a "
+                                 "mapping of parameters")
+        extra = [k for k in block if k != "ros__parameters"]
+        if extra:
+            raise ParameterError(f"node key {_short(key)}: {_short(extra[0])} beside "
+                                 "'ros__parameters'")
+        out.setdefault(key, {}).update(_flatten(block["ros__parameters"]))
+        return
+    if not isinstance(block, dict) or not block:
+        raise ParameterError(f"node key {_short(key)}: expected 'ros__parameters:' with a "
+                             "mapping of parameters under it")
+    for sub, child in block.items():
+        _node_sections(key.rstrip("/") + "/" + _check_node_key(sub).strip("/"), child, out)
 
 
 def _refuse_aliases(raw: bytes) -> None:
