@@ -637,7 +637,7 @@ def markdown_table(specs: tuple[Spec, ...]) -> str:
 def did_you_mean(name: str) -> str:
     """`` (did you mean 'x'?)`` for a mistyped name of ours or a name of diff_drive_controller
     or robot_localization (:data:`OTHER_PACKAGE_NAMES`); else empty."""
-    other = OTHER_NAMES.get(name) or OTHER_NAMES.get(name.rsplit(".", 1)[-1])
+    other = OTHER_NAMES.get(name)
     if other is not None:
         return f" (did you mean {other}?)"
     names = sorted(s.name for s in MODEL_SPECS + NODE_SPECS)
