@@ -271,7 +271,7 @@ def _refuse_aliases(raw: bytes) -> None:
         for token in yaml.scan(text, Loader=yaml.SafeLoader):
             if isinstance(token, (yaml.AliasToken, yaml.AnchorToken)):
                 mark = "&" if isinstance(token, yaml.AnchorToken) else "*"
-                raise YamlRefused(f"YAML anchors and aliases ({mark}{_short(token.value, 20)} at "
+                raise YamlRefused(f"YAML anchors and aliases ({mark}{str(token.value)[:20]} at "
                                   f"line {token.start_mark.line + 1}) are not allowed in a "
                                   "parameter file: rcl refuses them")
     except yaml.YAMLError:
