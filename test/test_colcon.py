@@ -81,3 +81,6 @@ def test_installed_node_runs_with_params_file(install_space):
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, err
     assert "Traceback" not in err
+    # a new install path compiles anew: the node says so once, and when it is done
+    assert err.count("compiling the model kernels") == 1, err
+    assert "model kernels compiled in" in err, err
