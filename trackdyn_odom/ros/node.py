@@ -42,7 +42,10 @@ topics:
 
 Every parameter is read-only and set at start-up with -p or a params file (the files in the
 package's config/ directory, or one written by `trackdyn-odom calibrate`). Unknown names and
-values out of range are refused with one line and exit status 2.
+values out of range are refused with one line and exit status 2. A params file applies as
+rcl reads it: under /**, trackdyn_odom, /ns/trackdyn_odom or /**/trackdyn_odom (the shipped
+and written files use /**, any name and namespace); a file with no entry for the node is
+refused. `trackdyn-odom warmup` once after installing makes the first start warm.
 
 node parameters (name = default [unit]):
 {node_params}
