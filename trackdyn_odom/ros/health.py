@@ -111,6 +111,42 @@ class TrackSpeedTask(HealthTask):
         stats.new_window()
 
 
+class GyroTask(HealthTask):
+    """The gyro (``heading_source: imu``): never received, stale, refused readings — each a
+    WARN, since the heading then comes from the models (the pose stays continuous) — and its
+    bias estimate."""
+
+    def __init__(self, cfg: NodeSettings, stepper: FixedRateStepper) -> None:
+        self._topic = cfg.imu_topic
+        self._timeout_s = cfg.imu_timeout_s
+        self._stepper = stepper
+        self._refused_before: dict[str, int] = {}
+
+    def run(self, report: Report) -> None:
+        st = self._stepper
+        g = st.gyro
+        assert g is not None
+        last = g.last_ns
+        age = None if last is None else max(0.0, (report.now_ns - last) / NS)
+        if age is None:
+            report.warns.append(f"gyro ({self._topic}) never received: heading from the models")
+        elif age > self._timeout_s:
+            report.warns.append(f"gyro stale ({age:.2f} s): heading from the models")
+        new = {k: v - self._refused_before.get(k, 0) for k, v in g.refused.items()}
+        self._refused_before = dict(g.refused)
+        if any(new.values()):
+            report.warns.append("gyro readings refused (" + ", ".join(
+                f"{n} {k.replace('_', ' ')}" for k, n in new.items() if n) + ")")
+        report.values.update({
+            "heading_from": "imu" if st.gyro_used else "model",
+            "imu_age_s": "never" if age is None else f"{age:.3f}",
+            "imu_bias_radps": f"{g.bias.bias_radps:.5f}",
+            "imu_bias_estimated": "yes" if g.bias.known else "no (no standstill yet)",
+            "imu_readings": str(g.accepted),
+            **{f"imu_refused_{k}": str(v) for k, v in g.refused.items()},
+        })
+
+
 class CycleStats:
     """The stepping timer's cost: model step time and the longest cycle, per period and in
     all; clock jumps seen."""

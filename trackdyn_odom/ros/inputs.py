@@ -4,9 +4,9 @@ Every input is a :class:`NodeInput`: it creates its subscriptions, turns message
 and hands them on; the node keeps a list of them (``OdometryNode.inputs``) and resets them all
 on ``~/reset``. Track speeds, from :class:`SprocketSpeedInput` (two Float64) or
 :class:`JointStateInput`, all end in one :class:`TrackSpeedSink` (scaled, checked, queued in
-the stepper and the adaptation). A further input — e.g. a gyro's ``sensor_msgs/Imu`` yaw rate —
-is one more NodeInput class beside these, with a sink of its own, stamping its samples with the
-same :class:`InputClock`; the position reference is :mod:`.adaptation`'s.
+the stepper and the adaptation). The gyro (:class:`ImuInput`, ``heading_source: imu``) stamps
+its readings with the same :class:`InputClock` and hands them to the stepper, which checks
+them; the position reference is :mod:`.adaptation`'s.
 """
 from __future__ import annotations
 
@@ -20,9 +20,10 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64
 
+from ..model.gyro import yaw_rate_of
 from ..model.parameters import NodeSettings
 from ..model.stepping import NS, FixedRateStepper, PositionDifferentiator
 
@@ -275,6 +276,37 @@ class JointStateInput(NodeInput):
                 self._logger.warning(f"{SIDES[side]} joint position jumped to {position:g} "
                                      "rad (encoder reset?): new baseline",
                                      throttle_duration_sec=5.0)
+
+
+class ImuInput(NodeInput):
+    """``imu_topic``, sensor_msgs/Imu: the angular velocity about ``imu_yaw_axis`` (the
+    vehicle's +z) as the heading's rate, stamped on arrival like the track speeds. The stepper
+    refuses readings that are not finite, saturated or jump (counted there, diagnosed by
+    :class:`~.health.GyroTask`); orientation and acceleration are not read."""
+
+    def __init__(self, node: Node, cfg: NodeSettings, stepper: FixedRateStepper,
+                 clock: InputClock) -> None:
+        self._topic = cfg.imu_topic
+        self._axis = cfg.imu_yaw_axis
+        self._stepper = stepper
+        self._clock = clock
+        self._logger = node.get_logger()
+        self.messages = 0                   # Imu messages received
+        node.create_subscription(Imu, cfg.imu_topic, self._on_imu, input_qos(cfg),
+                                 **_subscription_options())
+
+    def describe(self) -> str:
+        return f"{self._topic} ({self._axis}) for the heading"
+
+    def _on_imu(self, msg: Imu) -> None:
+        self.messages += 1
+        av = msg.angular_velocity
+        w = yaw_rate_of(float(av.x), float(av.y), float(av.z), self._axis)
+        why = self._stepper.add_gyro(self._clock.sample_time_ns(), w)
+        if why:
+            self._logger.warning(f"gyro reading {w!r} rad/s refused ({why.replace('_', ' ')}): "
+                                 "heading from the models while no good reading is fresh",
+                                 throttle_duration_sec=5.0)
 
 
 def track_speed_input(node: Node, cfg: NodeSettings, sink: TrackSpeedSink, clock: InputClock,

@@ -17,10 +17,10 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from .adaptation import OnlineAdaptation
-from .health import CycleStats, Diagnostics, HealthTask, SimClockTask, SteppingTask, \
-    TrackSpeedTask, ValuesTask
-from .inputs import JUMP_SPEEDUP, InputClock, InputStats, JointStateInput, NodeInput, \
-    TrackSpeedSink, track_speed_input
+from .health import CycleStats, Diagnostics, GyroTask, HealthTask, SimClockTask, \
+    SteppingTask, TrackSpeedTask, ValuesTask
+from .inputs import JUMP_SPEEDUP, ImuInput, InputClock, InputStats, JointStateInput, \
+    NodeInput, TrackSpeedSink, track_speed_input
 from .params import StartupError, declare_all, params_files as ros_params_files, \
     refuse_unknown
 from .publishing import OdometryOutputs
@@ -63,6 +63,9 @@ class OdometryNode(Node):
                                            self.clock.now_ns)
         self.stats = InputStats(self.get_logger())
         self.inputs: list[NodeInput] = [self._track_speed_input()]
+        if cfg.heading_source == "imu":
+            self.inputs.append(ImuInput(self, cfg, self.stepper, self.clock))
+        self._gyro_used = False
         self.outputs = OdometryOutputs(self, cfg)
         self.cycle = CycleStats()
         self.health = Diagnostics(self, cfg, self._health_tasks())
@@ -149,6 +152,8 @@ class OdometryNode(Node):
         cfg, st = self.cfg, self.stepper
         tasks: list[HealthTask] = [SimClockTask(self, cfg, st)] if self._sim else []
         tasks += [TrackSpeedTask(cfg, st, self.stats), SteppingTask(st, self.cycle)]
+        if st.gyro is not None:
+            tasks.append(GyroTask(cfg, st))
         if self._adapt is not None:
             tasks.append(ValuesTask(self._adapt.diagnostics))
         return tasks
@@ -240,6 +245,14 @@ class OdometryNode(Node):
                         + f" > input_timeout_s = {self.cfg.input_timeout_s:g}): "
                           "holding the pose, twist zero with variance "
                           f"{STALE_TWIST_VARIANCE:g}")
+        if st.gyro is not None and res.steps and st.gyro_used != self._gyro_used:
+            self._gyro_used = st.gyro_used
+            if st.gyro_used:
+                log.info(f"heading from the gyro ({self.cfg.imu_topic})")
+            else:
+                log.warning(f"no fresh good gyro reading on {self.cfg.imu_topic} (within "
+                            f"imu_timeout_s = {self.cfg.imu_timeout_s:g} s): heading from the "
+                            "models' own yaw rate, pose continuous")
         if res.became_fresh:
             log.info("sprocket speeds received: odometry running")
         elif st.stale and not self._waiting_logged and st.total_steps == 0:

@@ -11,7 +11,6 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..model.covariance import STALE_TWIST_VARIANCE, twist_covariance_6x6
-from ..model.models import OdometryModel
 from ..model.parameters import NodeSettings
 from ..model.stepping import NS, FixedRateStepper
 from .params import StartupError
@@ -75,9 +74,12 @@ class OdometryOutputs:
         self._msgs = tuple(self._template(cfg) for _ in range(2))
         self._pubs = tuple(node.create_publisher(Odometry, topic, 10, **publisher_options())
                            for topic in ("odom", "odom_kinematic"))
-        self._twist_cov = {False: (twist_covariance_6x6(cfg.twist_covariance_diagonal),
-                                   twist_covariance_6x6(
-                                       cfg.kinematic_twist_covariance_diagonal)),
+        twist = [list(cfg.twist_covariance_diagonal),
+                 list(cfg.kinematic_twist_covariance_diagonal)]
+        if cfg.heading_source == "imu":
+            for t in twist:                 # ω is the gyro's: so is its variance
+                t[5] = cfg.imu_yaw_rate_variance
+        self._twist_cov = {False: (twist_covariance_6x6(twist[0]), twist_covariance_6x6(twist[1])),
                            True: (twist_covariance_6x6([STALE_TWIST_VARIANCE] * 6),) * 2}
         self._pose_other = [cfg.pose_covariance_diagonal[k] for k in (2, 3, 4)]
         self._twist_state: dict[int, bool] = {}
@@ -101,11 +103,10 @@ class OdometryOutputs:
         sec, nanosec = divmod(st.time_ns, NS)
         stale = st.stale
         factor = self._stale_factor if stale else 1.0
-        models: tuple[OdometryModel, OdometryModel] = (st.dynamics, st.kinematic)
         covs = (st.dynamics_cov, st.kinematic_cov)
         states = []
-        for model, cov in zip(models, covs):
-            state = model.pose + model.twist
+        for name, cov in zip(("dynamics", "kinematic"), covs):
+            state = st.state_of(name)           # with the gyro: its heading
             if not (math.isfinite(sum(state)) and np.all(np.isfinite(cov.matrix))):
                 self._node.get_logger().error("model state is not finite: both models reset")
                 st.reset()

@@ -1,0 +1,96 @@
+"""The gyro in the live node (heading_source imu), with the real rclpy and DDS: the heading
+follows the gyro, the bias is learnt at standstill, a silent or bad gyro falls back to the
+models' heading with a WARN and a continuous pose, and the covariance says whose heading it is.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import Imu
+
+from roshelpers import pose_of
+
+
+def _imu(w: float, axis: str = "z") -> Imu:
+    msg = Imu()
+    setattr(msg.angular_velocity, axis, float(w))
+    return msg
+
+
+def _drive(h, imu_pub, t0_s, seconds, ul, ur, w, gyro=True, clock_hz=50.0):
+    """Speeds and (optionally) gyro readings at 50 Hz, /clock at the same ticks."""
+    for k in range(1, int(seconds * clock_hz) + 1):
+        t = t0_s + k / clock_hz
+        h.set_clock(int(round(t * 1e9)))
+        h.send(ul, ur)
+        if gyro:
+            n = h.node.inputs[-1].messages
+            imu_pub.publish(_imu(w() if callable(w) else w))
+            h.spin_until(lambda: h.node.inputs[-1].messages > n, what="imu")
+    return t0_s + seconds
+
+
+@pytest.fixture
+def gyro_node(harness):
+    h = harness(heading_source="imu", imu_topic="imu/data", input_timeout_s=0.5,
+                imu_timeout_s=0.2)
+    pub = h.tester.create_publisher(Imu, "imu/data", 10)
+    h.wait_for(lambda: pub.get_subscription_count() > 0, what="imu discovery")
+    return h, pub
+
+
+def test_the_heading_follows_the_gyro_and_the_bias_is_learnt_at_standstill(gyro_node):
+    h, pub = gyro_node
+    rng = np.random.default_rng(2)
+    # 2 s standing still: the gyro reads its bias (0.02 rad/s) with a little noise
+    t = _drive(h, pub, 0.0, 2.0, 0.0, 0.0, lambda: 0.02 + 0.002 * rng.standard_normal())
+    vals = h.diagnostics_when(lambda v: v.get("imu_bias_estimated") == "yes")
+    assert float(vals["imu_bias_radps"]) == pytest.approx(0.02, abs=0.003)
+    # straight on the tracks, but the gyro says the hull turns at 0.3 rad/s (+ its bias)
+    _drive(h, pub, t, 4.0, 1.0, 1.0, 0.32)
+    h.settle()
+    x, y, th = pose_of(h.got.odom[-1])
+    xk, yk, thk = pose_of(h.got.odom_kinematic[-1])
+    assert th == pytest.approx(0.3 * 4.0, abs=0.05) and thk == pytest.approx(th, abs=0.02)
+    assert h.got.odom[-1].twist.twist.angular.z == pytest.approx(0.3, abs=0.01)
+    # the position integrates the body velocity along the gyro's heading: an arc
+    assert math.hypot(xk, yk) == pytest.approx(2 * (4.0 / 1.2) * math.sin(0.6), rel=0.03)
+    vals = h.diagnostics_when(lambda v: v.get("heading_from") == "imu")
+    assert vals["imu_refused_not_finite"] == "0"
+    cov = h.got.odom[-1].twist.covariance
+    assert cov[35] == pytest.approx(h.node.cfg.imu_yaw_rate_variance)   # the gyro's ω
+
+
+def test_a_silent_or_bad_gyro_falls_back_with_a_warn_and_a_continuous_pose(gyro_node):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    h, pub = gyro_node
+    t = _drive(h, pub, 0.0, 1.0, 1.0, 1.2, 0.5)
+    t = _drive(h, pub, t, 1.0, 1.0, 1.2, 0.0, gyro=False)      # the gyro falls silent
+    h.settle()
+    vals = h.diagnostics_when(lambda v: v.get("heading_from") == "model")
+    status = h.got.diagnostics[-1].status[0]
+    assert status.level == DiagnosticStatus.WARN and "gyro stale" in status.message
+    # NaN, saturated and jumping readings are refused and counted, never published
+    for w in (float("nan"), 100.0, 0.5, 9.0):
+        n = h.node.inputs[-1].messages
+        pub.publish(_imu(w))
+        h.spin_until(lambda: h.node.inputs[-1].messages > n, what="imu")
+    _drive(h, pub, t, 1.0, 1.0, 1.2, 0.5)
+    h.settle()
+    vals = h.diagnostics_when(lambda v: v.get("imu_refused_jump") == "1")
+    assert vals["imu_refused_not_finite"] == "1" and vals["imu_refused_saturated"] == "1"
+    poses = np.array([pose_of(m) for m in h.got.odom])
+    assert np.all(np.isfinite(poses))
+    step = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    assert step.max() < 0.1 and np.abs(np.diff(poses[:, 2])).max() < 0.05     # continuous
+
+
+def test_a_model_heading_node_ignores_no_imu_and_keeps_its_heading(harness):
+    """Without heading_source imu the node subscribes to no gyro (and publishes its models'
+    own heading, as before)."""
+    h = harness()
+    assert not any(type(i).__name__ == "ImuInput" for i in h.node.inputs)
+    assert h.node.stepper.gyro is None
