@@ -174,6 +174,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _bounded("--hours", args.hours, 0.0, MAX_HOURS, low_open=True)
     _bounded("--node-seconds", args.node_seconds, 0.0, MAX_NODE_SECONDS)
     _bounded("--adapt-seconds", args.adapt_seconds, 0.0, MAX_NODE_SECONDS)
+    _bounded("--gyro-seconds", args.gyro_seconds, 0.0, MAX_NODE_SECONDS)
     if args.output:
         _output_file(args.output)
     report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy)
@@ -189,6 +190,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 adapting["node_cpu_percent_of_one_core"]
                 - plain["node_cpu_percent_of_one_core"], 2),
             "extra_latency_p99_ms": round(adapting["input_to_odom_latency_ms"]["p99"]
+                                          - plain["input_to_odom_latency_ms"]["p99"], 2)}
+    if args.gyro_seconds > 0:
+        # the same run: the node without and with a 200 Hz gyro for its heading
+        plain, gyro = node_load(args.gyro_seconds), node_load(args.gyro_seconds, gyro_hz=200.0)
+        report["node_gyro"] = {
+            "without": plain, "with": gyro,
+            "extra_cpu_percent_of_one_core": round(
+                gyro["node_cpu_percent_of_one_core"] - plain["node_cpu_percent_of_one_core"], 2),
+            "extra_latency_p99_ms": round(gyro["input_to_odom_latency_ms"]["p99"]
                                           - plain["input_to_odom_latency_ms"]["p99"], 2)}
     text = json_text(report)
     print(text)
@@ -627,6 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the accuracy runs (50x finer reference)")
     p.add_argument("--adapt-seconds", type=float, default=60.0,
                    help="length of the node-with-adaptation comparison (0 skips it; default 60)")
+    p.add_argument("--gyro-seconds", type=float, default=30.0,
+                   help="length of the node-with-a-200-Hz-gyro comparison (0 skips it; "
+                        "default 30)")
     p.add_argument("--node-seconds", type=float, default=20.0,
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--output", metavar="JSON", help="also write the report here")

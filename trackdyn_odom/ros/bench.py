@@ -46,25 +46,30 @@ def _tree_cpu_s(pid: int) -> float:
 
 
 def node_load(seconds: float = 20.0, input_hz: float = 50.0,
-              adapt: bool = False) -> dict[str, Any]:
+              adapt: bool = False, gyro_hz: float = 0.0) -> dict[str, Any]:
     """CPU of the node process and input-to-odometry latency, 100 Hz, both inputs at 50 Hz.
 
     The node runs as its own process (``trackdyn-odom node``, wall clock, default parameters)
     on a private ROS domain; this process publishes the inputs and receives the odometry.
     Latency: from publishing a left/right pair to receiving the next ``odom`` message. With
     ``adapt``, the node adapts online (window 60 s, period 5 s) to a 10 Hz reference (the
-    kinematic path of the inputs) and the CPU includes its fit worker process.
+    kinematic path of the inputs) and the CPU includes its fit worker process. With
+    ``gyro_hz`` > 0 the node takes its heading from a gyro (``heading_source: imu``) on
+    ``imu/data``, published at that rate.
     """
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Imu
     from std_msgs.msg import Float64
 
     domain = 150 + os.getpid() % 80
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
-    if adapt:
-        cmd += ["--ros-args", "-p", "adapt:=true"]
+    ros_args = (["-p", "adapt:=true"] if adapt else []) + \
+        (["-p", "heading_source:=imu"] if gyro_hz > 0 else [])
+    if ros_args:
+        cmd += ["--ros-args", *ros_args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     ctx = rclpy.Context()
@@ -84,6 +89,8 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
     left = node.create_publisher(Float64, "left_sprocket_speed", 10)
     right = node.create_publisher(Float64, "right_sprocket_speed", 10)
     reference = node.create_publisher(Odometry, "reference/odom", 10)
+    imu = node.create_publisher(Imu, "imu/data", 10)
+    imu_msg = Imu()
     pose = [0.0, 0.0, 0.0]
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
@@ -96,9 +103,13 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
 
         def drive(duration: float, record: bool) -> None:
             t_end = time.monotonic() + duration
-            next_pub = time.monotonic()
+            next_pub = next_imu = time.monotonic()
             k = 0
             while time.monotonic() < t_end:
+                if gyro_hz > 0 and time.monotonic() >= next_imu:
+                    imu_msg.angular_velocity.z = 0.4 / 1.64
+                    imu.publish(imu_msg)
+                    next_imu += 1.0 / gyro_hz
                 if time.monotonic() >= next_pub:
                     u = 2.0 + 0.5 * math.sin(0.2 * k / input_hz)
                     left.publish(Float64(data=u - 0.2))
@@ -117,7 +128,8 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
                         pending.append(time.perf_counter())
                     next_pub += 1.0 / input_hz
                     k += 1
-                executor.spin_once(timeout_sec=max(0.0, min(0.002, next_pub - time.monotonic())))
+                wake = min(next_pub, next_imu) if gyro_hz > 0 else next_pub
+                executor.spin_once(timeout_sec=max(0.0, min(0.002, wake - time.monotonic())))
 
         drive(3.0, record=False)                 # warm-up
         latencies.clear()
@@ -139,7 +151,8 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
         "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
                  f"{seconds:g} s measured" + (", adapting to a 10 Hz reference (window 60 s, "
                                               "period 5 s), fit worker included" if adapt
-                                              else ""),
+                                              else "")
+                 + (f", heading from a gyro at {gyro_hz:g} Hz" if gyro_hz > 0 else ""),
         "node_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
         "odom_rate_hz": round(received[0] / (wall1 - wall0), 1),
         "input_to_odom_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),
