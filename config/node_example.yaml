@@ -31,6 +31,13 @@
     # covariances (robot_localization reads them; 1e6 marks an unobserved axis)
     twist_covariance_diagonal: [0.001, 0.001, 1.0e+6, 1.0e+6, 1.0e+6, 0.01]
     kinematic_twist_covariance_diagonal: [0.001, 0.001, 1.0e+6, 1.0e+6, 1.0e+6, 0.01]
+    # the gyro for the heading (sensor_msgs/Imu), off by default: with it, fuse odom's v_x, v_y
+    # in robot_localization and the IMU's yaw rate once, not odom's yaw rate beside it
+    heading_source: model          # or imu
+    imu_topic: imu/data
+    imu_yaw_axis: z                # the IMU axis pointing up, -z when mounted upside down
+    imu_yaw_scale: 1.0             # `trackdyn-odom calibrate` fits it where the bags have a gyro
+    imu_timeout_s: 0.2
     # online adaptation against a position reference (GNSS/INS), off by default
     adapt: false
     reference_topic: reference/odom
