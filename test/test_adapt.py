@@ -192,3 +192,28 @@ def test_adaptation_does_no_harm_in_the_outage_protocol(cli_cmd, tmp_path, param
     assert res.returncode == 0, res.stderr
     s = json.loads(out.read_text())["outage_summary"]
     assert s["dynamics_adaptive"]["mean_error_m"] <= 1.05 * s["dynamics"]["mean_error_m"]
+
+
+def test_gyro_adaptation_follows_a_terrain_change_through_the_outage(switch_bag):
+    """With a gyro (made from the truth's yaw rate: the scenario bags have none) the
+    gyro-adapted dynamics row keeps fitting after the position reference is withheld, and
+    follows the switch of the lateral shear ratio from the gyro alone."""
+    import dataclasses
+
+    from trackdyn_odom.tools.bagio import Samples
+
+    path, before = switch_bag
+    data = read_bag(path)
+    tr = data.truth
+    data = dataclasses.replace(data, gyro=Samples(tr.t_ns.copy(), tr.yaw_rate_radps()))
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    outage = first + int(50 * NS)          # before the switch: only the gyro sees it
+    rep = outage_replay(data, before, 100.0, AdaptSettings(window_s=30.0), outage)
+    gyro_log = [e for e in rep["log"] if e["model"] == "dynamics_imu"]
+    assert any(e["accepted"] and e["t_s"] > 80.0 for e in gyro_log)   # after the outage start
+    k = [e for e in gyro_log if e["accepted"]][-1]["values"]
+    assert k["terrain.lateral_shear_ratio"] == pytest.approx(0.8, rel=0.15)
+    m = outage_metrics(rep, outage)["models"]
+    assert m["dynamics_imu_adaptive"]["mean_error_m"] < m["dynamics_imu"]["mean_error_m"]
+    pose_log = [e for e in rep["log"] if e["model"] == "dynamics"]
+    assert all(e["t_s"] < 50.0 for e in pose_log)      # the pose reference stops at the outage

@@ -88,9 +88,33 @@ def test_a_silent_or_bad_gyro_falls_back_with_a_warn_and_a_continuous_pose(gyro_
     assert step.max() < 0.1 and np.abs(np.diff(poses[:, 2])).max() < 0.05     # continuous
 
 
-def test_a_model_heading_node_ignores_no_imu_and_keeps_its_heading(harness):
+def test_a_model_heading_node_has_no_gyro_input(harness):
     """Without heading_source imu the node subscribes to no gyro (and publishes its models'
     own heading, as before)."""
     h = harness()
     assert not any(type(i).__name__ == "ImuInput" for i in h.node.inputs)
     assert h.node.stepper.gyro is None
+
+
+def test_gyro_only_adaptation_runs_without_a_reference_and_freezes_with_the_gyro(harness):
+    """adapt_reference gyro: no reference topic at all, the window fills with the gyro; a
+    silent gyro freezes it."""
+    h = harness(heading_source="imu", imu_topic="imu/data", adapt=True,
+                adapt_reference="gyro", adapt_window_s=10.0, adapt_period_s=1.0)
+    pub = h.tester.create_publisher(Imu, "imu/data", 10)
+    h.wait_for(lambda: pub.get_subscription_count() > 0, what="imu discovery")
+    assert h.node.count_subscribers("reference/odom") == 0 and \
+        not h.node.get_subscriptions_info_by_topic("reference/odom")
+    t = _drive(h, pub, 0.0, 2.0, 1.0, 1.4, 0.5)
+    vals = h.diagnostics_when(lambda v: v.get("adapt_state") == "adapting")
+    assert vals["adapt_reference"] == "gyro"
+    assert h.node._adapt is not None and h.node._adapt.adapter.buffer.reference_span_s() > 1.5
+    _drive(h, pub, t, 1.0, 1.0, 1.4, 0.0, gyro=False)
+    h.diagnostics_when(lambda v: v.get("adapt_state", "").startswith("frozen"))
+
+
+def test_gyro_adaptation_needs_the_gyro_subscription():
+    from trackdyn_odom.model.parameters import NodeSettings, ParameterError
+
+    with pytest.raises(ParameterError, match="heading_source = imu"):
+        NodeSettings(adapt=True, adapt_reference="gyro")

@@ -219,6 +219,10 @@ class GyroInput:
         self.accepted += 1
         return ""
 
+    def corrected(self, w_radps: float) -> float:
+        """A reading [rad/s] less the bias, times the scale: the yaw rate it stands for."""
+        return (w_radps - self.bias.bias_radps) * self.scale
+
     @property
     def last_ns(self) -> Optional[int]:
         """Time of the newest reading taken (None: none yet)."""

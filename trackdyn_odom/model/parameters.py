@@ -421,6 +421,11 @@ class NodeSettings(_Checked):
     imu_yaw_rate_variance: float = _p(1.0e-4, "(rad/s)²", "variance of the corrected gyro's "
                                       "yaw rate: the ω part of the twist covariance with the "
                                       "gyro's heading", gt=0.0, le=1.0e6)
+    adapt_reference: str = _p("pose", "–", "what the online fits are fitted to: `pose` the "
+                              "`reference_topic`; `gyro` the gyro's yaw rate alone (needs "
+                              "`heading_source: imu`; adaptation goes on through a GNSS "
+                              "outage); `both` the reference's pose with the gyro's yaw rate",
+                              choices=("pose", "gyro", "both"))
     imu_yaw_axis: str = _p("z", "–", "IMU axis (in the IMU message's frame) that points along the "
                            "vehicle's +z (up), with its sign: `-z` for an IMU mounted upside "
                            "down", choices=("z", "-z", "x", "-x", "y", "-y"))
@@ -445,6 +450,9 @@ class NodeSettings(_Checked):
         for name in ("left_sign", "right_sign"):
             if getattr(self, name) == 0:
                 raise ParameterError(f"{name} = 0: must be 1 or -1")
+        if self.adapt_reference != "pose" and self.heading_source != "imu":
+            raise ParameterError(f"adapt_reference = {self.adapt_reference}: needs "
+                                 "heading_source = imu (the gyro subscription)")
         if self.publish_rate_hz is not None and self.publish_rate_hz > self.rate_hz:
             raise ParameterError(f"publish_rate_hz = {self.publish_rate_hz:g}: must be <= "
                                  f"rate_hz = {self.rate_hz:g} (nothing new to publish)")

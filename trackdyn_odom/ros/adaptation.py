@@ -6,7 +6,10 @@ GNSS/INS driver or a lidar localiser; pose in any fixed frame) and keeps the win
 that it shares no DDS threads with the node, and the numba kernels never hold the node's
 GIL): the stepping timer only hands over a window and, when a result is back, switches
 accepted sets in at the next step boundary. A reference older than ``reference_timeout_s``
-freezes the adaptation (no new fits; the values in use stay). ``~/save_parameters``
+freezes the adaptation (no new fits; the values in use stay). With ``adapt_reference: gyro``
+the window's reference is the gyro alone (good readings, bias-corrected, from the gyro input):
+adaptation goes on through a GNSS outage and freezes while the gyro is stale or bad;
+``both`` needs both. ``~/save_parameters``
 (std_srvs/Trigger) writes the current set as a complete parameter file to
 ``adapt_output_path``, which the node loads as it is.
 """
@@ -47,15 +50,25 @@ class OnlineAdaptation:
         self._now_ns = now_ns
         self.adapter = Adapter(params, cfg.rate_hz, AdaptSettings.from_node(cfg))
         self._last_ref_ns: Optional[int] = None
+        self._last_gyro_ns: Optional[int] = None
         self._future: Optional[Future] = None
         self._pool: Optional[ProcessPoolExecutor] = None
         self.frozen = True
-        node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10)
+        self._uses_pose = cfg.adapt_reference in ("pose", "both")
+        self._uses_gyro = cfg.adapt_reference in ("gyro", "both")
+        if self._uses_pose:
+            node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10)
         node.create_service(Trigger, "~/save_parameters", self._on_save)
 
     # -- inputs ------------------------------------------------------------------------------
     def on_sample(self, t_ns: int, side: int, u_mps: float) -> None:
         self.adapter.buffer.add_sample(t_ns, side, u_mps)
+
+    def on_gyro(self, t_ns: int, w_radps: float) -> None:
+        """A good, bias-corrected gyro reading (``adapt_reference`` gyro or both)."""
+        if self._uses_gyro:
+            self.adapter.buffer.add_gyro(t_ns, w_radps)
+            self._last_gyro_ns = t_ns
 
     def _on_reference(self, msg: Odometry) -> None:
         t_ns = self._now_ns()      # the samples' clock: a reference's own stamps may differ
@@ -82,7 +95,12 @@ class OnlineAdaptation:
                         else self._stepper.kinematic
                     target.set_parameters(out.params)
         timeout_ns = int(self._cfg.reference_timeout_s * NS)
-        self.frozen = self._last_ref_ns is None or now_ns - self._last_ref_ns > timeout_ns
+        gyro_timeout_ns = int(self._cfg.imu_timeout_s * NS)
+        # a stale reference, or a stale (or bad: refused readings are not fed) gyro, freezes
+        self.frozen = (self._uses_pose and (self._last_ref_ns is None
+                                            or now_ns - self._last_ref_ns > timeout_ns)) or \
+            (self._uses_gyro and (self._last_gyro_ns is None
+                                  or now_ns - self._last_gyro_ns > gyro_timeout_ns))
         if self.frozen or self._future is not None or not self.adapter.due(now_ns):
             return
         window = self.adapter.take_window(now_ns)
@@ -97,7 +115,8 @@ class OnlineAdaptation:
 
     # -- diagnostics, service, shutdown ------------------------------------------------------
     def diagnostics(self, now_ns: int) -> dict[str, str]:
-        out = {"adapt_state": "frozen (no fresh reference)" if self.frozen else "adapting"}
+        out = {"adapt_state": "frozen (no fresh reference)" if self.frozen else "adapting",
+               "adapt_reference": self._cfg.adapt_reference}
         for model in self.adapter.params:
             last = self.adapter.last[model]
             since = self.adapter.last_accept_ns[model]

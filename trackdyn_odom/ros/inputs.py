@@ -285,7 +285,9 @@ class ImuInput(NodeInput):
     :class:`~.health.GyroTask`); orientation and acceleration are not read."""
 
     def __init__(self, node: Node, cfg: NodeSettings, stepper: FixedRateStepper,
-                 clock: InputClock) -> None:
+                 clock: InputClock,
+                 on_reading: Optional[Callable[[int, float], None]] = None) -> None:
+        self._on_reading = on_reading        # good, bias-corrected readings (the adaptation)
         self._topic = cfg.imu_topic
         self._axis = cfg.imu_yaw_axis
         self._stepper = stepper
@@ -302,7 +304,10 @@ class ImuInput(NodeInput):
         self.messages += 1
         av = msg.angular_velocity
         w = yaw_rate_of(float(av.x), float(av.y), float(av.z), self._axis)
-        why = self._stepper.add_gyro(self._clock.sample_time_ns(), w)
+        t_ns = self._clock.sample_time_ns()
+        why = self._stepper.add_gyro(t_ns, w)
+        if not why and self._on_reading is not None and self._stepper.gyro is not None:
+            self._on_reading(t_ns, self._stepper.gyro.corrected(w))
         if why:
             self._logger.warning(f"gyro reading {w!r} rad/s refused ({why.replace('_', ' ')}): "
                                  "heading from the models while no good reading is fresh",

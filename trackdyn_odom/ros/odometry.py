@@ -64,7 +64,8 @@ class OdometryNode(Node):
         self.stats = InputStats(self.get_logger())
         self.inputs: list[NodeInput] = [self._track_speed_input()]
         if cfg.heading_source == "imu":
-            self.inputs.append(ImuInput(self, cfg, self.stepper, self.clock))
+            self.inputs.append(ImuInput(self, cfg, self.stepper, self.clock,
+                                        self._adapt.on_gyro if self._adapt else None))
         self._gyro_used = False
         self.outputs = OdometryOutputs(self, cfg)
         self.cycle = CycleStats()

@@ -74,12 +74,18 @@ class AdaptSettings:
     max_drift: float = 0.25           # from the calibrated value, as a fraction of the range
     dynamics_fit: tuple[str, ...] = DEFAULT_FIT
     kinematic_fit: Optional[tuple[str, ...]] = None   # default: the baseline's own set
+    reference: str = _node_default("adapt_reference")     # pose | gyro | both
 
     @classmethod
     def from_node(cls, cfg: NodeSettings) -> "AdaptSettings":
         """The settings the node parameters give (the node and the offline twin alike)."""
         return cls(window_s=cfg.adapt_window_s, period_s=cfg.adapt_period_s,
-                   max_speed_mps=cfg.max_track_speed_mps)
+                   max_speed_mps=cfg.max_track_speed_mps, reference=cfg.adapt_reference)
+
+    @property
+    def fit_objective(self) -> str:
+        """The objective of the fits: the gyro's with the gyro alone (no position)."""
+        return "gyro" if self.reference == "gyro" else self.objective
 
 
 @dataclass
@@ -96,14 +102,25 @@ class Outcome:
 
 
 class WindowBuffer:
-    """The last ``window_s`` of sprocket samples [m/s] and reference poses, at int64 ns."""
+    """The last ``window_s`` of sprocket samples [m/s], reference poses and (bias-corrected)
+    gyro readings [rad/s], at int64 ns. ``reference``: what :meth:`bagdata` hands the fit as
+    its truth — the poses (``pose``), the gyro alone (``gyro``: the heading it integrates, no
+    position) or the poses with the gyro's yaw rate (``both``)."""
 
-    def __init__(self, window_s: float, max_speed_mps: float = 30.0) -> None:
+    def __init__(self, window_s: float, max_speed_mps: float = 30.0,
+                 reference: str = "pose") -> None:
         self.window_ns = int(window_s * NS)
         self.max_speed_mps = max_speed_mps
+        self.reference = reference
         self._samples: tuple[deque, deque] = (deque(), deque())
         self._ref: deque = deque()
+        self._gyro: deque = deque()
         self.rejected_reference = 0
+
+    def add_gyro(self, t_ns: int, w_radps: float) -> None:
+        if math.isfinite(w_radps) and (not self._gyro or int(t_ns) > self._gyro[-1][0]):
+            self._gyro.append((int(t_ns), float(w_radps)))
+            self._trim(int(t_ns))
 
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
         if math.isfinite(u_mps):
@@ -127,7 +144,7 @@ class WindowBuffer:
 
     def _trim(self, now_ns: int) -> None:
         start = now_ns - self.window_ns
-        for q in (*self._samples, self._ref):
+        for q in (*self._samples, self._ref, self._gyro):
             while q and q[0][0] < start:
                 q.popleft()
 
@@ -135,17 +152,39 @@ class WindowBuffer:
         self._ref.clear()
 
     def reference_span_s(self) -> float:
-        return (self._ref[-1][0] - self._ref[0][0]) / NS if len(self._ref) > 1 else 0.0
+        """Seconds of reference in the window (the gyro's with ``reference: gyro``; with
+        ``both``, the shorter of the two)."""
+        def span(q: deque) -> float:
+            return (q[-1][0] - q[0][0]) / NS if len(q) > 1 else 0.0
+        if self.reference == "gyro":
+            return span(self._gyro)
+        return min(span(self._ref), span(self._gyro)) if self.reference == "both" \
+            else span(self._ref)
 
     def bagdata(self) -> Optional[BagData]:
         """The window as a bag (the reference as truth), or None without data on both sides."""
-        if not (self._samples[0] and self._samples[1] and len(self._ref) >= 10):
+        ref_q = self._gyro if self.reference == "gyro" else self._ref
+        if not (self._samples[0] and self._samples[1] and len(ref_q) >= 10) or \
+                (self.reference == "both" and len(self._gyro) < 2):
             return None
         sides = [Samples(np.array([t for t, _ in q], dtype=np.int64),
                          np.array([u for _, u in q])) for q in self._samples]
-        ref = np.array([r[1:] for r in self._ref])
-        truth = Truth(np.array([r[0] for r in self._ref], dtype=np.int64), ref[:, 0],
-                      ref[:, 1], ref[:, 2], None)
+        if self.reference == "gyro":
+            t = np.array([g[0] for g in self._gyro], dtype=np.int64)
+            w = np.array([g[1] for g in self._gyro])
+            # the heading the gyro integrates (trapezoids); no position: the gyro objective
+            # does not use one
+            yaw = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(t) / NS)])
+            truth = Truth(t, np.zeros(t.size), np.zeros(t.size), yaw, w)
+        else:
+            ref = np.array([r[1:] for r in self._ref])
+            t = np.array([r[0] for r in self._ref], dtype=np.int64)
+            omega = None
+            if self.reference == "both":
+                tg = np.array([g[0] for g in self._gyro], dtype=np.int64)
+                omega = np.interp((t - tg[0]) / NS, (tg - tg[0]) / NS,
+                                  np.array([g[1] for g in self._gyro]))
+            truth = Truth(t, ref[:, 0], ref[:, 1], ref[:, 2], omega)
         start = min(int(sides[0].t_ns[0]), int(sides[1].t_ns[0]), int(truth.t_ns[0]))
         end = max(int(sides[0].t_ns[-1]), int(sides[1].t_ns[-1]), int(truth.t_ns[-1]))
         return BagData(Path("<window>"), sides[0], sides[1], truth, {}, start, end)
@@ -212,7 +251,8 @@ def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
     """Re-fit ``model``'s calibrated set on one window, warm-started from ``current``, each
     value bounded around ``anchor`` (the calibrated set; default ``current``)."""
     anchor = anchor if anchor is not None else current
-    reason = _plausible(window, current)
+    # a gyro window has no path to compare with the wheels'
+    reason = _plausible(window, current) if settings.reference != "gyro" else None
     if reason is not None:
         return Outcome(model, False, reason, current)
     try:
@@ -230,8 +270,8 @@ def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
         # a window that does not determine a parameter (not excited, or pushed onto its fit
         # bound) keeps that parameter's current value; the others are fitted again without it
         try:
-            fit: FitResult = calibrate([run], current, names, rate_hz, settings.objective,
-                                       settings.max_evaluations)
+            fit: FitResult = calibrate([run], current, names, rate_hz,
+                                       settings.fit_objective, settings.max_evaluations)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
             return Outcome(model, False, f"fit failed: {exc}", current)
         weak = [n for n, v, s in zip(fit.names, fit.values, fit.sigma)
@@ -246,14 +286,14 @@ def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
     kind = "dynamics" if model == "dynamics" else "kinematic"
     try:
         candidate = current.replace(values)
-        cost_after = objective_cost(candidate, [run], rate_hz, kind, settings.objective)
+        cost_after = objective_cost(candidate, [run], rate_hz, kind, settings.fit_objective)
     except ValueError as exc:
         return Outcome(model, False, f"bounded set not usable: {exc}", current)
     out = Outcome(model, False, "", current, fit.cost_before, cost_after, values)
     kept = f" ({', '.join(held)} kept)" if held else ""
     sig = significance(
-        scaled_residuals(current, [held_out], rate_hz, kind, settings.objective),
-        scaled_residuals(candidate, [held_out], rate_hz, kind, settings.objective)) \
+        scaled_residuals(current, [held_out], rate_hz, kind, settings.fit_objective),
+        scaled_residuals(candidate, [held_out], rate_hz, kind, settings.fit_objective)) \
         if math.isfinite(cost_after) else 0.0
     if not (math.isfinite(cost_after) and cost_after < fit.cost_before * (1 - 1e-3)):
         out.reason = "does not lower the window cost" + kept
@@ -300,7 +340,8 @@ class Adapter:
                  models: Sequence[str] = ("dynamics", "kinematic")) -> None:
         self.settings = settings
         self.rate_hz = rate_hz
-        self.buffer = WindowBuffer(settings.window_s, settings.max_speed_mps)
+        self.buffer = WindowBuffer(settings.window_s, settings.max_speed_mps,
+                                   settings.reference)
         self.params = {m: params for m in models}
         self.anchor = dict(self.params)          # the calibrated sets: updates stay near them
         self.accepted = {m: 0 for m in models}
@@ -356,7 +397,7 @@ class Adapter:
 
 def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: AdaptSettings,
                   outage_start_ns: int, outage_end_ns: Optional[int] = None,
-                  adapt: bool = True) -> dict[str, Any]:
+                  adapt: bool = True, gyro_scale: float = 1.0) -> dict[str, Any]:
     """Replay a bag with its truth as the reference until ``outage_start_ns``, then withheld.
 
     Returns the rows (x, y, theta, vx, vy, omega) of each model at the truth samples
@@ -364,71 +405,127 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
     ``dynamics_adaptive``, ``kinematic_adaptive``), the truth arrays and the adaptation log.
     The adaptive models run the same steps, switching to each accepted set at the step
     boundary of the fit's time (as the node does, less the fit's own latency).
+
+    A bag with a gyro adds the gyro-aided rows (:mod:`.gyroaid`, the gyro bias-corrected and
+    scaled by ``gyro_scale``): ``dynamics_imu`` and ``kinematic_imu`` with the fixed sets and,
+    with ``adapt``, ``dynamics_imu_adaptive``: the dynamics model with the gyro's heading,
+    adapted to the gyro alone (``reference: gyro``), so that it goes on adapting through the
+    outage, when the position reference is withheld but the gyro is not.
     """
     if data.truth is None:
         raise BagError(f"{data.path}: no ground truth: an outage needs a reference")
     run = prepare(data, rate_hz, settle_s=0.0)
     first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
-    dt_ns = int(round(NS / rate_hz))
-    t_start = run.t_start_ns
     rows = {"dynamics": model_at_truth(fixed, run, rate_hz, "dynamics"),
             "kinematic": model_at_truth(fixed, run, rate_hz, "kinematic")}
     log: list[dict[str, Any]] = []
+    gyro = None
+    if data.gyro is not None:
+        from ..model.parameters import NodeSettings
+        from .gyroaid import corrected_gyro, gyro_per_row, imu_rows
+
+        node = NodeSettings()
+        g_t, g_w, _ = corrected_gyro(data, node, gyro_scale)
+        w_rows = gyro_per_row(run, g_t, g_w, rate_hz)
+        gyro = (g_t, g_w, w_rows)
+        for m in ("dynamics", "kinematic"):
+            rows[f"{m}_imu"] = imu_rows(fixed, run, w_rows, m, rate_hz,
+                                        node.imu_observer_time_s)[run.idx]
     if adapt:
-        adapter = Adapter(fixed, rate_hz, settings)
-        t_l, u_l = data.left.t_ns, data.left.u_mps
-        t_r, u_r = data.right.t_ns, data.right.u_mps
-        tr = data.truth
-        models: dict[str, DynamicsModel | KinematicModel] = {
-            "dynamics": DynamicsModel(fixed, rate_hz), "kinematic": KinematicModel(fixed, rate_hz)}
-        outs = {m: np.empty((run.ul.size, 6)) for m in models}
-        period_ns = max(dt_ns, int(settings.period_s * NS))
-        n = run.ul.size
-        row = 0
-        t_fit = t_start + period_ns
-        il = ir = it = 0
-        while row < n:
-            # rows up to the next fit time (or the end); a stale row stands for its interval
-            fit_step = (t_fit - t_start) // dt_ns
-            stop = min(n, max(row + 1, int(np.searchsorted(run.starts[:-1], fit_step))))
-            for m, model in models.items():
-                run_rows(model, run, row, stop, outs[m])
-            row = stop
-            now = t_start + int(run.starts[row]) * dt_ns
-            while il < t_l.size and t_l[il] <= now:
-                adapter.buffer.add_sample(int(t_l[il]), 0, float(u_l[il]))
-                il += 1
-            while ir < t_r.size and t_r[ir] <= now:
-                adapter.buffer.add_sample(int(t_r[ir]), 1, float(u_r[ir]))
-                ir += 1
-            while it < tr.t_ns.size and tr.t_ns[it] <= now:
-                if tr.t_ns[it] < outage_start_ns:          # withheld during the outage
-                    adapter.buffer.add_reference(int(tr.t_ns[it]), float(tr.x_m[it]),
-                                                 float(tr.y_m[it]), float(tr.yaw_rad[it]))
-                it += 1
-            if now >= t_fit:
-                if now < outage_start_ns and \
-                        adapter.buffer.reference_span_s() >= settings.min_window_s:
-                    # as the node (Adapter.take_window): the next fit a period after this one
-                    t_fit = now + period_ns
-                    outcomes = adapter.run_fits(now)
-                else:
-                    # nothing to fit: look again at the next period boundary (one look after
-                    # a gap, not one per period it spans)
-                    t_fit += period_ns * ((now - t_fit) // period_ns + 1)
-                    outcomes = {}
-                for m, out in outcomes.items():
-                    if out.accepted:
-                        models[m].set_parameters(out.params)
-                    log.append({"t_s": round((now - first) / NS, 2), "model": m,
-                                "accepted": out.accepted, "reason": out.reason,
-                                "cost_before": _num(out.cost_before),
-                                "cost_after": _num(out.cost_after),
-                                "values": {k: float(f"{v:.6g}")
-                                           for k, v in out.values.items()}})
+        outs, log = _adaptive_run(data, fixed, run, rate_hz, settings, outage_start_ns, first)
         rows["dynamics_adaptive"] = outs["dynamics"][run.idx]
         rows["kinematic_adaptive"] = outs["kinematic"][run.idx]
-    return {"rows": rows, "run": run, "log": log, "first_ns": first, "t_start_ns": t_start}
+        if gyro is not None:
+            g_settings = dataclasses.replace(settings, reference="gyro")
+            outs, g_log = _adaptive_run(data, fixed, run, rate_hz, g_settings,
+                                        outage_start_ns, first, gyro, ("dynamics",))
+            rows["dynamics_imu_adaptive"] = outs["dynamics"][run.idx]
+            log += [{**e, "model": "dynamics_imu"} for e in g_log]
+    return {"rows": rows, "run": run, "log": log, "first_ns": first,
+            "t_start_ns": run.t_start_ns}
+
+
+def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
+                  settings: AdaptSettings, outage_start_ns: int, first: int,
+                  gyro: Optional[tuple[np.ndarray, np.ndarray, np.ndarray]] = None,
+                  which: Sequence[str] = ("dynamics", "kinematic")
+                  ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """The adaptive models' rows over every step of ``run`` and the fit log. With ``gyro``
+    (its times, corrected readings and per-row rates) the readings go into the window as they
+    come (never withheld) and the models run with the gyro's heading (:mod:`.gyroaid`); a
+    ``gyro`` reference fits on through the outage."""
+    assert data.truth is not None
+    dt_ns = int(round(NS / rate_hz))
+    t_start = run.t_start_ns
+    adapter = Adapter(fixed, rate_hz, settings, which)
+    t_l, u_l = data.left.t_ns, data.left.u_mps
+    t_r, u_r = data.right.t_ns, data.right.u_mps
+    tr = data.truth
+    models: dict[str, DynamicsModel | KinematicModel] = {
+        m: DynamicsModel(fixed, rate_hz) if m == "dynamics" else KinematicModel(fixed, rate_hz)
+        for m in which}
+    outs = {m: np.empty((run.ul.size, 6)) for m in models}
+    period_ns = max(dt_ns, int(settings.period_s * NS))
+    n = run.ul.size
+    row = 0
+    t_fit = t_start + period_ns
+    il = ir = it = ig = 0
+    log: list[dict[str, Any]] = []
+    while row < n:
+        # rows up to the next fit time (or the end); a stale row stands for its interval
+        fit_step = (t_fit - t_start) // dt_ns
+        stop = min(n, max(row + 1, int(np.searchsorted(run.starts[:-1], fit_step))))
+        for m, model in models.items():
+            if gyro is None:
+                run_rows(model, run, row, stop, outs[m])
+            else:
+                from .gyroaid import observed_rows
+
+                observed_rows(model, run, row, stop, outs[m], gyro[2], rate_hz)
+        row = stop
+        now = t_start + int(run.starts[row]) * dt_ns
+        while il < t_l.size and t_l[il] <= now:
+            adapter.buffer.add_sample(int(t_l[il]), 0, float(u_l[il]))
+            il += 1
+        while ir < t_r.size and t_r[ir] <= now:
+            adapter.buffer.add_sample(int(t_r[ir]), 1, float(u_r[ir]))
+            ir += 1
+        while it < tr.t_ns.size and tr.t_ns[it] <= now:
+            if tr.t_ns[it] < outage_start_ns:          # withheld during the outage
+                adapter.buffer.add_reference(int(tr.t_ns[it]), float(tr.x_m[it]),
+                                             float(tr.y_m[it]), float(tr.yaw_rad[it]))
+            it += 1
+        if gyro is not None:
+            while ig < gyro[0].size and gyro[0][ig] <= now:
+                adapter.buffer.add_gyro(int(gyro[0][ig]), float(gyro[1][ig]))
+                ig += 1
+        if now >= t_fit:
+            referenced = now < outage_start_ns or settings.reference == "gyro"
+            if referenced and adapter.buffer.reference_span_s() >= settings.min_window_s:
+                # as the node (Adapter.take_window): the next fit a period after this one
+                t_fit = now + period_ns
+                outcomes = adapter.run_fits(now)
+            else:
+                # nothing to fit: look again at the next period boundary (one look after
+                # a gap, not one per period it spans)
+                t_fit += period_ns * ((now - t_fit) // period_ns + 1)
+                outcomes = {}
+            for m, out in outcomes.items():
+                if out.accepted:
+                    models[m].set_parameters(out.params)
+                log.append({"t_s": round((now - first) / NS, 2), "model": m,
+                            "accepted": out.accepted, "reason": out.reason,
+                            "cost_before": _num(out.cost_before),
+                            "cost_after": _num(out.cost_after),
+                            "values": {k: float(f"{v:.6g}")
+                                       for k, v in out.values.items()}})
+    if gyro is not None:
+        from ..model.gyro import fused_rows
+
+        moving = np.ones(n, dtype=bool)
+        moving[run.stale_steps] = False
+        outs = {m: fused_rows(r, gyro[2], dt_ns / NS, moving=moving) for m, r in outs.items()}
+    return outs, log
 
 
 def _num(v: float) -> Optional[float]:
@@ -504,7 +601,7 @@ def parse_outage(text: str) -> tuple[float, Optional[float]]:
 
 def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: AdaptSettings,
                   start_s: float, end_s: Optional[float] = None,
-                  adapt: bool = True) -> dict[str, Any]:
+                  adapt: bool = True, gyro_scale: float = 1.0) -> dict[str, Any]:
     """The ``outage`` block of ``replay --outage`` (and of each ``evaluate --outage`` test):
     ``start_s``, ``end_s``, ``distance_m``, ``models`` (see :func:`outage_metrics`) and, with
     ``adapt``, ``adaptation`` (fits accepted and rejected per model, the final values, and the
@@ -512,7 +609,8 @@ def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: A
     first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
     start_ns = first + int(round(start_s * NS))
     end_ns = first + int(round(end_s * NS)) if end_s is not None else None
-    replayed = outage_replay(data, params, rate_hz, settings, start_ns, end_ns, adapt)
+    replayed = outage_replay(data, params, rate_hz, settings, start_ns, end_ns, adapt,
+                             gyro_scale)
     out = outage_metrics(replayed, start_ns, end_ns)
     if adapt:
         log = replayed["log"]
@@ -521,6 +619,7 @@ def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: A
                 "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]),
                 "values": next((e["values"] for e in reversed(log)
                                 if e["model"] == m and e["accepted"]), {})}
-            for m in ("dynamics", "kinematic")}
+            for m in ("dynamics", "kinematic", "dynamics_imu")
+            if m != "dynamics_imu" or "dynamics_imu_adaptive" in replayed["rows"]}
         out["adaptation"]["log"] = log
     return out

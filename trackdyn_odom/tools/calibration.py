@@ -69,7 +69,10 @@ class Objective:
 #: DRIVE Warthog bags the per-sample ICP yaw rate is noise the fit chases, and every model
 #: fitted this way is 20-40 % better held out).
 OBJECTIVES = {"rates": Objective(SCALE, WINDOW_S),
-              "trajectory": Objective({"drift_m": 1.0, "heading_deg": 1.0}, 20.0)}
+              "trajectory": Objective({"drift_m": 1.0, "heading_deg": 1.0}, 20.0),
+              # a gyro as the only reference (online adaptation through a GNSS outage): its
+              # yaw rate, and the heading change it integrates over 5 s windows
+              "gyro": Objective({"yaw_rate_deg_s": 0.2, "heading_deg": 1.0}, 5.0)}
 
 
 @dataclass

@@ -44,6 +44,8 @@ __all__ = ["MODELS", "OUTAGE_MODELS", "EvalOptions", "evaluate", "table"]
 MODELS = {"dynamics": "dynamics", "dynamics_uncalibrated": "dynamics",
           "kinematic_uncalibrated": "kinematic", "kinematic": "kinematic", "icr": "kinematic"}
 OUTAGE_MODELS = ("dynamics", "dynamics_adaptive", "kinematic", "kinematic_adaptive")
+#: the outage rows a bag with a gyro adds
+OUTAGE_IMU_MODELS = ("dynamics_imu", "dynamics_imu_adaptive", "kinematic_imu")
 OUTAGE_KEYS = ("mean_error_m", "mean_error_pct", "final_error_m", "error_at_30s_m",
                "error_at_60s_m")
 SUMMARY_KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error_deg_s",
@@ -126,10 +128,19 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
             {f"kinematic.{k}": v for k, v in vars(params["kinematic"].kinematic).items()})
         first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
         start_s = opts.outage_fraction * (data.end_ns - first) / NS
-        rep = outage_report(data, fixed, opts.rate_hz, opts.adapt or AdaptSettings(), start_s)
+        rep = outage_report(data, fixed, opts.rate_hz, opts.adapt or AdaptSettings(), start_s,
+                            gyro_scale=gyro_scale)
         rep["adaptation"].pop("log")
         out["outage"] = rep
     return out
+
+
+def outage_models_of(tests: Sequence[dict[str, Any]]) -> list[str]:
+    """The outage rows: the fixed and adaptive models, and the gyro-aided ones where every
+    test bag has a gyro."""
+    present = [m for m in OUTAGE_IMU_MODELS
+               if tests and all(m in t["outage"]["models"] for t in tests)]
+    return list(OUTAGE_MODELS) + present
 
 
 def models_of(tests: Sequence[dict[str, Any]]) -> list[str]:
@@ -192,7 +203,7 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
     if opts.outage_fraction is not None:
         extra["outage_summary"] = {
             m: {k: _mean([t["outage"]["models"][m][k] for t in tests]) for k in OUTAGE_KEYS}
-            for m in OUTAGE_MODELS}
+            for m in outage_models_of(tests)}
     return {
         "train": [{"bag": b, **d} for b, (_, d) in zip(train, loaded)],
         "folds": folds_note([d for d, _ in loaded]),
@@ -253,12 +264,12 @@ def table(report: dict[str, Any]) -> str:
     if "outage_summary" in report:
         lines += ["", "outage (second part of each test bag, re-anchored on the truth at its "
                       "start): mean error [m] / [% of distance]",
-                  " " * first + "".join(f"{m:>22s}" for m in OUTAGE_MODELS)]
+                  " " * first + "".join(f"{m:>22s}" for m in outage_models_of(report["tests"]))]
         rows = [(n, t["outage"]["models"]) for n, t in zip(names, report["tests"])]
         for label, models in rows + [("mean", report["outage_summary"])]:
             lines.append(f"{label:<{first}s}" + "".join(
                 f"{_cell(models[m]['mean_error_m'])}/{_cell(models[m]['mean_error_pct'])}"
-                f"{'':>6s}" for m in OUTAGE_MODELS))
+                f"{'':>6s}" for m in outage_models_of(report["tests"])))
     return "\n".join(lines)
 
 

@@ -22,13 +22,13 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..model.gyro import GyroBias, fused_rows, observer_gain, run_observed, step_means
-from ..model.models import DynamicsModel
+from ..model.models import DynamicsModel, KinematicModel
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import NS, BagData
-from .calibration import Run, prepare, run_model
+from .calibration import Run, prepare, run_rows
 
 __all__ = ["IMU_MODELS", "SCALE_BOUNDS", "corrected_gyro", "fit_gyro_scale", "gyro_per_row",
-           "gyro_scale_of", "imu_rows"]
+           "gyro_scale_of", "imu_rows", "observed_rows"]
 
 #: the rows a bag with a gyro adds, and the calibrated model each one takes its velocity from
 IMU_MODELS = {"dynamics_imu": "dynamics", "kinematic_imu": "kinematic"}
@@ -71,25 +71,35 @@ def gyro_per_row(run: Run, t_ns: np.ndarray, w_radps: np.ndarray, rate_hz: float
 def imu_rows(params: Parameters, run: Run, w_rows: np.ndarray, kernel: str, rate_hz: float,
              observer_time_s: float) -> np.ndarray:
     """A model's rows (k, 6) with the gyro's heading (see the module docstring)."""
-    dt_s = 1.0 / rate_hz
+    model = DynamicsModel(params, rate_hz) if kernel == "dynamics" else \
+        KinematicModel(params, rate_hz)
+    rows = np.empty((run.ul.size, 6))
+    observed_rows(model, run, 0, run.ul.size, rows, w_rows, rate_hz, observer_time_s)
     moving = np.ones(run.ul.size, dtype=bool)
     moving[run.stale_steps] = False
-    if kernel == "kinematic":
-        rows = run_model(params, run, rate_hz, "kinematic")
-    else:
-        m = DynamicsModel(params, rate_hz)
-        gain = observer_gain(dt_s, observer_time_s)
-        rows = np.empty((run.ul.size, 6))
-        a = 0
-        for s in list(run.stale_steps) + [run.ul.size]:
-            s = int(s)
-            if s > a:
-                rows[a:s] = run_observed(m, run.ul[a:s], run.ur[a:s], w_rows[a:s], gain)
-            if s < run.ul.size:
-                m.stop()
-                rows[s] = m.pose + m.twist
-            a = s + 1
-    return fused_rows(rows, w_rows, dt_s, moving=moving)
+    return fused_rows(rows, w_rows, 1.0 / rate_hz, moving=moving)
+
+
+def observed_rows(model: DynamicsModel | KinematicModel, run: Run, a: int, b: int,
+                  out: np.ndarray, w_rows: np.ndarray, rate_hz: float,
+                  observer_time_s: float = 0.05) -> None:
+    """Step ``model`` over the run's rows ``a:b`` into ``out[a:b]`` as
+    :func:`.calibration.run_rows` does (stopping at stale rows), the dynamics model with its
+    yaw rate pulled to the gyro (``w_rows``); ``out`` keeps the model's own rows (fuse them
+    with the gyro's heading afterwards, :func:`~trackdyn_odom.model.gyro.fused_rows`)."""
+    if not isinstance(model, DynamicsModel):
+        run_rows(model, run, a, b, out)
+        return
+    gain = observer_gain(1.0 / rate_hz, observer_time_s)
+    stale = run.stale_steps
+    for s in stale[np.searchsorted(stale, a):np.searchsorted(stale, b)]:
+        if s > a:
+            out[a:s] = run_observed(model, run.ul[a:s], run.ur[a:s], w_rows[a:s], gain)
+        model.stop()
+        out[s] = model.pose + model.twist
+        a = int(s) + 1
+    if a < b:
+        out[a:b] = run_observed(model, run.ul[a:b], run.ur[a:b], w_rows[a:b], gain)
 
 
 def fit_gyro_scale(runs: Sequence[Run], w_rows: Sequence[np.ndarray], rate_hz: float
