@@ -138,6 +138,7 @@ def test_a_shared_bringup_file_with_other_nodes_and_qos_overrides(context, tmp_p
         "    qos_overrides./ugv2/odom.publisher.reliability: best_effort\n"
         "    qos_overrides./ugv2/odom.publisher.depth: 3\n"
         "    qos_overrides./nowhere.publisher.depth: 3\n"
+        "    qos_overrides./ugv2/left_sprocket_speed.subscription.depth: 7\n"
         "ekf_filter_node:\n  ros__parameters:\n    frequency: 30.0\n"
         "/**/trackdyn_odom:\n  ros__parameters:\n    vehicle.mass_kg: 9200.0\n")
     node = OdometryNode(context=context, namespace="/ugv2",
@@ -151,6 +152,8 @@ def test_a_shared_bringup_file_with_other_nodes_and_qos_overrides(context, tmp_p
         # the depth stays local (DDS does not announce it): the publisher's own profile
         assert [p.qos_profile.depth for p in node.publishers if p.topic_name == "/ugv2/odom"] \
             == [3]
+        assert [s.qos_profile.depth for s in node.subscriptions
+                if s.topic_name == "/ugv2/left_sprocket_speed"] == [7]
     finally:
         node.destroy_node()
 

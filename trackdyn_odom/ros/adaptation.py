@@ -19,6 +19,7 @@ from typing import Any, Callable, Optional
 
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_srvs.srv import Trigger
 
 from ..model.parameters import NodeSettings, Parameters
@@ -47,7 +48,9 @@ class OnlineAdaptation:
         self._future: Optional[Future] = None
         self._pool: Optional[ProcessPoolExecutor] = None
         self.frozen = True
-        node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10)
+        node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10,
+                                 qos_overriding_options=QoSOverridingOptions
+                                 .with_default_policies())
         node.create_service(Trigger, "~/save_parameters", self._on_save)
 
     # -- inputs ------------------------------------------------------------------------------
