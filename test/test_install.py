@@ -49,10 +49,10 @@ def test_readme_quick_start_and_ci_install_what_the_commands_need():
     assert ".venv/bin/pip install '.[ros]' && .venv/bin/trackdyn-odom demo" in readme
 
 
-def test_without_rclpy_the_node_says_how_to_get_it():
+def test_without_rclpy_the_node_says_how_to_get_it(tmp_path):
     code = ("import sys; sys.modules['rclpy'] = None; from trackdyn_odom.cli import main; "
             "sys.exit(main(sys.argv[1:]))")
-    for args in (["node"], ["play", "nothing"]):
+    for args in (["node"], ["play", "nothing"], ["demo", "--output", str(tmp_path / "demo")]):
         res = subprocess.run([sys.executable, "-c", code, *args], capture_output=True,
                              text=True, timeout=60)
         assert res.returncode == 2, res.stderr

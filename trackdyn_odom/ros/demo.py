@@ -149,6 +149,8 @@ def run_demo(out_dir: str, rate: float = 2.0, train: Optional[str] = None,
     """The demo; its outputs (``calibrated.yaml``, ``recorded/``, ``plots/``, ``report.json``)
     are written under temporary names in ``out_dir`` and put in place together at the end, so
     a failed or interrupted demo leaves the previous ones untouched."""
+    import rclpy  # noqa: F401  (without it, fail now, not after the calibration)
+
     t_start = time.monotonic()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
