@@ -22,6 +22,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_srvs.srv import Trigger
 
 from ..model.parameters import NodeSettings, ParameterError, Parameters
@@ -57,7 +58,9 @@ class OnlineAdaptation:
         self._uses_pose = cfg.adapt_reference in ("pose", "both")
         self._uses_gyro = cfg.adapt_reference in ("gyro", "both")
         if self._uses_pose:
-            node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10)
+            node.create_subscription(Odometry, cfg.reference_topic, self._on_reference, 10,
+                                     qos_overriding_options=QoSOverridingOptions
+                                     .with_default_policies())
         node.create_service(Trigger, "~/save_parameters", self._on_save)
 
     # -- inputs ------------------------------------------------------------------------------
