@@ -14,7 +14,7 @@
 # a low cohesion and phi ~ 20-30 deg, K ~ 2.5-4 cm; tracks on snow f ~ 0.05-0.1); here
 # cohesion 0 and phi 25 deg, K 3 cm, f 0.08, kappa 1: `trackdyn-odom calibrate` fits them,
 # and the kinematic baselines' multipliers, on drives with ground truth.
-trackdyn_odom:
+/**:   # any node name and namespace (see the README, "Parameter-file keys")
   ros__parameters:
     vehicle:
       mass_kg: 60.0
