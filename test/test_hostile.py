@@ -750,7 +750,7 @@ def test_one_truth_outlier_is_dropped_and_named(cli_cmd, circle_bag, tmp_path):
         assert res.returncode == 0, text(res)[-2000:]
         import yaml
 
-        doc = yaml.safe_load(out.read_text())["trackdyn_odom"]["ros__parameters"]
+        doc = yaml.safe_load(out.read_text())["/**"]["ros__parameters"]
         fitted.append(doc["kinematic"]["tread_multiplier"])
     assert abs(fitted[1] - fitted[0]) < 1e-3 * fitted[0], fitted
     err = text(res)
@@ -824,7 +824,7 @@ def test_truth_that_cannot_be_compared_is_named_as_such(cli_cmd, tmp_path, case,
 
 @pytest.mark.parametrize("extra", [{"twist_covariance_diagonal": [1e-4, 1e-4, 1e6, 1e6, 1e6,
                                                                    math.inf]},
-                                   {"rate_hz": 1e9}, {"bogus_node_parameter": 1.0}])
+                                   {"rate_hz": 1e9}, {"vehicle.bogus_kg": 1.0}])
 def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
     """Before: calibrate on absurd truth wrote 'twist_covariance_diagonal: [..., .inf]', a
     file that replay --params then refused. The writer now runs the project's own loader on
