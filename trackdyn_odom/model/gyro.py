@@ -20,9 +20,10 @@ kinematic one does not. No ROS inside: the node and the offline twin use the sam
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -58,33 +59,41 @@ class GyroBias:
         self.known = False                 # a standstill has been seen
         self.still_s = 0.0                 # standstill time used so far [s]
         self._recent: deque[tuple[int, float]] = deque()
+        self._sum = self._sum2 = 0.0       # of the readings in ``_recent``
         self._last_ns: Optional[int] = None
 
     def update(self, t_ns: int, w_radps: float, u_l_mps: float, u_r_mps: float) -> None:
-        """One gyro reading with the track speeds at its time."""
+        """One gyro reading with the track speeds at its time (constant time: running sums
+        over the standstill window)."""
         t_ns = int(t_ns)
         still = abs(u_l_mps) < self.still_speed_mps and abs(u_r_mps) < self.still_speed_mps
         if not still or not math.isfinite(w_radps):
             self._recent.clear()
+            self._sum = self._sum2 = 0.0
             self._last_ns = None
             return
         recent = self._recent
-        recent.append((t_ns, float(w_radps)))
+        w = float(w_radps)
+        recent.append((t_ns, w))
+        self._sum += w
+        self._sum2 += w * w
         while recent and recent[0][0] < t_ns - self.window_ns:
-            recent.popleft()
+            _, old = recent.popleft()
+            self._sum -= old
+            self._sum2 -= old * old
         dt_s = 0.0 if self._last_ns is None else max(0.0, (t_ns - self._last_ns) / NS)
         self._last_ns = t_ns
-        if recent[-1][0] - recent[0][0] < 0.5 * self.window_ns or len(recent) < 5:
+        n = len(recent)
+        if recent[-1][0] - recent[0][0] < 0.5 * self.window_ns or n < 5:
             return                         # not long enough still to trust
-        values = np.fromiter((w for _, w in recent), dtype=float, count=len(recent))
-        if float(np.std(values)) > self.quiet_radps:
+        mean = self._sum / n
+        if max(0.0, self._sum2 / n - mean * mean) > self.quiet_radps ** 2:
             return                         # a vibrating or turning hull is not at rest
-        mean = float(np.mean(values))
         if not self.known:
             self.bias_radps, self.known = mean, True
         else:
             a = min(1.0, dt_s / self.time_constant_s)
-            self.bias_radps += a * (float(w_radps) - self.bias_radps)
+            self.bias_radps += a * (w - self.bias_radps)
         self.still_s += dt_s
 
 
@@ -94,17 +103,20 @@ def observer_gain(dt_s: float, observer_time_s: float) -> float:
 
 
 def run_observed(model: DynamicsModel, u_l_mps: np.ndarray, u_r_mps: np.ndarray,
-                 w_gyro_radps: np.ndarray, gain: float | np.ndarray) -> np.ndarray:
+                 w_gyro_radps: Sequence[float] | np.ndarray,
+                 gain: float | np.ndarray) -> np.ndarray:
     """Step ``model`` once per input, pulling its yaw rate towards the gyro after each step
     by ``gain`` (a number, or one per step: 0 where the gyro has no fresh reading); returns
     its (k, 6) rows (after the correction)."""
     ul = np.ascontiguousarray(u_l_mps, dtype=float)
     ur = np.ascontiguousarray(u_r_mps, dtype=float)
+    if not (np.all(np.isfinite(ul)) and np.all(np.isfinite(ur))):
+        raise ValueError("track speeds must be finite")
     gains = np.broadcast_to(np.asarray(gain, dtype=float), ul.shape)
     out = np.empty((ul.size, 6))
     state = model._state
     for k in range(ul.size):
-        out[k] = model.run(ul[k:k + 1], ur[k:k + 1])[0]
+        model._kernel(ul[k:k + 1], ur[k:k + 1], out[k:k + 1])   # one step, checked above
         state[dyn.S_W] += gains[k] * (float(w_gyro_radps[k]) - state[dyn.S_W])
         out[k, 5] = state[dyn.S_W]
     return out
@@ -169,24 +181,22 @@ class GyroInput:
     A reading that is not finite, beyond ``max_rate_radps`` (a saturated gyro) or more than
     ``max_jump_radps`` away from the previous good one is refused and counted by reason; the
     steps then have no fresh reading and fall back to the model's own yaw rate. Readings are
-    kept for ``keep_s`` (bounded: at most :data:`MAX_READINGS`).
+    kept until the stepping has passed them (bounded: at most :data:`MAX_READINGS`).
     """
 
     MAX_READINGS = 20_000
 
     def __init__(self, scale: float = 1.0, timeout_s: float = 0.2, max_rate_radps: float = 20.0,
-                 max_jump_radps: float = 5.0, bias: Optional[GyroBias] = None,
-                 keep_s: float = 5.0) -> None:
+                 max_jump_radps: float = 5.0, bias: Optional[GyroBias] = None) -> None:
         self.scale = float(scale)
         self.timeout_ns = int(timeout_s * NS)
         self.max_rate_radps = float(max_rate_radps)
         self.max_jump_radps = float(max_jump_radps)
         self.bias = bias if bias is not None else GyroBias()
-        self.keep_ns = int(keep_s * NS)
         self.refused = {"not_finite": 0, "saturated": 0, "jump": 0}
         self.accepted = 0
-        self._t: deque[int] = deque()
-        self._w: deque[float] = deque()
+        self._t: list[int] = []            # readings not yet behind the stepping
+        self._w: list[float] = []
         self._last_good: Optional[float] = None
 
     def add(self, t_ns: int, w_radps: float, u_l_mps: float, u_r_mps: float) -> str:
@@ -212,10 +222,9 @@ class GyroInput:
         self.bias.update(t_ns, float(w_radps), u_l_mps, u_r_mps)
         self._t.append(t_ns)
         self._w.append(float(w_radps))
-        while len(self._t) > self.MAX_READINGS or (self._t and self._t[0] < t_ns -
-                                                   self.keep_ns and len(self._t) > 2):
-            self._t.popleft()
-            self._w.popleft()
+        if len(self._t) > self.MAX_READINGS:       # nothing steps (a stopped clock): bounded
+            del self._t[:self.MAX_READINGS // 2]
+            del self._w[:self.MAX_READINGS // 2]
         self.accepted += 1
         return ""
 
@@ -228,11 +237,34 @@ class GyroInput:
         """Time of the newest reading taken (None: none yet)."""
         return self._t[-1] if self._t else None
 
-    def steps(self, start_ns: int, dt_ns: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def steps(self, start_ns: int, dt_ns: int, n: int) -> tuple[list[float], list[bool]]:
         """Bias-corrected, scaled yaw rate [rad/s] over each of ``n`` steps from ``start_ns``
-        and whether each step had a fresh reading (:func:`step_means`)."""
-        t = np.fromiter(self._t, dtype=np.int64, count=len(self._t))
-        w = np.fromiter(self._w, dtype=float, count=len(self._w))
-        means, fresh = step_means(t, w, start_ns + dt_ns * np.arange(n, dtype=np.int64),
-                                  dt_ns, self.timeout_ns)
-        return (means - self.bias.bias_radps) * self.scale, fresh
+        (the held readings' mean over the step, :func:`step_means` written out for the few
+        steps of a timer call) and whether each step had a fresh reading. Readings before the
+        one that holds at ``start_ns`` are dropped: the stepper never goes back."""
+        t, w = self._t, self._w
+        j = bisect.bisect_right(t, start_ns) - 1       # the reading held at the start
+        if j > 0:
+            del t[:j]
+            del w[:j]
+            j = 0
+        nt = len(t)
+        bias, scale, timeout = self.bias.bias_radps, self.scale, self.timeout_ns
+        means: list[float] = []
+        fresh: list[bool] = []
+        for k in range(n):
+            a = start_ns + k * dt_ns
+            b = a + dt_ns
+            val = w[j] if j >= 0 else (w[0] if nt else 0.0)
+            acc, cur = 0.0, a
+            while j + 1 < nt and t[j + 1] < b:
+                if t[j + 1] > cur:
+                    acc += val * (t[j + 1] - cur)
+                    cur = t[j + 1]
+                j += 1
+                val = w[j]
+            acc += val * (b - cur)
+            last = j + 1 if j + 1 < nt and t[j + 1] <= b else j    # a reading right at b
+            means.append((acc / dt_ns - bias) * scale)
+            fresh.append(last >= 0 and b - t[last] <= timeout)
+        return means, fresh

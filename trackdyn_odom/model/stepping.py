@@ -42,7 +42,7 @@ from typing import Optional
 import numpy as np
 
 from .covariance import PoseCovariance
-from .gyro import GyroBias, GyroInput, fused_rows, observer_gain, run_observed
+from .gyro import GyroBias, GyroInput, observer_gain, run_observed
 from .models import DynamicsModel, KinematicModel
 from .parameters import NodeSettings, Parameters
 
@@ -361,17 +361,29 @@ class FixedRateStepper:
         self.total_steps += res.steps
 
     def _run_with_gyro(self, u_l: np.ndarray, u_r: np.ndarray, t_seg: int) -> None:
-        """Fresh steps from ``t_seg`` with the gyro's heading where it has a fresh reading."""
+        """Fresh steps from ``t_seg`` with the gyro's heading where it has a fresh reading
+        (:func:`.gyro.fused_rows`, written out for the few steps of a timer call)."""
         assert self.gyro is not None
         w, ok = self.gyro.steps(t_seg, self.dt_ns, u_l.size)
-        rows_d = run_observed(self.dynamics, u_l, u_r, w, np.where(ok, self._gain, 0.0))
+        gains = [self._gain if o else 0.0 for o in ok]
+        rows_d = run_observed(self.dynamics, u_l, u_r, w, np.asarray(gains))
         rows_k = self.kinematic.run(u_l, u_r)
         dt_s = self.dt_ns / NS
         for f, rows, cov in ((self._fused[0], rows_d, self.dynamics_cov),
                              (self._fused[1], rows_k, self.kinematic_cov)):
-            rate = np.where(ok, w, rows[:, 5])       # no fresh gyro: the model's own yaw rate
-            fused = fused_rows(rows, rate, dt_s, (float(f[0]), float(f[1]), float(f[2])))
-            cov.hold((float(f[0]), float(f[1]), float(f[2])))
+            x, y, th = float(f[0]), float(f[1]), float(f[2])
+            cov.hold((x, y, th))
+            fused = rows.copy()
+            for k in range(rows.shape[0]):
+                rate = w[k] if ok[k] else float(rows[k, 5])   # no fresh gyro: the model's own
+                th_end = th + rate * dt_s
+                th_mid = th_end - 0.5 * rate * dt_s
+                c, s = math.cos(th_mid), math.sin(th_mid)
+                vx, vy = float(rows[k, 3]), float(rows[k, 4])
+                x += (c * vx - s * vy) * dt_s
+                y += (s * vx + c * vy) * dt_s
+                th = th_end
+                fused[k, 0], fused[k, 1], fused[k, 2], fused[k, 5] = x, y, th, rate
             cov.propagate(fused)
             f[:] = fused[-1]
         self.gyro_used = bool(ok[-1])
