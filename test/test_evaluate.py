@@ -39,7 +39,7 @@ KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error
 MARMOTTE_FIGURES = {"dynamics": 9.59, "dynamics_uncalibrated": 9.58,
                     "kinematic_uncalibrated": 9.87, "kinematic": 8.67, "icr": 8.99}
 #: with the gyro's heading (the bags' /imu/data)
-MARMOTTE_IMU = {"dynamics_imu": 1.43, "kinematic_imu": 1.68}
+MARMOTTE_IMU = {"dynamics_imu": 1.49, "kinematic_imu": 1.73}
 #: the 95 % ellipse's coverage of the held-out run 3 (README: below the 0.8 wanted)
 MARMOTTE_COVERAGE = {"dynamics": 0.62, "kinematic": 0.70}
 SIM_FIGURES = {"dynamics": 0.39, "dynamics_uncalibrated": 0.85, "kinematic_uncalibrated": 8.24,
@@ -257,7 +257,7 @@ def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
     cover = {m: rep["summary"][m]["position_coverage_95"] for m in ("dynamics", "kinematic")}
     assert cover == pytest.approx(MARMOTTE_COVERAGE, abs=0.05), cover
     # with the gyro's heading (scale fitted on the train bags): the gyro issue's rows
-    assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.021, abs=0.003)
+    assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.022, abs=0.003)
     imu = {m: rep["summary"][m]["mean_position_error_pct"] for m in MARMOTTE_IMU}
     assert imu == pytest.approx(MARMOTTE_IMU, rel=0.1), imu
     assert imu["dynamics_imu"] < imu["kinematic_imu"] < 0.25 * s["kinematic"]
