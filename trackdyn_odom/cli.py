@@ -167,7 +167,7 @@ class _Discard(io.StringIO):
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .ros.bench import node_load
+    from .ros.bench import imu_subscriber_floor, node_load
     from .tools.bench import MAX_HOURS, MAX_NODE_SECONDS, run_benchmarks
     from .tools.files import json_text
 
@@ -199,7 +199,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
             "extra_cpu_percent_of_one_core": round(
                 gyro["node_cpu_percent_of_one_core"] - plain["node_cpu_percent_of_one_core"], 2),
             "extra_latency_p99_ms": round(gyro["input_to_odom_latency_ms"]["p99"]
-                                          - plain["input_to_odom_latency_ms"]["p99"], 2)}
+                                          - plain["input_to_odom_latency_ms"]["p99"], 2),
+            # what receiving the 200 Hz topic costs a Python process by itself, same run
+            "bare_rclpy_imu_subscriber": imu_subscriber_floor(min(20.0, args.gyro_seconds))}
     text = json_text(report)
     print(text)
     if args.output:

@@ -14,7 +14,72 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["node_load"]
+__all__ = ["imu_subscriber_floor", "node_load"]
+
+#: a process that does nothing but receive sensor_msgs/Imu on imu/data with rclpy's
+#: EventsExecutor (the node's), best effort: the floor of any Python node taking a gyro
+_BARE_IMU_SUBSCRIBER = """
+import rclpy
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu
+rclpy.init()
+node = rclpy.create_node("trackdyn_bench_imu_floor")
+node.create_subscription(Imu, "imu/data", lambda msg: None, qos_profile_sensor_data)
+executor = EventsExecutor()
+executor.add_node(node)
+try:
+    while rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+def imu_subscriber_floor(seconds: float = 20.0, imu_hz: float = 200.0) -> dict[str, Any]:
+    """CPU [% of one core] of a bare rclpy process receiving sensor_msgs/Imu at ``imu_hz``,
+    and the same process idle, measured one after the other: what taking a gyro costs any
+    Python node before it does anything with the readings."""
+    import rclpy
+    from sensor_msgs.msg import Imu
+
+    domain = 150 + (os.getpid() + 7) % 80
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    proc = subprocess.Popen([sys.executable, "-c", _BARE_IMU_SUBSCRIBER], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("trackdyn_bench_imu", context=ctx)
+    pub = node.create_publisher(Imu, "imu/data", 10)
+    out: dict[str, Any] = {"setup": f"a bare rclpy subscriber (EventsExecutor), sensor_msgs/Imu "
+                                    f"at {imu_hz:g} Hz, {seconds:g} s each"}
+    try:
+        deadline = time.monotonic() + 60.0
+        while pub.get_subscription_count() == 0:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("the IMU subscriber did not start")
+            time.sleep(0.05)
+        time.sleep(1.0)
+        msg = Imu()
+        for label, hz in (("idle", 0.0), ("receiving", imu_hz)):
+            cpu0, wall0 = _proc_cpu_s(proc.pid), time.monotonic()
+            next_pub = wall0
+            while time.monotonic() - wall0 < seconds:
+                if hz and time.monotonic() >= next_pub:
+                    pub.publish(msg)
+                    next_pub += 1.0 / hz
+                time.sleep(0.0005)
+            out[f"{label}_cpu_percent_of_one_core"] = round(
+                100.0 * (_proc_cpu_s(proc.pid) - cpu0) / (time.monotonic() - wall0), 2)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return out
 
 
 def _proc_cpu_s(pid: int) -> float:
