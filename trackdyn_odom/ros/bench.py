@@ -74,12 +74,17 @@ def imu_subscriber_floor(seconds: float = 20.0, imu_hz: float = 200.0) -> dict[s
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _stop(proc)
     return out
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT (the node's clean shutdown), then kill after 20 s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -206,11 +211,7 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _stop(proc)
     lat = np.sort(np.asarray(latencies)) * 1000.0
     return {
         "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
