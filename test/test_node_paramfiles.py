@@ -106,12 +106,20 @@ def test_without_a_file_the_node_says_once_it_runs_table_1(cli_cmd):
     assert text.count("Table 1") == 1, text
 
 
-def test_an_alias_bomb_is_refused_before_rcl_sees_it(cli_cmd, tmp_path):
-    """Issue 17.3: before, a 540-byte bomb ran past 120 s at ~1 GB in rcl, deaf to SIGINT."""
+def _alias_bomb(tmp_path, parameters):
+    """A parameter file with ten nested alias levels (9**10 nodes expanded) before a ``/**``
+    entry with ``parameters`` (YAML lines, or None for an empty one)."""
     lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
     lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 10)]
+    entry = "/**:\n  ros__parameters:" + (f"\n{parameters}" if parameters else " {}\n")
     path = tmp_path / "bomb.yaml"
-    path.write_text("\n".join(lines) + "\n/**:\n  ros__parameters:\n    vehicle.mass_kg: 1.0\n")
+    path.write_text("\n".join(lines) + "\n" + entry)
+    return path
+
+
+def test_an_alias_bomb_is_refused_before_rcl_sees_it(cli_cmd, tmp_path):
+    """Issue 17.3: before, a 540-byte bomb ran past 120 s at ~1 GB in rcl, deaf to SIGINT."""
+    path = _alias_bomb(tmp_path, "    vehicle.mass_kg: 1.0\n")
     t0 = time.monotonic()
     res = run_node(cli_cmd, "--ros-args", "--params-file", str(path), timeout=60)
     one_error_line(res, [str(path), "aliases", "rcl refuses them"])
@@ -119,10 +127,7 @@ def test_an_alias_bomb_is_refused_before_rcl_sees_it(cli_cmd, tmp_path):
 
 
 def test_an_alias_bomb_in_cli_args_is_refused_before_rcl_sees_it(context, tmp_path):
-    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
-    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 10)]
-    path = tmp_path / "bomb.yaml"
-    path.write_text("\n".join(lines) + "\n/**:\n  ros__parameters: {}\n")
+    path = _alias_bomb(tmp_path, None)
     t0 = time.monotonic()
     with pytest.raises(StartupError, match="aliases"):
         OdometryNode(context=context, cli_args=["--ros-args", "--params-file", str(path)])

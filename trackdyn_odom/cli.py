@@ -551,8 +551,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
     from .tools.bagio import BagError
-    from .tools.calibration import _check_fit_names, models_report, prepare
-    from .tools.crossval import cv_report
+    from .tools.calibration import _check_fit_names, prepare
+    from .tools.crossval import calibration_report, noise_parameters
     from .tools.evaluation import input_warnings
     from .tools.paramfile import write_parameter_file
 
@@ -585,8 +585,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     with ProcessPoolExecutor(max_workers=2) as pool:
         fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
                                          node_cfg, args.objective, pool.map)
-    fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
-    noise = {k: v for c in choices.values() for k, v in c.noise.items()}
+    noise = noise_parameters(choices)
     gyro_lines = []
     if all(d.gyro is not None for d in datas):
         from .tools.gyroaid import gyro_scale_of
@@ -595,8 +594,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                                node_cfg)
         gyro_lines.append(f"gyro ({args.imu_topic}): imu_yaw_scale {noise['imu_yaw_scale']:g}, "
                           "fitted against the truth heading over 20 s windows")
-    report = "\n".join(delays + cv_report(datas, choices) + gyro_lines
-                       + ([models_report(fits)] if fits else []))
+    report = "\n".join(delays + [calibration_report(datas, choices, gyro_lines)])
     print(report)
     header = (f"Fitted by trackdyn-odom calibrate on {len(datas)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)

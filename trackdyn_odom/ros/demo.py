@@ -28,8 +28,7 @@ from typing import Optional
 import numpy as np
 
 from ..tools.bagio import NS, BagError, iter_raw, read_bag, typestore
-from ..tools.calibration import models_report
-from ..tools.crossval import calibrate_bags, cv_report
+from ..tools.crossval import calibrate_bags, calibration_report, noise_parameters
 from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_metrics,
                                 write_plots)
 from ..tools.evaluate import model_parameters
@@ -177,10 +176,8 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
     train_data = read_bag(train_bag)
     fitted, choices = calibrate_bags([train_data], base)       # what `calibrate` does
     calibrated = work / "calibrated.yaml"
-    fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
-    report = "\n".join(cv_report([train_data], choices)
-                       + ([models_report(fits)] if fits else []))
-    noise = {k: v for c in choices.values() for k, v in c.noise.items()}
+    report = calibration_report([train_data], choices)
+    noise = noise_parameters(choices)
     write_parameter_file(calibrated, fitted, f"trackdyn-odom demo: calibrated on {train_bag}\n"
                          + report, noise)
     print("\n".join("    " + line for line in report.splitlines()[:5]))

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -214,18 +214,23 @@ def run_model(params: Parameters, run: Run, rate_hz: float = 100.0,
 
 
 def run_rows(m: DynamicsModel | KinematicModel, run: Run, a: int, b: int,
-             out: np.ndarray) -> None:
+             out: np.ndarray,
+             segment: Optional[Callable[[int, int], np.ndarray]] = None) -> None:
     """Step ``m`` over the run's rows ``a:b`` into ``out[a:b]`` (k, 6), stopping it at the
-    stale rows (pose held, twist zero) as the node does."""
+    stale rows (pose held, twist zero) as the node does. ``segment(i, j)`` steps ``m`` over
+    the fresh rows ``i:j`` and returns their rows (default: ``m.run`` on their inputs)."""
+    if segment is None:
+        def segment(i: int, j: int) -> np.ndarray:
+            return m.run(run.ul[i:j], run.ur[i:j])
     stale = run.stale_steps
     for s in stale[np.searchsorted(stale, a):np.searchsorted(stale, b)]:
         if s > a:
-            out[a:s] = m.run(run.ul[a:s], run.ur[a:s])
+            out[a:s] = segment(a, int(s))
         m.stop()
         out[s] = m.pose + m.twist
         a = int(s) + 1
     if a < b:
-        out[a:b] = m.run(run.ul[a:b], run.ur[a:b])
+        out[a:b] = segment(a, b)
 
 
 def model_at_truth(params: Parameters, run: Run, rate_hz: float = 100.0,
@@ -516,13 +521,20 @@ def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
     Mahalanobis distances of the truth positions under the τ = 1/2 covariance
     (:func:`held_out_d2`), divided by 2τ, must have their 95 % quantile at the χ² 95 % value.
     """
-    from ..model.covariance import CHI2_2D_95
-
     variance = twist_variance(params, runs, rate_hz, model)
     d2 = held_out_d2(params, runs, variance, rate_hz, model)
-    q95 = float(np.quantile(np.concatenate(d2), 0.95)) if d2 else CHI2_2D_95
-    tau = min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95))) if math.isfinite(q95) else 3600.0
+    tau = correlation_time_95(np.concatenate(d2) if d2 else np.zeros(0))
     return TwistNoise(model, variance, tau, int(sum(r.idx.size for r in runs)))
+
+
+def correlation_time_95(d2_half: np.ndarray) -> float:
+    """τ [s] that puts the 95 % quantile of squared Mahalanobis distances computed at τ = 1/2
+    (:func:`held_out_d2`; they scale with 1/(2τ)) at the χ² 95 % value, within [1e-3, 3600]
+    (3600 when the quantile is not finite; the χ² value itself without distances)."""
+    from ..model.covariance import CHI2_2D_95
+
+    q95 = float(np.quantile(d2_half, 0.95)) if d2_half.size else CHI2_2D_95
+    return min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95))) if math.isfinite(q95) else 3600.0
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),

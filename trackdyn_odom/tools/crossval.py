@@ -37,12 +37,14 @@ import numpy as np
 from ..model.covariance import CHI2_2D_95
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import BagData, BagError
-from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, default_fit, held_out_d2,
-                          model_of, prepare, run_model, twist_noise, twist_variance)
+from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
+                          default_fit, held_out_d2, model_of, models_report, prepare,
+                          run_model, twist_noise, twist_variance)
 from .evaluation import TruthTrack, trajectory_metrics
 
 __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
-           "choose", "cross_validate", "cv_report", "fold_pieces", "folds_note",
+           "calibration_report", "choose", "cross_validate", "cv_report", "fold_pieces",
+           "folds_note", "noise_parameters",
            "held_out_error_pct", "prepare_folds", "split_in_time"]
 
 MAX_FOLDS = 3
@@ -255,8 +257,7 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
                           rate_hz, kernel)
     pooled = np.concatenate(d2) if d2 else np.zeros(0)
     pooled = pooled[np.isfinite(pooled)]
-    q95 = float(np.quantile(pooled, 0.95)) if pooled.size else CHI2_2D_95
-    tau = min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95)))
+    tau = correlation_time_95(pooled)
     coverage = float(np.mean(pooled * 0.5 / tau <= CHI2_2D_95)) if pooled.size else math.nan
     return twist_variance(params, fit_all, rate_hz, kernel), tau, coverage
 
@@ -326,6 +327,20 @@ def calibrate_bags(datas: Sequence[BagData], base: Parameters,
     choices = cross_validate(*folds, specs, rate_hz, map_fn, objectives)
     merged = {n: choices[model_of(n)].params.get(n) for n in names}
     return base.replace(merged), choices
+
+
+def noise_parameters(choices: dict[str, CVChoice]) -> dict[str, object]:
+    """Every model's twist-noise node parameters (what a calibrated file carries)."""
+    return {k: v for c in choices.values() for k, v in c.noise.items()}
+
+
+def calibration_report(datas: Sequence[BagData], choices: dict[str, CVChoice],
+                       extra: Sequence[str] = ()) -> str:
+    """The report of ``calibrate`` (and the demo): the cross-validation, ``extra`` lines, and
+    each kept fit's residuals and parameters."""
+    fits = {k: c.fit for k, c in choices.items() if c.fit is not None}
+    return "\n".join(cv_report(datas, choices) + list(extra)
+                     + ([models_report(fits)] if fits else []))
 
 
 def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[str]:

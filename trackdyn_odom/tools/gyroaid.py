@@ -90,16 +90,10 @@ def observed_rows(model: DynamicsModel | KinematicModel, run: Run, a: int, b: in
     if not isinstance(model, DynamicsModel):
         run_rows(model, run, a, b, out)
         return
+    dyn = model
     gain = observer_gain(1.0 / rate_hz, observer_time_s)
-    stale = run.stale_steps
-    for s in stale[np.searchsorted(stale, a):np.searchsorted(stale, b)]:
-        if s > a:
-            out[a:s] = run_observed(model, run.ul[a:s], run.ur[a:s], w_rows[a:s], gain)
-        model.stop()
-        out[s] = model.pose + model.twist
-        a = int(s) + 1
-    if a < b:
-        out[a:b] = run_observed(model, run.ul[a:b], run.ur[a:b], w_rows[a:b], gain)
+    run_rows(dyn, run, a, b, out, lambda i, j: run_observed(dyn, run.ul[i:j], run.ur[i:j],
+                                                            w_rows[i:j], gain))
 
 
 def fit_gyro_scale(runs: Sequence[Run], w_rows: Sequence[np.ndarray], rate_hz: float
