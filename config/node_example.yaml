@@ -31,6 +31,10 @@
     # covariances (robot_localization reads them; 1e6 marks an unobserved axis)
     twist_covariance_diagonal: [0.001, 0.001, 1.0e+6, 1.0e+6, 1.0e+6, 0.01]
     kinematic_twist_covariance_diagonal: [0.001, 0.001, 1.0e+6, 1.0e+6, 1.0e+6, 0.01]
+    # a tread or slip off for a whole drive: relative (speed, yaw rate) 1-sigma; calibrate
+    # writes it (with its correlation time) from the drives it did not fit
+    twist_scale_error: [0.0, 0.0]
+    kinematic_twist_scale_error: [0.0, 0.0]
     # the gyro for the heading (sensor_msgs/Imu), off by default: with it, fuse odom's v_x, v_y
     # in robot_localization and the IMU's yaw rate once, not odom's yaw rate beside it
     heading_source: model          # or imu

@@ -40,8 +40,9 @@ MARMOTTE_FIGURES = {"dynamics": 9.59, "dynamics_uncalibrated": 9.58,
                     "kinematic_uncalibrated": 9.87, "kinematic": 8.67, "icr": 8.99}
 #: with the gyro's heading (the bags' /imu/data)
 MARMOTTE_IMU = {"dynamics_imu": 1.49, "kinematic_imu": 1.73}
-#: the 95 % ellipse's coverage of the held-out run 3 (README: below the 0.8 wanted)
-MARMOTTE_COVERAGE = {"dynamics": 0.62, "kinematic": 0.70}
+#: the 95 % ellipse's coverage of the held-out run 3 (README: the baselines within the 0.8-0.99
+#: wanted, the dynamics model below it)
+MARMOTTE_COVERAGE = {"dynamics": 0.71, "kinematic": 0.93, "icr": 0.91}
 SIM_FIGURES = {"dynamics": 0.39, "dynamics_uncalibrated": 0.85, "kinematic_uncalibrated": 8.24,
                "kinematic": 8.24, "icr": 8.24}
 WARTHOG_FIGURES = {
@@ -82,7 +83,7 @@ def test_calibrate_fits_both_models_side_by_side(cli_cmd, tmp_path):
     assert fitted.terrain.lateral_shear_ratio != base.terrain.lateral_shear_ratio
     text = out.read_text()
     assert "tread_multiplier" in text and "kinematic before" in text
-    assert "twist_error_correlation_s" in text
+    assert "twist_error_correlation_s" in text and "twist_scale_error" in text
 
 
 def test_calibrate_refuses_a_fit_that_is_worse_held_out(cli_cmd, tmp_path):
@@ -252,9 +253,13 @@ def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
     _no_worse_than_uncalibrated(s)
     assert all(t["truth_delay_source"] == "gyro" and 0.15 < t["truth_delay_s"] < 0.35
                for t in rep["train"] + rep["tests"])
-    for m in ("dynamics", "kinematic", "icr"):       # τ chosen on the held-out folds
-        assert rep["calibration"][m]["held_out_coverage_95"] == pytest.approx(0.95, abs=0.01)
-    cover = {m: rep["summary"][m]["position_coverage_95"] for m in ("dynamics", "kinematic")}
+    for m in ("dynamics", "kinematic", "icr"):       # sized on the held-out folds
+        noise = rep["calibration"][m]["noise"]
+        # twist noise alone at 95 % of the folds, plus the scale error: at least 95 % together
+        assert rep["calibration"][m]["held_out_coverage_95"] >= 0.95
+        scale = noise["twist_scale_error" if m == "dynamics" else "kinematic_twist_scale_error"]
+        assert 0.02 < scale[0] < 0.2 and 0.1 < scale[1] < 0.4, scale    # a drive's own tread
+    cover = {m: rep["summary"][m]["position_coverage_95"] for m in MARMOTTE_COVERAGE}
     assert cover == pytest.approx(MARMOTTE_COVERAGE, abs=0.05), cover
     # with the gyro's heading (scale fitted on the train bags): the gyro issue's rows
     assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.022, abs=0.003)

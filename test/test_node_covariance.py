@@ -58,6 +58,79 @@ def test_the_kernel_is_the_textbook_recursion(sand):
     assert np.all(np.linalg.eigvalsh(got) > 0)
 
 
+def augmented_reference(rows, density, scale_sd, scale_tau_s, dt, half_tread):
+    """The pose covariance as an EKF on (x, y, θ, s_v, s_ω) would propagate it, written out with
+    5x5 matrices: s first-order Gauss–Markov (ρ = e^(-dt/T), stationary variance σ²), the step
+    scaled by 1 + s_v and its heading change by 1 + s_ω (the step turned by the heading error at
+    its middle). Returns the (x, y, θ) block after each step."""
+    rho = math.exp(-dt / scale_tau_s)
+    p = np.zeros((5, 5))
+    p[3, 3], p[4, 4] = np.square(scale_sd)
+    prev = np.zeros(3)
+    out = []
+    for r in rows:
+        d = r[:2] - prev[:2]
+        dth = r[2] - prev[2]
+        f = np.eye(5)
+        f[0, 2], f[1, 2] = -d[1], d[0]
+        f[0, 3], f[1, 3] = d[0], d[1]                       # the step scales with 1 + s_v
+        f[0, 4], f[1, 4], f[2, 4] = -d[1] * dth / 2, d[0] * dth / 2, dth
+        f[3, 3] = f[4, 4] = rho
+        q = np.zeros((5, 5))
+        q[3, 3], q[4, 4] = np.square(scale_sd) * (1 - rho ** 2)
+        if abs(r[3]) + abs(r[4]) + half_tread * abs(r[5]) >= 0.01:
+            thm = 0.5 * (prev[2] + r[2])
+            g = np.zeros((5, 3))
+            g[:2, :2] = [[math.cos(thm), -math.sin(thm)], [math.sin(thm), math.cos(thm)]]
+            g[2, 2] = 1.0
+            q += g @ np.diag(density) @ g.T * dt
+        p = f @ p @ f.T + q
+        out.append(p[:3, :3].copy())
+        prev = r[:3]
+    return np.array(out)
+
+
+@pytest.mark.parametrize("scale_tau_s", [math.inf, 5.0])
+def test_the_scale_error_is_an_augmented_state(sand, scale_tau_s):
+    """The drive-long scale error (constant, or Gauss–Markov with T) carried by sensitivities
+    gives exactly the covariance of the EKF with the scale errors as states."""
+    rng = np.random.default_rng(4)
+    ul = np.repeat(rng.uniform(-3, 3, 30), 20)
+    ur = np.repeat(rng.uniform(-3, 3, 30), 20)
+    ul[200:260] = ur[200:260] = 0.0
+    rows = KinematicModel(sand, 100.0).run(ul, ur)
+    var = [0.02, 0.005, 1e6, 1e6, 1e6, 0.003]
+    cov = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, (0.05, 0.1), scale_tau_s)
+    got = cov.history(rows)
+    want = augmented_reference(rows, 2 * 0.7 * np.array([0.02, 0.005, 0.003]), (0.05, 0.1),
+                               scale_tau_s, 0.01, 0.82)
+    assert np.allclose(got, want, rtol=1e-9, atol=1e-12)
+    noise, unit = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, (0.0, 0.0),
+                                 scale_tau_s).parts(rows)
+    assert np.allclose(noise + 0.05 ** 2 * unit[:, 0] + 0.1 ** 2 * unit[:, 1], got,
+                       rtol=1e-9, atol=1e-12)
+
+
+def test_a_tread_off_by_one_sigma_is_one_sigma_away(sand):
+    """A drive whose true tread is 10 % wider than the model's turns 1/1.1 as fast: with a 10 %
+    yaw-rate scale error and negligible twist noise, the position error of a long turning drive
+    lies about one standard deviation away (squared Mahalanobis ≈ 1), not far outside."""
+    rng = np.random.default_rng(5)
+    ul = np.repeat(rng.uniform(0.5, 2.5, 40), 100)
+    ur = np.repeat(rng.uniform(0.5, 2.5, 40), 100)
+    model = KinematicModel(sand, 100.0).run(ul, ur)
+    truth = KinematicModel(sand.replace({"vehicle.tread_m": 1.1 * sand.vehicle.tread_m}),
+                           100.0).run(ul, ur)
+    s = 1 / 1.1 - 1                                           # truth ω = (1 + s) model ω
+    cov = PoseCovariance([0.0] * 6, [1e-12] * 6, 1e-3, 0.01, 0.5 * sand.vehicle.tread_m,
+                         (0.0, abs(s))).history(model)
+    err = truth[:, :2] - model[:, :2]
+    d2 = np.array([e @ np.linalg.pinv(c[:2, :2], rcond=1e-9) @ e for e, c in zip(err, cov)])
+    heading = np.abs(model[:, 2]) > 0.3                    # once the turn means anything
+    assert np.median(d2[heading]) == pytest.approx(1.0, abs=0.3)
+    assert (truth[-1, 2] - model[-1, 2]) ** 2 == pytest.approx(cov[-1, 2, 2], rel=0.01)
+
+
 def stepper_drive(sand, rate_hz, seconds, ul, ur, **cfg):
     st = FixedRateStepper(sand, rate_hz, 0.5, NodeSettings(**cfg))
     t = np.arange(int(seconds * 50)) / 50.0

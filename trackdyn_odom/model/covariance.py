@@ -13,6 +13,26 @@ grows like white noise of density S = 2 τ σ², which does not depend on the st
 noise per step would make the covariance shrink with a faster rate). Odometry errors are
 slip, i.e. correlated over a manoeuvre, which is what τ expresses; ``calibrate`` fits both.
 
+A twist error that averages out over τ cannot stand for a scale error that lasts the whole
+drive: a tread (or a slip) unlike the calibration drives' turns the heading by a fixed fraction
+of every turn, and a speed scale lengthens every metre. Such an error is a random constant per
+drive, a relative σ_v on the speed and σ_ω on the yaw rate (``twist_scale_error``). Its effect
+is carried exactly by the pose's sensitivity J to it, J ← F J + g (g_v = (Δx, Δy, 0): the
+displacement scales; g_ω = (0, 0, ω dt), and the heading change at the step's middle rotates
+the step), and the published covariance is
+
+    P + σ_v² J_v J_vᵀ + σ_ω² J_ω J_ωᵀ,
+
+i.e. σ_v × the displacement since reset along it, σ_ω × the heading change since reset, and
+the position error that heading error leaves across the path. Both errors are independent of
+the twist noise, so the two parts add. A drive's tread and slip do not stay one constant for
+ever (snow, a slope, a new field): the scale error is first-order Gauss–Markov with
+correlation time T (``twist_scale_correlation_s``). Each step the share 1 − ρ², ρ = e^(−dt/T),
+of σ² J Jᵀ that no longer correlates with the current scale error moves into P, where it
+propagates as any pose error, and J shrinks by ρ: the variance is continuous, and a heading
+error made long ago is no longer taken to grow coherently with every later turn (with T
+infinite, ρ = 1: a constant per drive).
+
 P starts from ``pose_covariance_diagonal`` at reset, is held while the pose is held (stale
 inputs) and while the vehicle stands (a model whose body speed, with the yaw rate taken at half
 the tread, is below :data:`STILL_MPS`: a parked vehicle's odometry does not drift), and grows
@@ -46,14 +66,20 @@ STALE_TWIST_VARIANCE = 1.0e6
 
 
 @njit(cache=True, error_model="numpy")
-def propagate_kernel(cov, pose, rows, density, dt, half_tread, history):
+def propagate_kernel(cov, sens, pose, rows, density, scale_var, scale_rho, dt, half_tread, total,
+                     history):
     """Propagate ``cov`` (3, 3) over the steps whose end states are ``rows`` (k, 6: x, y, θ,
     v_x, v_y, ω, as the models' ``run`` returns them).
 
+    sens : float64[2, 3], the pose's sensitivity to a relative speed and yaw-rate scale error;
+        updated.
     pose : float64[3], the pose before the first row; updated to the last row.
-    half_tread : B/2 [m], the lever of the yaw rate in the standstill test.
     density : float64[3], spectral density S of the (v_x, v_y, ω) error [(m/s)² s, (rad/s)² s].
-    history : float64[k, 3, 3] receives cov after each step, or shape (0, 3, 3).
+    scale_var : float64[2], variances σ_v², σ_ω² of the relative scale errors.
+    scale_rho : exp(−dt / T), T the scale errors' correlation time (1: constant).
+    half_tread : B/2 [m], the lever of the yaw rate in the standstill test.
+    total : float64[3, 3] receives cov + Σ scale_var[i] sens[i] sens[i]ᵀ after the last row.
+    history : float64[k, 3, 3] receives that total after each step, or shape (0, 3, 3).
     """
     keep = history.shape[0] > 0
     x0 = pose[0]
@@ -96,22 +122,63 @@ def propagate_kernel(cov, pose, rows, density, dt, half_tread, history):
         cov[2, 0] = p02
         cov[1, 2] = p12
         cov[2, 1] = p12
-        for i in range(3):
-            if cov[i, i] > COV_MAX:      # scale row and column i together: PSD kept
-                f = math.sqrt(COV_MAX / cov[i, i])
-                for j in range(3):
-                    cov[i, j] *= f
-                    cov[j, i] *= f
-        if keep:
-            for i in range(3):
-                for j in range(3):
-                    history[k, i, j] = cov[i, j]
+        _cap(cov)
+        # scale errors: the speed one scales the step, the yaw-rate one turns it by the
+        # heading error at its middle and adds to the heading
+        dth = th1 - th0
+        if abs(dth) > math.pi:
+            dth = (dth + math.pi) % (2.0 * math.pi) - math.pi
+        sens[0, 0] += uy + ux * sens[0, 2]
+        sens[0, 1] += -ux + uy * sens[0, 2]
+        phi = sens[1, 2] + 0.5 * dth
+        sens[1, 0] += ux * phi
+        sens[1, 1] += uy * phi
+        sens[1, 2] += dth
+        if scale_rho < 1.0:
+            # the share of the scale error that decorrelates in this step leaves J for P: the
+            # error it made so far is kept, later steps get an independent scale error
+            moved = 1.0 - scale_rho * scale_rho
+            for e in range(2):
+                for i in range(3):
+                    for j in range(3):
+                        cov[i, j] += moved * scale_var[e] * sens[e, i] * sens[e, j]
+                for i in range(3):
+                    sens[e, i] *= scale_rho
+            _cap(cov)
+        if keep or k == rows.shape[0] - 1:
+            _total(cov, sens, scale_var, total)
+            if keep:
+                for i in range(3):
+                    for j in range(3):
+                        history[k, i, j] = total[i, j]
         x0 = x1
         y0 = y1
         th0 = th1
+    if rows.shape[0] == 0:
+        _total(cov, sens, scale_var, total)
     pose[0] = x0
     pose[1] = y0
     pose[2] = th0
+
+
+@njit(cache=True, error_model="numpy")
+def _cap(cov):
+    """Scale row and column i together where variance i exceeds COV_MAX: PSD kept."""
+    for i in range(3):
+        if cov[i, i] > COV_MAX:
+            f = math.sqrt(COV_MAX / cov[i, i])
+            for j in range(3):
+                cov[i, j] *= f
+                cov[j, i] *= f
+
+
+@njit(cache=True, error_model="numpy")
+def _total(cov, sens, scale_var, total):
+    for i in range(3):
+        for j in range(3):
+            total[i, j] = cov[i, j] + scale_var[0] * sens[0, i] * sens[0, j] \
+                + scale_var[1] * sens[1, i] * sens[1, j]
+    _cap(total)
 
 
 def density_of(twist_variance: Sequence[float], correlation_s: float) -> np.ndarray:
@@ -122,35 +189,71 @@ def density_of(twist_variance: Sequence[float], correlation_s: float) -> np.ndar
 
 
 class PoseCovariance:
-    """The (x, y, θ) covariance of one model, propagated along its trajectory."""
+    """The (x, y, θ) covariance of one model, propagated along its trajectory.
+
+    ``scale_error`` (σ_v, σ_ω): relative 1-σ errors of the speed and yaw-rate scale that last
+    the whole drive (see the module docstring); :attr:`matrix` includes them.
+    """
 
     def __init__(self, initial_diagonal: Sequence[float], twist_variance: Sequence[float],
-                 correlation_s: float, dt_s: float, half_tread_m: float) -> None:
+                 correlation_s: float, dt_s: float, half_tread_m: float,
+                 scale_error: Sequence[float] = (0.0, 0.0),
+                 scale_correlation_s: float = math.inf) -> None:
         d = np.asarray(initial_diagonal, dtype=float)
         self._initial = np.diag([d[0], d[1], d[5]]) if d.size == 6 else np.diag(d[:3])
         self.density = density_of(twist_variance, correlation_s)
+        self.scale_variance = np.asarray(scale_error, dtype=float)[:2] ** 2
         self.dt_s = float(dt_s)
+        self.scale_rho = math.exp(-self.dt_s / scale_correlation_s) \
+            if scale_correlation_s > 0 else 0.0
         self.half_tread_m = float(half_tread_m)
+        self._noise = self._initial.copy()
+        self._sens = np.zeros((2, 3))
+        #: the published covariance: the twist noise's part plus the scale errors'
         self.matrix = self._initial.copy()
         self._pose = np.zeros(3)
         self._no_history = np.empty((0, 3, 3))
 
     def reset(self, pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """Back to the initial covariance, at ``pose`` (the model's pose after its reset)."""
+        self._noise[:] = self._initial
+        self._sens[:] = 0.0
         self.matrix[:] = self._initial
         self._pose[:] = pose
 
     def propagate(self, rows: np.ndarray) -> None:
         """Advance over the steps whose end states are ``rows`` (k, 6)."""
-        propagate_kernel(self.matrix, self._pose, rows, self.density, self.dt_s,
-                         self.half_tread_m, self._no_history)
+        propagate_kernel(self._noise, self._sens, self._pose, rows, self.density,
+                         self.scale_variance, self.scale_rho, self.dt_s, self.half_tread_m,
+                         self.matrix, self._no_history)
 
     def history(self, rows: np.ndarray) -> np.ndarray:
         """Like :meth:`propagate`; returns the covariance after each step (k, 3, 3)."""
         out = np.empty((rows.shape[0], 3, 3))
-        propagate_kernel(self.matrix, self._pose, rows, self.density, self.dt_s,
-                         self.half_tread_m, out)
+        propagate_kernel(self._noise, self._sens, self._pose, rows, self.density,
+                         self.scale_variance, self.scale_rho, self.dt_s, self.half_tread_m,
+                         self.matrix, out)
         return out
+
+    def parts(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The covariance after each step in its parts, from a fresh start at this object's
+        pose (for sizing them): (twist noise's (k, 3, 3), and per scale error at unit
+        variance (k, 2, 3, 3)); the covariance with scale error (σ_v, σ_ω) is the first plus
+        σ_v² and σ_ω² times the second's. This object is not advanced."""
+        k = rows.shape[0]
+        noise = np.empty((k, 3, 3))
+        unit = np.empty((k, 2, 3, 3))
+        total = np.empty((3, 3))
+        for e, (density, var) in enumerate(((self.density, np.zeros(2)),
+                                            (np.zeros(3), np.array([1.0, 0.0])),
+                                            (np.zeros(3), np.array([0.0, 1.0])))):
+            out = noise if e == 0 else unit[:, e - 1]
+            hist = np.empty((k, 3, 3))
+            propagate_kernel(self._noise.copy() if e == 0 else np.zeros((3, 3)),
+                             np.zeros((2, 3)), self._pose.copy(), rows, density, var,
+                             self.scale_rho, self.dt_s, self.half_tread_m, total, hist)
+            out[:] = hist
+        return noise, unit
 
     def hold(self, pose: Sequence[float]) -> None:
         """The model's pose was held (or moved without steps): continue from ``pose``."""

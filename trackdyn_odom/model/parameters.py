@@ -375,6 +375,23 @@ class NodeSettings(_Checked):
         "grows with 2 τ × twist variance per second; `calibrate` writes it", gt=0.0, le=3600.0)
     kinematic_twist_error_correlation_s: float = _p(
         1.0, "s", "kinematic baseline: as `twist_error_correlation_s`", gt=0.0, le=3600.0)
+    twist_scale_error: tuple[float, ...] = _p(
+        (0.0, 0.0), "–",
+        "dynamics model: relative 1-σ error of its (speed, yaw rate) scale that lasts a whole "
+        "drive (a tread or slip unlike the calibration drives': snow, load, wear): the pose "
+        "covariance adds σ_v × the displacement and σ_ω × the heading change since reset, "
+        "fully correlated, which averaging twist noise cannot stand for; `calibrate` writes "
+        "it from the held-out folds; with `heading_source` imu the yaw-rate term is 0",
+        ge=0.0, le=10.0, length=2)
+    kinematic_twist_scale_error: tuple[float, ...] = _p(
+        (0.0, 0.0), "–", "kinematic baseline: as `twist_scale_error`", ge=0.0, le=10.0,
+        length=2)
+    twist_scale_correlation_s: float = _p(
+        1.0e6, "s", "dynamics model: correlation time T of `twist_scale_error` (first-order "
+        "Gauss–Markov): how long a drive's tread or slip stays what it was; 1e6: constant over "
+        "a drive; `calibrate` chooses it on the held-out folds", gt=0.0, le=1.0e9)
+    kinematic_twist_scale_correlation_s: float = _p(
+        1.0e6, "s", "kinematic baseline: as `twist_scale_correlation_s`", gt=0.0, le=1.0e9)
     input_timeout_s: float = _p(0.5, "s", "an input older than this is stale: pose held, twist "
                                 "zero with variance 1e6", ge=0.001, le=3600.0)
     stale_covariance_factor: float = _p(1000.0, "–", "pose covariance multiplier while the "

@@ -81,6 +81,8 @@ class FixedRateStepper:
         self.gyro: Optional[GyroInput] = None
         dyn_twist = list(cfg.twist_covariance_diagonal)
         kin_twist = list(cfg.kinematic_twist_covariance_diagonal)
+        dyn_scale = list(cfg.twist_scale_error)
+        kin_scale = list(cfg.kinematic_twist_scale_error)
         if cfg.heading_source == "imu":
             self.gyro = GyroInput(cfg.imu_yaw_scale, cfg.imu_timeout_s, cfg.imu_max_rate_radps,
                                   cfg.imu_max_jump_radps,
@@ -88,14 +90,18 @@ class FixedRateStepper:
                                            time_constant_s=cfg.imu_bias_time_constant_s))
             # the heading's error is the gyro's, not the model's: so is the ω variance
             dyn_twist[5] = kin_twist[5] = cfg.imu_yaw_rate_variance
+            # the gyro's scale is calibrated (imu_yaw_scale): no tread error reaches the heading
+            dyn_scale[1] = kin_scale[1] = 0.0
         self._gain = observer_gain(dt_s, cfg.imu_observer_time_s)
         #: the published (x, y, θ, v_x, v_y, ω) of each model with the gyro's heading
         self._fused = [np.zeros(6), np.zeros(6)]
         self.gyro_used = False             # the last step took its heading from the gyro
         self.dynamics_cov = PoseCovariance(cfg.pose_covariance_diagonal, dyn_twist,
-                                           cfg.twist_error_correlation_s, dt_s, half)
+                                           cfg.twist_error_correlation_s, dt_s, half, dyn_scale,
+                                           cfg.twist_scale_correlation_s)
         self.kinematic_cov = PoseCovariance(cfg.pose_covariance_diagonal, kin_twist,
-                                            cfg.kinematic_twist_error_correlation_s, dt_s, half)
+                                            cfg.kinematic_twist_error_correlation_s, dt_s, half,
+                                            kin_scale, cfg.kinematic_twist_scale_correlation_s)
         self._events: list[tuple[int, int, float]] = []   # (t_ns, side, u_mps), time order
         self._held = [0.0, 0.0]
         self._last_sample_ns: list[Optional[int]] = [None, None]

@@ -451,10 +451,16 @@ def default_fit(base: Parameters) -> tuple[str, ...]:
     return DEFAULT_FIT + KINEMATIC_FIT[base.kinematic.model]
 
 
-#: node parameters of each model's twist noise, written by ``calibrate``
-NOISE_KEYS = {"dynamics": ("twist_covariance_diagonal", "twist_error_correlation_s"),
+#: node parameters of each model's twist noise, written by ``calibrate``: the twist covariance
+#: diagonal, its error correlation time and the drive-long scale error
+NOISE_KEYS = {"dynamics": ("twist_covariance_diagonal", "twist_error_correlation_s",
+                           "twist_scale_error", "twist_scale_correlation_s"),
               "kinematic": ("kinematic_twist_covariance_diagonal",
-                            "kinematic_twist_error_correlation_s")}
+                            "kinematic_twist_error_correlation_s",
+                            "kinematic_twist_scale_error",
+                            "kinematic_twist_scale_correlation_s")}
+#: the scale error's correlation time when none is chosen [s]: constant over a drive
+SCALE_CONSTANT_S = 1.0e6
 _UNOBSERVED = 1.0e6        # variance of the axes a planar model does not estimate
 
 
@@ -466,6 +472,14 @@ class TwistNoise:
     variance: list[float]          # (v_x, v_y, v_z, ω_x, ω_y, ω_z) [(m/s)², (rad/s)²]
     correlation_s: float
     samples: int
+    scale_error: list[float] = field(default_factory=lambda: [0.0, 0.0])   # (σ_v, σ_ω)
+    scale_correlation_s: float = SCALE_CONSTANT_S
+
+
+def _truth_body_velocity(run: Run) -> tuple[np.ndarray, np.ndarray]:
+    vxw, vyw = np.gradient(run.x, run.t_s), np.gradient(run.y, run.t_s)
+    c, s = np.cos(run.yaw), np.sin(run.yaw)
+    return c * vxw + s * vyw, -s * vxw + c * vyw
 
 
 def twist_variance(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
@@ -476,29 +490,84 @@ def twist_variance(params: Parameters, runs: Sequence[Run], rate_hz: float = 100
     res_vx, res_vy, res_w = [], [], []
     for run in runs:
         m = model_at_truth(params, run, rate_hz, model)
-        vxw, vyw = np.gradient(run.x, run.t_s), np.gradient(run.y, run.t_s)
-        c, s = np.cos(run.yaw), np.sin(run.yaw)
-        res_vx.append(m[:, 3] - (c * vxw + s * vyw))
-        res_vy.append(m[:, 4] - (-s * vxw + c * vyw))
+        vx, vy = _truth_body_velocity(run)
+        res_vx.append(m[:, 3] - vx)
+        res_vy.append(m[:, 4] - vy)
         res_w.append(m[:, 5] - run.omega)
     variance = [max(1e-8, float(np.mean(np.concatenate(r) ** 2))) for r in (res_vx, res_vy)]
     return variance + [_UNOBSERVED] * 3 + [max(1e-8, float(np.mean(np.concatenate(res_w) ** 2)))]
 
 
-def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
-                rate_hz: float = 100.0, model: str = "dynamics") -> list[np.ndarray]:
-    """Per run, the squared Mahalanobis distances of the truth positions (after the first)
-    under the covariance propagated with twist noise ``variance`` and τ = 1/2, both tracks
-    aligned at the run's first compared sample, as ``replay`` scores them. The covariance
-    grows linearly with τ (:mod:`trackdyn_odom.model.covariance`, P started at 0), so the
-    distances at another τ are these × 1/(2τ)."""
-    from ..model.covariance import PoseCovariance, mahalanobis2
+def scale_errors(params: Parameters, run: Run, rate_hz: float = 100.0,
+                 model: str = "dynamics") -> tuple[float, float]:
+    """The model's relative (speed, yaw-rate) scale error on one run: the least-squares
+    factors k with truth ≈ k × model of the forward speed and of the heading change since
+    the run's first sample (integrated, so that rate noise does not bias k towards 0), minus
+    1 (0 where the model does not move or turn). On a run the parameters were not fitted to,
+    it is that drive's own tread or slip: the error that lasts the whole drive."""
+    m = model_at_truth(params, run, rate_hz, model)
+    vx, _ = _truth_body_velocity(run)
+    heading_m = m[:, 2] - m[0, 2]
+    heading_t = np.unwrap(run.yaw) - run.yaw[0]
+    out = []
+    for mod, tru in ((m[:, 3], vx), (heading_m, heading_t)):
+        den = float(np.sum(mod * mod))
+        out.append(float(np.sum(mod * tru)) / den - 1.0 if den > 1e-9 * mod.size + 1e-12
+                   else 0.0)
+    return out[0], out[1]
 
-    d2 = []
+
+def scale_error_sd(errors: Sequence[tuple[float, float]], predictive: bool = True
+                   ) -> list[float]:
+    """(σ_v, σ_ω) from per-run scale errors (:func:`scale_errors`), each capped at 1: their
+    RMS s, or with ``predictive`` the spread to expect on a drive not among them. That is a
+    Student t with n degrees of freedom (n runs, mean 0 since the fit is unbiased), variance
+    s² n / (n − 2); n < 3 counts as 3 (a factor 3: two drives cannot say more)."""
+    if not errors:
+        return [0.0, 0.0]
+    e = np.asarray(errors, dtype=float)
+    n = e.shape[0]
+    factor = (max(n, 3) / (max(n, 3) - 2.0)) if predictive else 1.0
+    return [min(1.0, float(np.sqrt(factor * np.mean(e[:, i] ** 2)))) for i in range(2)]
+
+
+@dataclass
+class HeldOutErrors:
+    """One run's position errors and both parts of their covariance (see
+    :func:`held_out_errors`); :meth:`d2` combines them for a τ and a scale error."""
+
+    err: np.ndarray         # (n, 2) position error [m], frame aligned at the first sample
+    noise_half: np.ndarray  # (n, 2, 2) twist noise's position covariance at τ = 1/2 [m²]
+    unit: np.ndarray        # (n, 2, 2, 2) [:, i] the position covariance of scale error i
+    #                         (speed, yaw rate) at unit variance [m²]
+
+    def d2(self, tau_s: float, scale_sd: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+        """Squared Mahalanobis distances under the covariance with τ and (σ_v, σ_ω)."""
+        from ..model.covariance import mahalanobis2
+
+        sv = np.asarray(scale_sd, dtype=float) ** 2
+        cov = 2.0 * tau_s * self.noise_half + np.einsum("i,niab->nab", sv, self.unit)
+        return mahalanobis2(self.err, cov)
+
+
+def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
+                    rate_hz: float = 100.0, model: str = "dynamics",
+                    scale_correlation_s: float = SCALE_CONSTANT_S) -> list[HeldOutErrors]:
+    """Per run, the truth positions' errors (after the first) and both parts of their
+    covariance, propagated with twist noise ``variance`` at τ = 1/2 and with the sensitivities
+    to the scale errors (correlation time ``scale_correlation_s``), both tracks aligned at the
+    run's first compared sample, as ``replay`` scores them. The twist noise's part grows
+    linearly with τ (:mod:`..model.covariance`, P started at 0) and the scale errors' with
+    their variances, so one propagation serves every τ and scale error."""
+    from ..model.covariance import PoseCovariance
+
+    out = []
     for run in runs:
         full = run_model(params, run, rate_hz, model)
-        cov = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
-                             0.5 * params.vehicle.tread_m).history(full)[run.idx]
+        noise, unit = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
+                                     0.5 * params.vehicle.tread_m, (0.0, 0.0),
+                                     scale_correlation_s).parts(full)
+        noise, unit = noise[run.idx], unit[run.idx]
         m = full[run.idx]
         cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
         ct, st = math.cos(run.yaw[0]), math.sin(run.yaw[0])
@@ -507,34 +576,69 @@ def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[floa
         err = np.stack([cm * mx + sm * my - (ct * tx + st * ty),
                         -sm * mx + cm * my - (-st * tx + ct * ty)], axis=1)
         rot = np.array([[cm, sm], [-sm, cm]])
-        d2.append(mahalanobis2(err[1:], (rot @ cov[:, :2, :2] @ rot.T)[1:]))
-    return d2
+        out.append(HeldOutErrors(err[1:], (rot @ noise[:, :2, :2] @ rot.T)[1:],
+                                 (rot @ unit[:, :, :2, :2] @ rot.T)[1:]))
+    return out
+
+
+def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
+                rate_hz: float = 100.0, model: str = "dynamics") -> list[np.ndarray]:
+    """Per run, the squared Mahalanobis distances of the truth positions (after the first)
+    under the covariance propagated with twist noise ``variance``, τ = 1/2 and no scale
+    error (:func:`held_out_errors`); at another τ they are these × 1/(2τ)."""
+    return [h.d2(0.5) for h in held_out_errors(params, runs, variance, rate_hz, model)]
 
 
 def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
                 model: str = "dynamics") -> TwistNoise:
-    """The twist covariance diagonal and error correlation time that make the model's 95 %
-    position ellipse honest on ``runs`` (in-sample; :mod:`.crossval` chooses τ held out).
+    """The twist noise that makes the model's 95 % position ellipse honest on ``runs``
+    (in-sample; :mod:`.crossval` sizes it held out).
 
-    The variances are :func:`twist_variance`. Their shape fixes the shape of the propagated
-    covariance; its size grows linearly with τ, so τ follows in closed form: the squared
-    Mahalanobis distances of the truth positions under the τ = 1/2 covariance
-    (:func:`held_out_d2`), divided by 2τ, must have their 95 % quantile at the χ² 95 % value.
+    The variances are :func:`twist_variance`, the scale error the RMS of the runs'
+    :func:`scale_errors`; the variances' shape fixes the shape of the twist noise's part of
+    the covariance and its size grows linearly with τ, so τ follows by a 1-D search
+    (:func:`correlation_time_95`): the 95 % quantile of the truth positions' squared
+    Mahalanobis distances must be the χ² 95 % value.
     """
     variance = twist_variance(params, runs, rate_hz, model)
-    d2 = held_out_d2(params, runs, variance, rate_hz, model)
-    tau = correlation_time_95(np.concatenate(d2) if d2 else np.zeros(0))
-    return TwistNoise(model, variance, tau, int(sum(r.idx.size for r in runs)))
+    scale = scale_error_sd([scale_errors(params, r, rate_hz, model) for r in runs], False)
+    tau = correlation_time_95(held_out_errors(params, runs, variance, rate_hz, model), scale)
+    return TwistNoise(model, variance, tau, int(sum(r.idx.size for r in runs)), scale)
 
 
-def correlation_time_95(d2_half: np.ndarray) -> float:
-    """τ [s] that puts the 95 % quantile of squared Mahalanobis distances computed at τ = 1/2
-    (:func:`held_out_d2`; they scale with 1/(2τ)) at the χ² 95 % value, within [1e-3, 3600]
-    (3600 when the quantile is not finite; the χ² value itself without distances)."""
+TAU_MIN_S, TAU_MAX_S = 1e-3, 3600.0
+
+
+def correlation_time_95(errors: Sequence[HeldOutErrors],
+                        scale_sd: Sequence[float] = (0.0, 0.0)) -> float:
+    """τ [s] that puts the 95 % quantile of the squared Mahalanobis distances of ``errors``
+    (with the scale error ``scale_sd``) at the χ² 95 % value, within [1e-3, 3600] (3600 when
+    no finite τ does; the χ² value itself without distances). Without a scale error the
+    distances scale with 1/(2τ): closed form; with one, bisection (they fall as τ grows)."""
     from ..model.covariance import CHI2_2D_95
 
-    q95 = float(np.quantile(d2_half, 0.95)) if d2_half.size else CHI2_2D_95
-    return min(3600.0, max(1e-3, q95 / (2.0 * CHI2_2D_95))) if math.isfinite(q95) else 3600.0
+    def q95(tau: float) -> float:
+        d2 = np.concatenate([h.d2(tau, scale_sd) for h in errors])
+        return float(np.quantile(d2, 0.95))
+
+    if not errors or sum(h.err.shape[0] for h in errors) == 0:
+        return min(TAU_MAX_S, max(TAU_MIN_S, 0.5))
+    if not any(scale_sd):
+        q = q95(0.5)
+        return min(TAU_MAX_S, max(TAU_MIN_S, q / (2.0 * CHI2_2D_95))) if math.isfinite(q) \
+            else TAU_MAX_S
+    if q95(TAU_MIN_S) <= CHI2_2D_95:
+        return TAU_MIN_S
+    if not q95(TAU_MAX_S) <= CHI2_2D_95:
+        return TAU_MAX_S
+    lo, hi = math.log(TAU_MIN_S), math.log(TAU_MAX_S)
+    for _ in range(40):                 # to 0.03 % of τ
+        mid = 0.5 * (lo + hi)
+        if q95(math.exp(mid)) > CHI2_2D_95:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(hi)
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),

@@ -17,10 +17,16 @@ did not see, among the train bags themselves:
   refitted on all train bags and shrunk as chosen. Where the start wins, the fit is
   **refused** (one line says so, with both figures) and the start values are kept: a
   calibration never makes the held-out error worse than the train bags can tell.
-* **Noise.** The twist variances are the chosen fit's residuals on all train bags; the error
-  correlation time τ (which sets the ellipse's size) is chosen so that the 95 % ellipses of
-  the *held-out* folds, each with its own fold's fit and variances, contain 95 % of their
-  truth samples: cross-validated, not fitted to the bags it is scored on.
+* **Noise.** The twist variances are the chosen fit's residuals on all train bags. The
+  scale error that lasts a drive (``twist_scale_error``: a tread or slip of the drive's own,
+  which the fit cannot know) is the RMS of the relative speed and yaw-rate scale errors of
+  each fold's fit on its *held-out* bags, widened to what a drive not among them can show
+  (:func:`calibration.scale_error_sd`). The error correlation time τ (the twist noise's share
+  of the ellipse) is then chosen so that the 95 % ellipses of the held-out folds, each with
+  its own fold's fit and variances and the scale error, contain 95 % of their truth samples:
+  cross-validated, not fitted to the bags it is scored on. Of the scale error's correlation
+  times :data:`SCALE_CORRELATIONS_S`, each with its own τ, the one whose worst held-out bag
+  is covered best is kept: the shape of the ellipse that holds on every unseen drive.
 
 The cost is (folds × objectives) fits per model instead of one, run through the caller's
 ``map_fn`` (a process pool in ``evaluate`` and ``calibrate``).
@@ -38,8 +44,9 @@ from ..model.covariance import CHI2_2D_95
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import BagData, BagError
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
-                          default_fit, held_out_d2, model_of, models_report, prepare,
-                          run_model, twist_noise, twist_variance)
+                          default_fit, held_out_errors, model_of, models_report, prepare,
+                          run_model, scale_error_sd, scale_errors, twist_noise,
+                          twist_variance, SCALE_CONSTANT_S)
 from .evaluation import TruthTrack, trajectory_metrics
 
 __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
@@ -52,6 +59,8 @@ MAX_FOLDS = 3
 OBJECTIVES = ("rates", "trajectory")
 #: shrinkages of a fit towards its start tried (0, the start itself, is always a candidate)
 SHRINKS = (0.5, 1.0)
+#: correlation times of the drive-long scale error tried [s] (the last: constant over a drive)
+SCALE_CORRELATIONS_S = (10.0, 30.0, 100.0, 300.0, SCALE_CONSTANT_S)
 MapFn = Callable[..., Iterable[Any]]
 
 
@@ -110,14 +119,18 @@ class CVChoice:
     params: Parameters                # what the model runs with
     variance: list[float] = field(default_factory=list)   # twist covariance diagonal
     correlation_s: float = 0.0        # twist error correlation time τ [s]
+    scale_error: list[float] = field(default_factory=lambda: [0.0, 0.0])   # (σ_v, σ_ω)
+    scale_correlation_s: float = SCALE_CONSTANT_S     # its correlation time T [s]
     coverage_cv: Optional[float] = None   # held-out 95 % coverage with the chosen τ
 
     @property
     def noise(self) -> dict[str, object]:
         """The twist noise as node parameters (:data:`calibration.NOISE_KEYS`)."""
-        cov_key, tau_key = NOISE_KEYS[self.kernel]
+        cov_key, tau_key, scale_key, scale_tau_key = NOISE_KEYS[self.kernel]
         return {cov_key: [float(f"{v:.4g}") for v in self.variance],
-                tau_key: float(f"{self.correlation_s:.4g}")}
+                tau_key: float(f"{self.correlation_s:.4g}"),
+                scale_key: [float(f"{v:.4g}") for v in self.scale_error],
+                scale_tau_key: float(f"{self.scale_correlation_s:.4g}")}
 
     def line(self, model: str) -> str:
         if not self.scores:
@@ -224,7 +237,8 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
             else:
                 fold_params.append(_shrunk(spec.start, fold_fits[(name, k, c.objective or "")],
                                            c.shrink))
-        c.variance, c.correlation_s, c.coverage_cv = _cv_noise(
+        (c.variance, c.correlation_s, c.scale_error, c.scale_correlation_s,
+         c.coverage_cv) = _cv_noise(
             c.params, fold_params, fit_folds, eval_folds, fit_all, spec.kernel, rate_hz)
     return choices
 
@@ -240,26 +254,39 @@ def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz
     for name, fit in zip(names, fits):
         noise = twist_noise(fit.params, fit_all, rate_hz, models[name].kernel)
         out[name] = CVChoice(models[name].kernel, objective, 1.0, {}, False, fit, fit.params,
-                             noise.variance, noise.correlation_s, None)
+                             noise.variance, noise.correlation_s, noise.scale_error,
+                             noise.scale_correlation_s, None)
     return out
 
 
 def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
               fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
               fit_all: Sequence[Run], kernel: str, rate_hz: float
-              ) -> tuple[list[float], float, float]:
-    """Twist noise: (variances from ``params`` on all train runs, τ from the held-out folds
-    (each with its fold's parameters and variances), the held-out coverage with that τ)."""
-    d2 = []
+              ) -> tuple[list[float], float, list[float], float, float]:
+    """Twist noise: (variances from ``params`` on all train runs; τ, the scale error and its
+    correlation time from the held-out folds (each with its fold's parameters and
+    variances); the held-out coverage with them)."""
+    variances, scales = [], []
     for k, p in enumerate(fold_params):
         train = [r for j in range(len(fit_folds)) if j != k for r in fit_folds[j]]
-        d2 += held_out_d2(p, eval_folds[k], twist_variance(p, train, rate_hz, kernel),
-                          rate_hz, kernel)
-    pooled = np.concatenate(d2) if d2 else np.zeros(0)
-    pooled = pooled[np.isfinite(pooled)]
-    tau = correlation_time_95(pooled)
-    coverage = float(np.mean(pooled * 0.5 / tau <= CHI2_2D_95)) if pooled.size else math.nan
-    return twist_variance(params, fit_all, rate_hz, kernel), tau, coverage
+        variances.append(twist_variance(p, train, rate_hz, kernel))
+        scales += [scale_errors(p, r, rate_hz, kernel) for r in eval_folds[k]]
+    scale = scale_error_sd(scales)
+    best: Optional[tuple[float, float, float, float, list[float]]] = None
+    for t_s in SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,):
+        held = [h for k, p in enumerate(fold_params)
+                for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel, t_s)]
+        # each part sized by its own held-out evidence and the two added: τ so that the
+        # twist noise alone holds 95 % of the held-out folds' truth, the scale error as
+        # measured on them; the sum errs on the safe side (part of the scale error is in τ)
+        tau = correlation_time_95(held, (0.0, 0.0))
+        inside = [h.d2(tau, scale) <= CHI2_2D_95 for h in held]
+        worst = min((float(np.mean(i)) for i in inside if i.size), default=math.nan)
+        pooled = float(np.mean(np.concatenate(inside))) if inside else math.nan
+        if best is None or worst >= best[0]:     # ties: the longer T (fewer assumptions)
+            best = (worst, t_s, tau, pooled, scale)
+    assert best is not None
+    return twist_variance(params, fit_all, rate_hz, kernel), best[2], best[4], best[1], best[3]
 
 
 def folds_note(datas: Sequence[BagData]) -> str:
@@ -356,6 +383,8 @@ def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[st
                  f"samples ({100 * (c.coverage_cv or 0):.1f} %)" if c.coverage_cv is not None
                  else "chosen on the train bag itself (in-sample)")
         lines.append(f"    twist noise: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, omega "
-                     f"{math.degrees(sd[5]):.2f} deg/s; correlation time {c.correlation_s:.4g} s, "
-                     + sized)
+                     f"{math.degrees(sd[5]):.2f} deg/s; drive-long scale error: speed "
+                     f"{100 * c.scale_error[0]:.1f} %, yaw rate {100 * c.scale_error[1]:.1f} % "
+                     f"(held out, correlation time {c.scale_correlation_s:.4g} s); twist "
+                     f"error correlation time {c.correlation_s:.4g} s, " + sized)
     return lines

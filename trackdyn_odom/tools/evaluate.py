@@ -81,14 +81,18 @@ def model_parameters(base: Parameters) -> dict[str, Parameters]:
             "icr": plain.replace({"kinematic.model": "icr"})}
 
 
-def _noise_of(choice: Optional[CVChoice]
-              ) -> Optional[tuple[list[float], float]]:
-    """(twist variance, correlation time) of a calibrated model, None for the uncalibrated."""
-    return None if choice is None else (list(choice.variance), choice.correlation_s)
+Noise = tuple[list[float], float, list[float], float]
+
+
+def _noise_of(choice: Optional[CVChoice]) -> Optional[Noise]:
+    """(twist variance, correlation time, scale error, its correlation time) of a calibrated
+    model, None for the uncalibrated."""
+    return None if choice is None else (list(choice.variance), choice.correlation_s,
+                                        list(choice.scale_error), choice.scale_correlation_s)
 
 
 def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
-          noise: dict[str, Optional[tuple[list[float], float]]],
+          noise: dict[str, Optional[Noise]],
           gyro_scale: float = 1.0) -> dict[str, Any]:
     data, delay = _load(path, opts)
     # truth in an input outage is compared too, with the held pose the node publishes
@@ -101,9 +105,10 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
         rows[m] = full[run.idx]
         cov = None
         if noise.get(m) is not None:
-            variance, tau_s = noise[m]  # type: ignore[misc]
+            variance, tau_s, scale, scale_tau_s = noise[m]  # type: ignore[misc]
             cov = PoseCovariance([0.0] * 6, variance, tau_s, 1.0 / opts.rate_hz,
-                                 0.5 * params[m].vehicle.tread_m).history(full)[run.idx]
+                                 0.5 * params[m].vehicle.tread_m, scale,
+                                 scale_tau_s).history(full)[run.idx]
         metrics[m] = trajectory_metrics(truth, rows[m], cov)
     extra: dict[str, Any] = {}
     if data.gyro is not None:
