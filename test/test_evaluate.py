@@ -40,9 +40,8 @@ MARMOTTE_FIGURES = {"dynamics": 9.59, "dynamics_uncalibrated": 9.58,
                     "kinematic_uncalibrated": 9.87, "kinematic": 8.67, "icr": 8.99}
 #: with the gyro's heading (the bags' /imu/data)
 MARMOTTE_IMU = {"dynamics_imu": 1.49, "kinematic_imu": 1.73}
-#: the 95 % ellipse's coverage of the held-out run 3 (README: the baselines within the 0.8-0.99
-#: wanted, the dynamics model below it)
-MARMOTTE_COVERAGE = {"dynamics": 0.71, "kinematic": 0.93, "icr": 0.91}
+#: the 95 % ellipse's coverage of the held-out run 3 (README: within the 0.8-0.99 wanted)
+MARMOTTE_COVERAGE = {"dynamics": 0.88, "kinematic": 0.90, "icr": 0.90}
 SIM_FIGURES = {"dynamics": 0.39, "dynamics_uncalibrated": 0.85, "kinematic_uncalibrated": 8.24,
                "kinematic": 8.24, "icr": 8.24}
 WARTHOG_FIGURES = {
@@ -261,6 +260,7 @@ def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
         assert 0.02 < scale[0] < 0.2 and 0.1 < scale[1] < 0.4, scale    # a drive's own tread
     cover = {m: rep["summary"][m]["position_coverage_95"] for m in MARMOTTE_COVERAGE}
     assert cover == pytest.approx(MARMOTTE_COVERAGE, abs=0.05), cover
+    assert all(0.8 <= c <= 0.99 for c in cover.values()), cover
     # with the gyro's heading (scale fitted on the train bags): the gyro issue's rows
     assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.022, abs=0.003)
     imu = {m: rep["summary"][m]["mean_position_error_pct"] for m in MARMOTTE_IMU}

@@ -90,31 +90,77 @@ def augmented_reference(rows, density, scale_sd, scale_tau_s, dt, half_tread):
     return np.array(out)
 
 
+def _drive(sand, seconds, seed, turn=0.0):
+    rng = np.random.default_rng(seed)
+    n = int(seconds)
+    ul = np.repeat(rng.uniform(-3, 3, n) - turn, 100)
+    ur = np.repeat(rng.uniform(-3, 3, n) + turn, 100)
+    ul[200:260] = ur[200:260] = 0.0                       # a standstill
+    return ul, ur
+
+
 @pytest.mark.parametrize("scale_tau_s", [math.inf, 5.0])
 def test_the_scale_error_is_an_augmented_state(sand, scale_tau_s):
-    """The drive-long scale error (constant, or Gauss–Markov with T) carried by sensitivities
-    gives exactly the covariance of the EKF with the scale errors as states."""
-    rng = np.random.default_rng(4)
-    ul = np.repeat(rng.uniform(-3, 3, 30), 20)
-    ur = np.repeat(rng.uniform(-3, 3, 30), 20)
-    ul[200:260] = ur[200:260] = 0.0
+    """To first order the drive-long scale error (constant, or Gauss–Markov with T) gives the
+    covariance of the EKF with the scale errors as states: exactly for the speed's, which is
+    linear, and to O(σ_ω² Θ²) for the yaw rate's."""
+    ul, ur = _drive(sand, 30, 4)
     rows = KinematicModel(sand, 100.0).run(ul, ur)
     var = [0.02, 0.005, 1e6, 1e6, 1e6, 0.003]
-    cov = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, (0.05, 0.1), scale_tau_s)
-    got = cov.history(rows)
-    want = augmented_reference(rows, 2 * 0.7 * np.array([0.02, 0.005, 0.003]), (0.05, 0.1),
-                               scale_tau_s, 0.01, 0.82)
-    assert np.allclose(got, want, rtol=1e-9, atol=1e-12)
-    noise, unit = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, (0.0, 0.0),
-                                 scale_tau_s).parts(rows)
-    assert np.allclose(noise + 0.05 ** 2 * unit[:, 0] + 0.1 ** 2 * unit[:, 1], got,
-                       rtol=1e-9, atol=1e-12)
+    density = 2 * 0.7 * np.array([0.02, 0.005, 0.003])
+    for scale, rtol in (((0.05, 0.0), 1e-9), ((0.05, 1e-4), 1e-5)):
+        got = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, scale, scale_tau_s).history(rows)
+        want = augmented_reference(rows, density, scale, scale_tau_s, 0.01, 0.82)
+        assert np.allclose(got, want, rtol=rtol, atol=1e-12), scale
+        noise, part = PoseCovariance([0.0] * 6, var, 0.7, 0.01, 0.82, scale,
+                                     scale_tau_s).parts(rows)
+        assert np.allclose(noise + part, got, rtol=1e-12, atol=1e-15)
+
+
+def _turned(rows, factor, dt):
+    """The positions of a vehicle with the body velocity of ``rows`` whose yaw rate is
+    ``factor`` times theirs (a tread 1 / factor as wide), integrated at the heading's middle."""
+    th = np.cumsum(factor * rows[:, 5] * dt)
+    mid = th - 0.5 * factor * rows[:, 5] * dt
+    c, sn = np.cos(mid), np.sin(mid)
+    vx, vy = c * rows[:, 3] - sn * rows[:, 4], sn * rows[:, 3] + c * rows[:, 4]
+    return np.stack([np.cumsum(vx * dt), np.cumsum(vy * dt)], axis=1)
+
+
+def _inside(err, cov):
+    return np.array([e @ np.linalg.solve(c[:2, :2], e) for e, c in zip(err, cov)]) <= CHI2_2D_95
+
+
+def test_a_large_tread_error_gives_an_ellipse_around_the_arc(sand):
+    """Drives whose true tread is off by s ~ N(0, 0.2²), with hundreds of degrees of net turn:
+    σ_ω Θ passes π, where a linearised heading error puts the position error on a line. The
+    published ellipse (the Gauss–Hermite nodes turned exactly) holds about 90 % of the drives'
+    positions (the arc is not Gaussian: a 95 % quantile of it is wider); the EKF's almost none."""
+    ul, ur = _drive(sand, 60, 6, turn=0.6)
+    model = KinematicModel(sand, 100.0).run(ul, ur)
+    half = 0.5 * sand.vehicle.tread_m
+    var = [1e-10, 1e-10, 1e6, 1e6, 1e6, 1e-10]
+    cov = PoseCovariance([0.0] * 6, var, 1e-3, 0.01, half, (0.0, 0.2)).history(model)
+    lin = augmented_reference(model, np.full(3, 2e-13), (0.0, 0.2), math.inf, 0.01, half)
+    assert abs(model[-1, 2]) > 4 * math.pi / 0.2 / 2          # σ_ω Θ > 2π at the end
+    rng = np.random.default_rng(8)
+    keep = slice(100, None, 100)                             # once a second
+    inside, inside_lin = [], []
+    for s in 0.2 * rng.standard_normal(200):
+        truth = _turned(model, 1 + s, 0.01)
+        err = (truth - model[:, :2])[keep]
+        inside.append(_inside(err, cov[keep]))
+        inside_lin.append(_inside(err, lin[keep]))
+    frac, frac_lin = np.mean(inside), np.mean(inside_lin)
+    assert 0.88 <= frac <= 0.99, frac
+    assert frac_lin < frac - 0.1, (frac_lin, frac)
 
 
 def test_a_tread_off_by_one_sigma_is_one_sigma_away(sand):
-    """A drive whose true tread is 10 % wider than the model's turns 1/1.1 as fast: with a 10 %
-    yaw-rate scale error and negligible twist noise, the position error of a long turning drive
-    lies about one standard deviation away (squared Mahalanobis ≈ 1), not far outside."""
+    """A drive whose true tread is 10 % wider than the model's turns 1/1.1 as fast: with that
+    yaw-rate scale error and negligible twist noise, its heading error is one σ and its
+    position error about one σ away (squared Mahalanobis ≈ 1; the error's arc bends away from
+    the ellipse's axis), inside the 95 % ellipse."""
     rng = np.random.default_rng(5)
     ul = np.repeat(rng.uniform(0.5, 2.5, 40), 100)
     ur = np.repeat(rng.uniform(0.5, 2.5, 40), 100)
@@ -127,7 +173,8 @@ def test_a_tread_off_by_one_sigma_is_one_sigma_away(sand):
     err = truth[:, :2] - model[:, :2]
     d2 = np.array([e @ np.linalg.pinv(c[:2, :2], rcond=1e-9) @ e for e, c in zip(err, cov)])
     heading = np.abs(model[:, 2]) > 0.3                    # once the turn means anything
-    assert np.median(d2[heading]) == pytest.approx(1.0, abs=0.3)
+    assert 0.5 < np.median(d2[heading]) < 2.0, np.median(d2[heading])
+    assert np.all(d2[heading] < CHI2_2D_95)                 # inside the 95 % ellipse throughout
     assert (truth[-1, 2] - model[-1, 2]) ** 2 == pytest.approx(cov[-1, 2, 2], rel=0.01)
 
 

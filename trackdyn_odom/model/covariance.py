@@ -15,23 +15,26 @@ slip, i.e. correlated over a manoeuvre, which is what τ expresses; ``calibrate`
 
 A twist error that averages out over τ cannot stand for a scale error that lasts the whole
 drive: a tread (or a slip) unlike the calibration drives' turns the heading by a fixed fraction
-of every turn, and a speed scale lengthens every metre. Such an error is a random constant per
-drive, a relative σ_v on the speed and σ_ω on the yaw rate (``twist_scale_error``). Its effect
-is carried exactly by the pose's sensitivity J to it, J ← F J + g (g_v = (Δx, Δy, 0): the
-displacement scales; g_ω = (0, 0, ω dt), and the heading change at the step's middle rotates
-the step), and the published covariance is
+of every turn, and a speed scale lengthens every metre. Such an error is random per drive, a
+relative s_v ~ N(0, σ_v²) on the speed and s_ω ~ N(0, σ_ω²) on the yaw rate
+(``twist_scale_error``), independent of the twist noise, so its covariance adds to P:
 
-    P + σ_v² J_v J_vᵀ + σ_ω² J_ω J_ωᵀ,
+* the speed's is exact and linear: the position error is s_v × the displacement d since reset,
+  covariance σ_v² d dᵀ;
+* the yaw rate's is not linear: s_ω turns the heading by s_ω Θ (Θ the heading change since
+  reset) and every later step by s_ω × Θ at its middle, and on the long pivoting drives of a
+  tracked vehicle σ_ω Θ passes π: a linearised error would lie along one line, an ellipse
+  flat across the arc the real errors lie on. So the position errors e_k are carried for the
+  Gauss–Hermite nodes s_k of N(0, σ_ω²) (:data:`SCALE_NODES`), each step turned exactly,
+  e_k += (R(s_k Θ_mid) − I) Δp, and the covariance is their second moment about the published
+  pose, Σ w_k [e_k; s_k Θ][e_k; s_k Θ]ᵀ (to first order σ_ω² J Jᵀ, the EKF's with s_ω as a state;
+  beyond, the moment of the arc, which a 95 % ellipse then holds).
 
-i.e. σ_v × the displacement since reset along it, σ_ω × the heading change since reset, and
-the position error that heading error leaves across the path. Both errors are independent of
-the twist noise, so the two parts add. A drive's tread and slip do not stay one constant for
-ever (snow, a slope, a new field): the scale error is first-order Gauss–Markov with
-correlation time T (``twist_scale_correlation_s``). Each step the share 1 − ρ², ρ = e^(−dt/T),
-of σ² J Jᵀ that no longer correlates with the current scale error moves into P, where it
-propagates as any pose error, and J shrinks by ρ: the variance is continuous, and a heading
-error made long ago is no longer taken to grow coherently with every later turn (with T
-infinite, ρ = 1: a constant per drive).
+A drive's tread and slip do not stay one value for ever (snow, a slope, a new field): the scale
+error is first-order Gauss–Markov with correlation time T (``twist_scale_correlation_s``). Each
+step the share 1 − ρ², ρ = e^(−dt/T), of the scale error's covariance that no longer correlates
+with the current scale error moves into P, where it propagates as any pose error, and d, Θ and
+the e_k shrink by ρ: the variance is continuous (T infinite, ρ = 1: one value per drive).
 
 P starts from ``pose_covariance_diagonal`` at reset, is held while the pose is held (stale
 inputs) and while the vehicle stands (a model whose body speed, with the yaw rate taken at half
@@ -63,25 +66,34 @@ STILL_MPS = 0.01
 #: Twist variance published while the inputs are stale: the convention for an unobserved axis
 #: (as z, roll and pitch), so that no filter takes "twist zero" for a measurement.
 STALE_TWIST_VARIANCE = 1.0e6
+_NODES, _WEIGHTS = np.polynomial.hermite_e.hermegauss(61)
+#: Gauss–Hermite nodes and weights of the standard normal: the yaw-rate scale errors carried
+#: (61: enough that a heading error spread over turns of many radians, σ_ω Θ ≫ π, is not
+#: aliased; moments to the 121st are exact)
+SCALE_NODES = (_NODES, _WEIGHTS / _WEIGHTS.sum())
 
 
 @njit(cache=True, error_model="numpy")
-def propagate_kernel(cov, sens, pose, rows, density, scale_var, scale_rho, dt, half_tread, total,
-                     history):
+def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, turn_weights,
+                     scale_rho, dt, half_tread, total, history):
     """Propagate ``cov`` (3, 3) over the steps whose end states are ``rows`` (k, 6: x, y, θ,
     v_x, v_y, ω, as the models' ``run`` returns them).
 
-    sens : float64[2, 3], the pose's sensitivity to a relative speed and yaw-rate scale error;
-        updated.
+    scale : float64[2 + m, 2], the scale errors' state, updated: row 0 the displacement d since
+        reset [m], row 1 (Θ the heading change since reset [rad], unused), row 2 + k the
+        position error e_k [m] for the yaw-rate scale error ``turn_nodes[k]``.
     pose : float64[3], the pose before the first row; updated to the last row.
     density : float64[3], spectral density S of the (v_x, v_y, ω) error [(m/s)² s, (rad/s)² s].
-    scale_var : float64[2], variances σ_v², σ_ω² of the relative scale errors.
+    speed_var : σ_v², the variance of the relative speed scale error.
+    turn_nodes, turn_weights : float64[m], the yaw-rate scale errors carried and their weights
+        (Gauss–Hermite of N(0, σ_ω²)).
     scale_rho : exp(−dt / T), T the scale errors' correlation time (1: constant).
     half_tread : B/2 [m], the lever of the yaw rate in the standstill test.
-    total : float64[3, 3] receives cov + Σ scale_var[i] sens[i] sens[i]ᵀ after the last row.
+    total : float64[3, 3] receives cov plus the scale errors' covariance after the last row.
     history : float64[k, 3, 3] receives that total after each step, or shape (0, 3, 3).
     """
     keep = history.shape[0] > 0
+    m = turn_nodes.shape[0]
     x0 = pose[0]
     y0 = pose[1]
     th0 = pose[2]
@@ -122,31 +134,35 @@ def propagate_kernel(cov, sens, pose, rows, density, scale_var, scale_rho, dt, h
         cov[2, 0] = p02
         cov[1, 2] = p12
         cov[2, 1] = p12
-        _cap(cov)
-        # scale errors: the speed one scales the step, the yaw-rate one turns it by the
-        # heading error at its middle and adds to the heading
+        # scale errors: the speed's scales the step; each yaw-rate node turns it exactly by
+        # its heading error at the step's middle
         dth = th1 - th0
         if abs(dth) > math.pi:
             dth = (dth + math.pi) % (2.0 * math.pi) - math.pi
-        sens[0, 0] += uy + ux * sens[0, 2]
-        sens[0, 1] += -ux + uy * sens[0, 2]
-        phi = sens[1, 2] + 0.5 * dth
-        sens[1, 0] += ux * phi
-        sens[1, 1] += uy * phi
-        sens[1, 2] += dth
+        scale[0, 0] += uy
+        scale[0, 1] -= ux
+        phi = scale[1, 0] + 0.5 * dth
+        for j in range(m):
+            ang = turn_nodes[j] * phi
+            ca = math.cos(ang) - 1.0
+            sa = math.sin(ang)
+            scale[2 + j, 0] += ca * uy + sa * ux
+            scale[2 + j, 1] += sa * uy - ca * ux
+        scale[1, 0] += dth
         if scale_rho < 1.0:
-            # the share of the scale error that decorrelates in this step leaves J for P: the
-            # error it made so far is kept, later steps get an independent scale error
+            # the share of the scale error that decorrelates in this step leaves for P: the
+            # error made so far is kept, later steps get a partly new scale error
+            _scale_cov(scale, speed_var, turn_nodes, turn_weights, total)
             moved = 1.0 - scale_rho * scale_rho
-            for e in range(2):
-                for i in range(3):
-                    for j in range(3):
-                        cov[i, j] += moved * scale_var[e] * sens[e, i] * sens[e, j]
-                for i in range(3):
-                    sens[e, i] *= scale_rho
-            _cap(cov)
+            for i in range(3):
+                for j in range(3):
+                    cov[i, j] += moved * total[i, j]
+            for i in range(2 + m):
+                scale[i, 0] *= scale_rho
+                scale[i, 1] *= scale_rho
+        _cap(cov)
         if keep or k == rows.shape[0] - 1:
-            _total(cov, sens, scale_var, total)
+            _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
             if keep:
                 for i in range(3):
                     for j in range(3):
@@ -155,7 +171,7 @@ def propagate_kernel(cov, sens, pose, rows, density, scale_var, scale_rho, dt, h
         y0 = y1
         th0 = th1
     if rows.shape[0] == 0:
-        _total(cov, sens, scale_var, total)
+        _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
     pose[0] = x0
     pose[1] = y0
     pose[2] = th0
@@ -173,11 +189,37 @@ def _cap(cov):
 
 
 @njit(cache=True, error_model="numpy")
-def _total(cov, sens, scale_var, total):
+def _scale_cov(scale, speed_var, turn_nodes, turn_weights, out):
+    """The scale errors' (x, y, θ) covariance about the published pose into ``out``."""
     for i in range(3):
         for j in range(3):
-            total[i, j] = cov[i, j] + scale_var[0] * sens[0, i] * sens[0, j] \
-                + scale_var[1] * sens[1, i] * sens[1, j]
+            out[i, j] = 0.0
+    for i in range(2):
+        for j in range(2):
+            out[i, j] = speed_var * scale[0, i] * scale[0, j]
+    turn = scale[1, 0]
+    for n in range(turn_nodes.shape[0]):
+        w = turn_weights[n]
+        ex = scale[2 + n, 0]
+        ey = scale[2 + n, 1]
+        eh = turn_nodes[n] * turn
+        out[0, 0] += w * ex * ex
+        out[0, 1] += w * ex * ey
+        out[1, 1] += w * ey * ey
+        out[0, 2] += w * ex * eh
+        out[1, 2] += w * ey * eh
+        out[2, 2] += w * eh * eh
+    out[1, 0] = out[0, 1]
+    out[2, 0] = out[0, 2]
+    out[2, 1] = out[1, 2]
+
+
+@njit(cache=True, error_model="numpy")
+def _total(cov, scale, speed_var, turn_nodes, turn_weights, total):
+    _scale_cov(scale, speed_var, turn_nodes, turn_weights, total)
+    for i in range(3):
+        for j in range(3):
+            total[i, j] += cov[i, j]
     _cap(total)
 
 
@@ -192,7 +234,8 @@ class PoseCovariance:
     """The (x, y, θ) covariance of one model, propagated along its trajectory.
 
     ``scale_error`` (σ_v, σ_ω): relative 1-σ errors of the speed and yaw-rate scale that last
-    the whole drive (see the module docstring); :attr:`matrix` includes them.
+    a drive, with correlation time ``scale_correlation_s`` (see the module docstring);
+    :attr:`matrix` includes them.
     """
 
     def __init__(self, initial_diagonal: Sequence[float], twist_variance: Sequence[float],
@@ -202,13 +245,18 @@ class PoseCovariance:
         d = np.asarray(initial_diagonal, dtype=float)
         self._initial = np.diag([d[0], d[1], d[5]]) if d.size == 6 else np.diag(d[:3])
         self.density = density_of(twist_variance, correlation_s)
-        self.scale_variance = np.asarray(scale_error, dtype=float)[:2] ** 2
+        sd = np.asarray(scale_error, dtype=float)
+        self.speed_variance = float(sd[0]) ** 2
+        nodes, weights = SCALE_NODES
+        # no yaw-rate scale error: no nodes to carry
+        self._nodes = nodes * float(sd[1]) if sd[1] > 0 else np.zeros(0)
+        self._weights = weights if sd[1] > 0 else np.zeros(0)
         self.dt_s = float(dt_s)
         self.scale_rho = math.exp(-self.dt_s / scale_correlation_s) \
             if scale_correlation_s > 0 else 0.0
         self.half_tread_m = float(half_tread_m)
         self._noise = self._initial.copy()
-        self._sens = np.zeros((2, 3))
+        self._scale = np.zeros((2 + self._nodes.size, 2))
         #: the published covariance: the twist noise's part plus the scale errors'
         self.matrix = self._initial.copy()
         self._pose = np.zeros(3)
@@ -217,43 +265,40 @@ class PoseCovariance:
     def reset(self, pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         """Back to the initial covariance, at ``pose`` (the model's pose after its reset)."""
         self._noise[:] = self._initial
-        self._sens[:] = 0.0
+        self._scale[:] = 0.0
         self.matrix[:] = self._initial
         self._pose[:] = pose
 
+    def _run(self, cov: np.ndarray, scale: np.ndarray, pose: np.ndarray, rows: np.ndarray,
+             density: np.ndarray, speed_var: float, nodes: np.ndarray, weights: np.ndarray,
+             total: np.ndarray, history: np.ndarray) -> None:
+        propagate_kernel(cov, scale, pose, rows, density, speed_var, nodes, weights,
+                         self.scale_rho, self.dt_s, self.half_tread_m, total, history)
+
     def propagate(self, rows: np.ndarray) -> None:
         """Advance over the steps whose end states are ``rows`` (k, 6)."""
-        propagate_kernel(self._noise, self._sens, self._pose, rows, self.density,
-                         self.scale_variance, self.scale_rho, self.dt_s, self.half_tread_m,
-                         self.matrix, self._no_history)
+        self._run(self._noise, self._scale, self._pose, rows, self.density, self.speed_variance,
+                  self._nodes, self._weights, self.matrix, self._no_history)
 
     def history(self, rows: np.ndarray) -> np.ndarray:
         """Like :meth:`propagate`; returns the covariance after each step (k, 3, 3)."""
         out = np.empty((rows.shape[0], 3, 3))
-        propagate_kernel(self._noise, self._sens, self._pose, rows, self.density,
-                         self.scale_variance, self.scale_rho, self.dt_s, self.half_tread_m,
-                         self.matrix, out)
+        self._run(self._noise, self._scale, self._pose, rows, self.density, self.speed_variance,
+                  self._nodes, self._weights, self.matrix, out)
         return out
 
     def parts(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The covariance after each step in its parts, from a fresh start at this object's
-        pose (for sizing them): (twist noise's (k, 3, 3), and per scale error at unit
-        variance (k, 2, 3, 3)); the covariance with scale error (σ_v, σ_ω) is the first plus
-        σ_v² and σ_ω² times the second's. This object is not advanced."""
+        """The covariance after each step in its two parts, from a fresh start at this
+        object's pose (for sizing them): (twist noise's (k, 3, 3), scale errors' (k, 3, 3)).
+        Their sum is :meth:`history`'s; this object is not advanced."""
         k = rows.shape[0]
-        noise = np.empty((k, 3, 3))
-        unit = np.empty((k, 2, 3, 3))
+        noise, scale = np.empty((k, 3, 3)), np.empty((k, 3, 3))
         total = np.empty((3, 3))
-        for e, (density, var) in enumerate(((self.density, np.zeros(2)),
-                                            (np.zeros(3), np.array([1.0, 0.0])),
-                                            (np.zeros(3), np.array([0.0, 1.0])))):
-            out = noise if e == 0 else unit[:, e - 1]
-            hist = np.empty((k, 3, 3))
-            propagate_kernel(self._noise.copy() if e == 0 else np.zeros((3, 3)),
-                             np.zeros((2, 3)), self._pose.copy(), rows, density, var,
-                             self.scale_rho, self.dt_s, self.half_tread_m, total, hist)
-            out[:] = hist
-        return noise, unit
+        self._run(self._noise.copy(), np.zeros((2, 2)), self._pose.copy(), rows, self.density,
+                  0.0, np.zeros(0), np.zeros(0), total, noise)
+        self._run(np.zeros((3, 3)), np.zeros_like(self._scale), self._pose.copy(), rows,
+                  np.zeros(3), self.speed_variance, self._nodes, self._weights, total, scale)
+        return noise, scale
 
     def hold(self, pose: Sequence[float]) -> None:
         """The model's pose was held (or moved without steps): continue from ``pose``."""

@@ -534,40 +534,38 @@ def scale_error_sd(errors: Sequence[tuple[float, float]], predictive: bool = Tru
 @dataclass
 class HeldOutErrors:
     """One run's position errors and both parts of their covariance (see
-    :func:`held_out_errors`); :meth:`d2` combines them for a τ and a scale error."""
+    :func:`held_out_errors`); :meth:`d2` combines them for a τ."""
 
     err: np.ndarray         # (n, 2) position error [m], frame aligned at the first sample
     noise_half: np.ndarray  # (n, 2, 2) twist noise's position covariance at τ = 1/2 [m²]
-    unit: np.ndarray        # (n, 2, 2, 2) [:, i] the position covariance of scale error i
-    #                         (speed, yaw rate) at unit variance [m²]
+    scale: np.ndarray       # (n, 2, 2) the scale errors' position covariance [m²]
 
-    def d2(self, tau_s: float, scale_sd: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
-        """Squared Mahalanobis distances under the covariance with τ and (σ_v, σ_ω)."""
+    def d2(self, tau_s: float, with_scale: bool = True) -> np.ndarray:
+        """Squared Mahalanobis distances under the covariance with τ (and the scale error)."""
         from ..model.covariance import mahalanobis2
 
-        sv = np.asarray(scale_sd, dtype=float) ** 2
-        cov = 2.0 * tau_s * self.noise_half + np.einsum("i,niab->nab", sv, self.unit)
-        return mahalanobis2(self.err, cov)
+        cov = 2.0 * tau_s * self.noise_half
+        return mahalanobis2(self.err, cov + self.scale if with_scale else cov)
 
 
 def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
                     rate_hz: float = 100.0, model: str = "dynamics",
+                    scale_error: Sequence[float] = (0.0, 0.0),
                     scale_correlation_s: float = SCALE_CONSTANT_S) -> list[HeldOutErrors]:
     """Per run, the truth positions' errors (after the first) and both parts of their
-    covariance, propagated with twist noise ``variance`` at τ = 1/2 and with the sensitivities
-    to the scale errors (correlation time ``scale_correlation_s``), both tracks aligned at the
-    run's first compared sample, as ``replay`` scores them. The twist noise's part grows
-    linearly with τ (:mod:`..model.covariance`, P started at 0) and the scale errors' with
-    their variances, so one propagation serves every τ and scale error."""
+    covariance: twist noise ``variance`` at τ = 1/2, and the scale error ``scale_error``
+    (σ_v, σ_ω) with its correlation time, both tracks aligned at the run's first compared
+    sample, as ``replay`` scores them. The twist noise's part grows linearly with τ
+    (:mod:`..model.covariance`, P started at 0), so one propagation serves every τ."""
     from ..model.covariance import PoseCovariance
 
     out = []
     for run in runs:
         full = run_model(params, run, rate_hz, model)
-        noise, unit = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
-                                     0.5 * params.vehicle.tread_m, (0.0, 0.0),
-                                     scale_correlation_s).parts(full)
-        noise, unit = noise[run.idx], unit[run.idx]
+        noise, scale = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
+                                      0.5 * params.vehicle.tread_m, scale_error,
+                                      scale_correlation_s).parts(full)
+        noise, scale = noise[run.idx], scale[run.idx]
         m = full[run.idx]
         cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
         ct, st = math.cos(run.yaw[0]), math.sin(run.yaw[0])
@@ -577,7 +575,7 @@ def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[
                         -sm * mx + cm * my - (-st * tx + ct * ty)], axis=1)
         rot = np.array([[cm, sm], [-sm, cm]])
         out.append(HeldOutErrors(err[1:], (rot @ noise[:, :2, :2] @ rot.T)[1:],
-                                 (rot @ unit[:, :, :2, :2] @ rot.T)[1:]))
+                                 (rot @ scale[:, :2, :2] @ rot.T)[1:]))
     return out
 
 
@@ -586,59 +584,39 @@ def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[floa
     """Per run, the squared Mahalanobis distances of the truth positions (after the first)
     under the covariance propagated with twist noise ``variance``, τ = 1/2 and no scale
     error (:func:`held_out_errors`); at another τ they are these × 1/(2τ)."""
-    return [h.d2(0.5) for h in held_out_errors(params, runs, variance, rate_hz, model)]
+    return [h.d2(0.5, False) for h in held_out_errors(params, runs, variance, rate_hz, model)]
 
 
 def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
                 model: str = "dynamics") -> TwistNoise:
-    """The twist noise that makes the model's 95 % position ellipse honest on ``runs``
-    (in-sample; :mod:`.crossval` sizes it held out).
-
-    The variances are :func:`twist_variance`, the scale error the RMS of the runs'
-    :func:`scale_errors`; the variances' shape fixes the shape of the twist noise's part of
-    the covariance and its size grows linearly with τ, so τ follows by a 1-D search
-    (:func:`correlation_time_95`): the 95 % quantile of the truth positions' squared
-    Mahalanobis distances must be the χ² 95 % value.
+    """The twist noise of the model's 95 % position ellipse on ``runs`` (in-sample;
+    :mod:`.crossval` sizes it held out), each part by its own evidence: the variances are
+    :func:`twist_variance`, the scale error the RMS of the runs' :func:`scale_errors`, and τ
+    (:func:`correlation_time_95`) puts the 95 % quantile of the truth positions' squared
+    Mahalanobis distances under the twist noise alone at the χ² 95 % value.
     """
     variance = twist_variance(params, runs, rate_hz, model)
     scale = scale_error_sd([scale_errors(params, r, rate_hz, model) for r in runs], False)
-    tau = correlation_time_95(held_out_errors(params, runs, variance, rate_hz, model), scale)
+    tau = correlation_time_95(held_out_errors(params, runs, variance, rate_hz, model))
     return TwistNoise(model, variance, tau, int(sum(r.idx.size for r in runs)), scale)
 
 
 TAU_MIN_S, TAU_MAX_S = 1e-3, 3600.0
 
 
-def correlation_time_95(errors: Sequence[HeldOutErrors],
-                        scale_sd: Sequence[float] = (0.0, 0.0)) -> float:
+def correlation_time_95(errors: Sequence[HeldOutErrors]) -> float:
     """τ [s] that puts the 95 % quantile of the squared Mahalanobis distances of ``errors``
-    (with the scale error ``scale_sd``) at the χ² 95 % value, within [1e-3, 3600] (3600 when
-    no finite τ does; the χ² value itself without distances). Without a scale error the
-    distances scale with 1/(2τ): closed form; with one, bisection (they fall as τ grows)."""
+    under the twist noise alone at the χ² 95 % value, within [1e-3, 3600] (3600 when the
+    quantile is not finite; 1/2 without distances). The distances scale with 1/(2τ): closed
+    form."""
     from ..model.covariance import CHI2_2D_95
 
-    def q95(tau: float) -> float:
-        d2 = np.concatenate([h.d2(tau, scale_sd) for h in errors])
-        return float(np.quantile(d2, 0.95))
-
-    if not errors or sum(h.err.shape[0] for h in errors) == 0:
-        return min(TAU_MAX_S, max(TAU_MIN_S, 0.5))
-    if not any(scale_sd):
-        q = q95(0.5)
-        return min(TAU_MAX_S, max(TAU_MIN_S, q / (2.0 * CHI2_2D_95))) if math.isfinite(q) \
-            else TAU_MAX_S
-    if q95(TAU_MIN_S) <= CHI2_2D_95:
-        return TAU_MIN_S
-    if not q95(TAU_MAX_S) <= CHI2_2D_95:
-        return TAU_MAX_S
-    lo, hi = math.log(TAU_MIN_S), math.log(TAU_MAX_S)
-    for _ in range(40):                 # to 0.03 % of τ
-        mid = 0.5 * (lo + hi)
-        if q95(math.exp(mid)) > CHI2_2D_95:
-            lo = mid
-        else:
-            hi = mid
-    return math.exp(hi)
+    d2 = np.concatenate([h.d2(0.5, False) for h in errors]) if errors else np.zeros(0)
+    if d2.size == 0:
+        return 0.5
+    q = float(np.quantile(d2, 0.95))
+    return min(TAU_MAX_S, max(TAU_MIN_S, q / (2.0 * CHI2_2D_95))) if math.isfinite(q) \
+        else TAU_MAX_S
 
 
 RESIDUAL_ROWS = (("yaw_rate_deg_s", "yaw rate [deg/s]"), ("speed_mps", "speed [m/s]"),

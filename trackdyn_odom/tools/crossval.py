@@ -272,21 +272,22 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
         variances.append(twist_variance(p, train, rate_hz, kernel))
         scales += [scale_errors(p, r, rate_hz, kernel) for r in eval_folds[k]]
     scale = scale_error_sd(scales)
-    best: Optional[tuple[float, float, float, float, list[float]]] = None
+    best: Optional[tuple[float, float, float, float]] = None   # (worst bag, T, τ, pooled)
     for t_s in SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,):
         held = [h for k, p in enumerate(fold_params)
-                for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel, t_s)]
+                for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel,
+                                         scale, t_s)]
         # each part sized by its own held-out evidence and the two added: τ so that the
         # twist noise alone holds 95 % of the held-out folds' truth, the scale error as
         # measured on them; the sum errs on the safe side (part of the scale error is in τ)
-        tau = correlation_time_95(held, (0.0, 0.0))
-        inside = [h.d2(tau, scale) <= CHI2_2D_95 for h in held]
+        tau = correlation_time_95(held)
+        inside = [h.d2(tau) <= CHI2_2D_95 for h in held]
         worst = min((float(np.mean(i)) for i in inside if i.size), default=math.nan)
         pooled = float(np.mean(np.concatenate(inside))) if inside else math.nan
         if best is None or worst >= best[0]:     # ties: the longer T (fewer assumptions)
-            best = (worst, t_s, tau, pooled, scale)
+            best = (worst, t_s, tau, pooled)
     assert best is not None
-    return twist_variance(params, fit_all, rate_hz, kernel), best[2], best[4], best[1], best[3]
+    return twist_variance(params, fit_all, rate_hz, kernel), best[2], scale, best[1], best[3]
 
 
 def folds_note(datas: Sequence[BagData]) -> str:
