@@ -151,6 +151,34 @@ def calibration_speed(minutes: float = 5.0) -> dict[str, Any]:
             "fitted": {n: float(f"{v:.4g}") for n, v in zip(fit.names, fit.values)}}
 
 
+def scale_error_cost(seconds: float = 120.0, repeats: int = 3) -> dict[str, Any]:
+    """The node's stepping (both models and their covariances, 50 Hz inputs, a timer call per
+    20 ms) over ``seconds`` of driving, without and with a calibrated scale error (σ_v 0.05,
+    σ_ω 0.2: the yaw rate's carried at 61 values), best of ``repeats``, in the same run."""
+    from ..model.parameters import NodeSettings
+    from ..model.stepping import NS, FixedRateStepper
+
+    def run(scale: tuple[float, float]) -> float:
+        st = FixedRateStepper(Parameters(), 100.0, 0.5,
+                              NodeSettings(twist_scale_error=scale,
+                                           kinematic_twist_scale_error=scale))
+        st.warm_up()
+        rng = np.random.default_rng(0)
+        u = rng.uniform(0.5, 2.0, (int(seconds * 50), 2))
+        t0 = time.perf_counter()
+        for k in range(u.shape[0]):
+            t_ns = k * NS // 50
+            st.add_sample(t_ns, 0, float(u[k, 0]))
+            st.add_sample(t_ns, 1, float(u[k, 1]))
+            st.advance_to(t_ns)
+        return time.perf_counter() - t0
+
+    plain = min(run((0.0, 0.0)) for _ in range(repeats))
+    scaled = min(run((0.05, 0.2)) for _ in range(repeats))
+    return {"drive_s": seconds, "without_s": round(plain, 4), "with_s": round(scaled, 4),
+            "ratio": round(scaled / plain, 3)}
+
+
 def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, Any]:
     """All offline figures as one JSON-ready dict (the node's CPU and latency are measured by
     :func:`trackdyn_odom.ros.bench.node_load`, which needs rclpy)."""
@@ -166,6 +194,7 @@ def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, 
     report["start"] = start_times()
     report["replay"] = replay_speed()
     report["calibration"] = calibration_speed()
+    report["stepping_with_scale_error"] = scale_error_cost()
     if accuracy_runs:
         report["accuracy_vs_50x_finer"] = accuracy()
     return report
