@@ -112,3 +112,18 @@ def test_bag_without_ground_truth_is_refused(cli_cmd, tmp_path, sand):
     assert res.returncode == 2
     assert "no ground truth" in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_scale_error_spread_leaves_out_runs_that_say_nothing():
+    """Per-run scale errors: NaN ones (a run that hardly moved or turned) are left out, the
+    RMS is widened to a new drive's spread (Student t, n / (n − 2), n at least 3), capped at 1."""
+    import math
+
+    from trackdyn_odom.tools.calibration import scale_error_sd
+
+    nan = math.nan
+    got = scale_error_sd([(0.02, nan), (0.03, 0.02), (0.01, -0.03), (-0.04, nan)])
+    assert got[0] == pytest.approx(math.sqrt(2.0 * (4 + 9 + 1 + 16) * 1e-4 / 4))
+    assert got[1] == pytest.approx(math.sqrt(3.0 * (4 + 9) * 1e-4 / 2))
+    assert scale_error_sd([(nan, nan)]) == [0.0, 0.0]
+    assert scale_error_sd([(0.9, 2.0)], predictive=False) == [0.9, 1.0]

@@ -156,6 +156,27 @@ def test_a_large_tread_error_gives_an_ellipse_around_the_arc(sand):
     assert frac_lin < frac - 0.1, (frac_lin, frac)
 
 
+@pytest.mark.parametrize("spread_rad", [5.0, 10.0, 5 * math.pi, 30.0])
+def test_a_heading_made_unknown_does_not_alias(spread_rad):
+    """Pivot in place until the yaw-rate scale error has spread the heading by σ_ω Θ, then
+    drive 10 m straight: the position error (R(s Θ) − I) Δp has total variance
+    200 (1 − e^(−σ² Θ² / 2)) m². It holds at every spread: past 8 rad the heading counts as
+    unknown (its variance stays (8 rad)²) rather than the nodes aliasing to nearly 0."""
+    sd, dt = 0.2, 0.01
+    theta = spread_rad / sd
+    n_turn, n_drive = 2000, 1000
+    th = np.concatenate([np.linspace(0, theta, n_turn + 1)[1:], np.full(n_drive, theta)])
+    dist = np.concatenate([np.zeros(n_turn), np.arange(1, n_drive + 1) * dt])
+    rows = np.zeros((th.size, 6))
+    rows[:, 0], rows[:, 1], rows[:, 2] = dist * math.cos(theta), dist * math.sin(theta), th
+    rows[:n_turn, 5] = theta / (n_turn * dt)
+    rows[n_turn:, 3] = 1.0
+    cov = PoseCovariance([0.0] * 6, [1e-12] * 6, 1e-3, dt, 0.5, (0.0, sd)).history(rows)
+    want = 200.0 * (1.0 - math.exp(-0.5 * spread_rad ** 2))
+    assert np.trace(cov[-1, :2, :2]) == pytest.approx(want, rel=0.02)
+    assert cov[n_turn - 1, 2, 2] == pytest.approx(min(spread_rad, 8.0) ** 2, rel=1e-6)
+
+
 def test_a_tread_off_by_one_sigma_is_one_sigma_away(sand):
     """A drive whose true tread is 10 % wider than the model's turns 1/1.1 as fast: with that
     yaw-rate scale error and negligible twist noise, its heading error is one σ and its

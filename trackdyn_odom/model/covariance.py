@@ -35,6 +35,10 @@ error is first-order Gauss–Markov with correlation time T (``twist_scale_corre
 step the share 1 − ρ², ρ = e^(−dt/T), of the scale error's covariance that no longer correlates
 with the current scale error moves into P, where it propagates as any pose error, and d, Θ and
 the e_k shrink by ρ: the variance is continuous (T infinite, ρ = 1: one value per drive).
+Once σ_ω |Θ| passes :data:`TURN_SD_MAX` the heading is unknown: the yaw-rate part's share
+beyond it moves into P as a position error only, and the heading's spread stays there (the
+published yaw variance is then (8 rad)², "unknown"; a larger one would only make P's linear
+propagation blow the position up across the path, and the nodes would alias).
 
 P starts from ``pose_covariance_diagonal`` at reset, is held while the pose is held (stale
 inputs) and while the vehicle stands (a model whose body speed, with the yaw rate taken at half
@@ -68,14 +72,18 @@ STILL_MPS = 0.01
 STALE_TWIST_VARIANCE = 1.0e6
 _NODES, _WEIGHTS = np.polynomial.hermite_e.hermegauss(61)
 #: Gauss–Hermite nodes and weights of the standard normal: the yaw-rate scale errors carried
-#: (61: enough that a heading error spread over turns of many radians, σ_ω Θ ≫ π, is not
-#: aliased; moments to the 121st are exact)
+#: (61: a heading error spread over several turns, σ_ω Θ up to TURN_SD_MAX, is resolved;
+#: moments to the 121st are exact)
 SCALE_NODES = (_NODES, _WEIGHTS / _WEIGHTS.sum())
+#: heading spread σ_ω |Θ| [rad] of the yaw-rate scale error beyond which the heading counts as
+#: unknown: its share over this decorrelates into P (a wrapped normal of σ 8 rad is uniform to
+#: 1e-13, and the nodes resolve e^(−σ² Θ² / 2) only to σ Θ ≈ 10 rad: beyond, they alias)
+TURN_SD_MAX = 8.0
 
 
 @njit(cache=True, error_model="numpy")
 def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, turn_weights,
-                     scale_rho, dt, half_tread, total, history):
+                     scale_rho, turn_limit_rad, dt, half_tread, total, history):
     """Propagate ``cov`` (3, 3) over the steps whose end states are ``rows`` (k, 6: x, y, θ,
     v_x, v_y, ω, as the models' ``run`` returns them).
 
@@ -88,6 +96,8 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
     turn_nodes, turn_weights : float64[m], the yaw-rate scale errors carried and their weights
         (Gauss–Hermite of N(0, σ_ω²)).
     scale_rho : exp(−dt / T), T the scale errors' correlation time (1: constant).
+    turn_limit_rad : TURN_SD_MAX / σ_ω [rad] (inf without a yaw-rate scale error): beyond this
+        |Θ| the yaw-rate scale error's share over it decorrelates (moves into P).
     half_tread : B/2 [m], the lever of the yaw rate in the standstill test.
     total : float64[3, 3] receives cov plus the scale errors' covariance after the last row.
     history : float64[k, 3, 3] receives that total after each step, or shape (0, 3, 3).
@@ -152,14 +162,15 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
         if scale_rho < 1.0:
             # the share of the scale error that decorrelates in this step leaves for P: the
             # error made so far is kept, later steps get a partly new scale error
-            _scale_cov(scale, speed_var, turn_nodes, turn_weights, total)
-            moved = 1.0 - scale_rho * scale_rho
-            for i in range(3):
-                for j in range(3):
-                    cov[i, j] += moved * total[i, j]
-            for i in range(2 + m):
-                scale[i, 0] *= scale_rho
-                scale[i, 1] *= scale_rho
+            _decorrelate(cov, scale, speed_var, turn_nodes, turn_weights, scale_rho, 0, 3,
+                         total)
+        if abs(scale[1, 0]) > turn_limit_rad:
+            # the yaw-rate scale error has made the heading unknown (σ_ω |Θ| > TURN_SD_MAX):
+            # the position error of its share beyond that is kept in P and the heading's
+            # spread stays at the limit (a linearised heading variance beyond it would blow
+            # the position up across the path), before the nodes would alias
+            _decorrelate(cov, scale, 0.0, turn_nodes, turn_weights,
+                         turn_limit_rad / abs(scale[1, 0]), 1, 2, total)
         _cap(cov)
         if keep or k == rows.shape[0] - 1:
             _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
@@ -186,6 +197,22 @@ def _cap(cov):
             for j in range(3):
                 cov[i, j] *= f
                 cov[j, i] *= f
+
+
+@njit(cache=True, error_model="numpy")
+def _decorrelate(cov, scale, speed_var, turn_nodes, turn_weights, rho, first, block, total):
+    """Move the share 1 − ρ² of the scale errors' covariance (rows ``first``.. of ``scale``:
+    0 both errors, 1 the yaw rate's alone, with ``speed_var`` 0) into ``cov``, its leading
+    ``block`` rows and columns (3: all, the total unchanged; 2: the position's), and shrink
+    those rows by ρ."""
+    _scale_cov(scale, speed_var, turn_nodes, turn_weights, total)
+    moved = 1.0 - rho * rho
+    for i in range(block):
+        for j in range(block):
+            cov[i, j] += moved * total[i, j]
+    for i in range(first, scale.shape[0]):
+        scale[i, 0] *= rho
+        scale[i, 1] *= rho
 
 
 @njit(cache=True, error_model="numpy")
@@ -254,6 +281,7 @@ class PoseCovariance:
         self.dt_s = float(dt_s)
         self.scale_rho = math.exp(-self.dt_s / scale_correlation_s) \
             if scale_correlation_s > 0 else 0.0
+        self.turn_limit_rad = TURN_SD_MAX / float(sd[1]) if sd[1] > 0 else math.inf
         self.half_tread_m = float(half_tread_m)
         self._noise = self._initial.copy()
         self._scale = np.zeros((2 + self._nodes.size, 2))
@@ -273,7 +301,8 @@ class PoseCovariance:
              density: np.ndarray, speed_var: float, nodes: np.ndarray, weights: np.ndarray,
              total: np.ndarray, history: np.ndarray) -> None:
         propagate_kernel(cov, scale, pose, rows, density, speed_var, nodes, weights,
-                         self.scale_rho, self.dt_s, self.half_tread_m, total, history)
+                         self.scale_rho, self.turn_limit_rad, self.dt_s, self.half_tread_m,
+                         total, history)
 
     def propagate(self, rows: np.ndarray) -> None:
         """Advance over the steps whose end states are ``rows`` (k, 6)."""
@@ -288,9 +317,10 @@ class PoseCovariance:
         return out
 
     def parts(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The covariance after each step in its two parts, from a fresh start at this
-        object's pose (for sizing them): (twist noise's (k, 3, 3), scale errors' (k, 3, 3)).
-        Their sum is :meth:`history`'s; this object is not advanced."""
+        """The covariance after each step in its two parts (for sizing them): (twist noise's
+        (k, 3, 3), scale errors' (k, 3, 3)), from this object's pose with its twist-noise
+        part as it stands and no scale error yet: on a new or just reset object their sum is
+        :meth:`history`'s. This object is not advanced."""
         k = rows.shape[0]
         noise, scale = np.empty((k, 3, 3)), np.empty((k, 3, 3))
         total = np.empty((3, 3))

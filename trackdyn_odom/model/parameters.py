@@ -382,9 +382,9 @@ class NodeSettings(_Checked):
         "covariance adds σ_v × the displacement and σ_ω × the heading change since reset, "
         "fully correlated, which averaging twist noise cannot stand for; `calibrate` writes "
         "it from the held-out folds; with `heading_source` imu the yaw-rate term is 0",
-        ge=0.0, le=10.0, length=2)
+        ge=0.0, le=1.0, length=2)
     kinematic_twist_scale_error: tuple[float, ...] = _p(
-        (0.0, 0.0), "–", "kinematic baseline: as `twist_scale_error`", ge=0.0, le=10.0,
+        (0.0, 0.0), "–", "kinematic baseline: as `twist_scale_error`", ge=0.0, le=1.0,
         length=2)
     twist_scale_correlation_s: float = _p(
         1.0e6, "s", "dynamics model: correlation time T of `twist_scale_error` (first-order "

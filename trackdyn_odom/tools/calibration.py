@@ -498,37 +498,51 @@ def twist_variance(params: Parameters, runs: Sequence[Run], rate_hz: float = 100
     return variance + [_UNOBSERVED] * 3 + [max(1e-8, float(np.mean(np.concatenate(res_w) ** 2)))]
 
 
+#: a run must move this far [m] (its model path) for its speed scale error to count, and turn
+#: this much [rad] (RMS of the model's heading change since its start) for its yaw-rate one:
+#: a factor of a run that hardly moves or turns is noise over nothing
+SCALE_MIN_PATH_M = 1.0
+SCALE_MIN_TURN_RAD = 1.0
+
+
 def scale_errors(params: Parameters, run: Run, rate_hz: float = 100.0,
                  model: str = "dynamics") -> tuple[float, float]:
     """The model's relative (speed, yaw-rate) scale error on one run: the least-squares
     factors k with truth ≈ k × model of the forward speed and of the heading change since
     the run's first sample (integrated, so that rate noise does not bias k towards 0), minus
-    1 (0 where the model does not move or turn). On a run the parameters were not fitted to,
-    it is that drive's own tread or slip: the error that lasts the whole drive."""
+    1; NaN where the run hardly moves or turns (:data:`SCALE_MIN_PATH_M`,
+    :data:`SCALE_MIN_TURN_RAD`). On a run the parameters were not fitted to, it is that
+    drive's own tread or slip: the error that lasts the whole drive."""
     m = model_at_truth(params, run, rate_hz, model)
     vx, _ = _truth_body_velocity(run)
     heading_m = m[:, 2] - m[0, 2]
     heading_t = np.unwrap(run.yaw) - run.yaw[0]
+    path_m = float(np.sum(np.hypot(np.diff(m[:, 0]), np.diff(m[:, 1]))))
+    turn_rms = float(np.sqrt(np.mean(heading_m ** 2)))
     out = []
-    for mod, tru in ((m[:, 3], vx), (heading_m, heading_t)):
+    for mod, tru, enough in ((m[:, 3], vx, path_m >= SCALE_MIN_PATH_M),
+                             (heading_m, heading_t, turn_rms >= SCALE_MIN_TURN_RAD)):
         den = float(np.sum(mod * mod))
-        out.append(float(np.sum(mod * tru)) / den - 1.0 if den > 1e-9 * mod.size + 1e-12
-                   else 0.0)
+        k = float(np.sum(mod * tru)) / den - 1.0 if enough and den > 0 else math.nan
+        out.append(k if math.isfinite(k) else math.nan)
     return out[0], out[1]
 
 
 def scale_error_sd(errors: Sequence[tuple[float, float]], predictive: bool = True
                    ) -> list[float]:
-    """(σ_v, σ_ω) from per-run scale errors (:func:`scale_errors`), each capped at 1: their
-    RMS s, or with ``predictive`` the spread to expect on a drive not among them. That is a
-    Student t with n degrees of freedom (n runs, mean 0 since the fit is unbiased), variance
-    s² n / (n − 2); n < 3 counts as 3 (a factor 3: two drives cannot say more)."""
-    if not errors:
-        return [0.0, 0.0]
-    e = np.asarray(errors, dtype=float)
-    n = e.shape[0]
-    factor = (max(n, 3) / (max(n, 3) - 2.0)) if predictive else 1.0
-    return [min(1.0, float(np.sqrt(factor * np.mean(e[:, i] ** 2)))) for i in range(2)]
+    """(σ_v, σ_ω) from per-run scale errors (:func:`scale_errors`; NaN ones left out), each
+    capped at 1: their RMS s, or with ``predictive`` the spread to expect on a drive not among
+    them. That is a Student t with n degrees of freedom (n runs, mean 0 since the fit is
+    unbiased), variance s² n / (n − 2); n < 3 counts as 3 (a factor 3: two drives cannot say
+    more); 0 without any."""
+    e = np.asarray(errors, dtype=float).reshape(-1, 2)
+    out = []
+    for i in range(2):
+        col = e[np.isfinite(e[:, i]), i]
+        n = max(col.size, 3)
+        factor = n / (n - 2.0) if predictive else 1.0
+        out.append(min(1.0, float(np.sqrt(factor * np.mean(col ** 2)))) if col.size else 0.0)
+    return out
 
 
 @dataclass
@@ -579,14 +593,6 @@ def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[
     return out
 
 
-def held_out_d2(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
-                rate_hz: float = 100.0, model: str = "dynamics") -> list[np.ndarray]:
-    """Per run, the squared Mahalanobis distances of the truth positions (after the first)
-    under the covariance propagated with twist noise ``variance``, τ = 1/2 and no scale
-    error (:func:`held_out_errors`); at another τ they are these × 1/(2τ)."""
-    return [h.d2(0.5, False) for h in held_out_errors(params, runs, variance, rate_hz, model)]
-
-
 def twist_noise(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
                 model: str = "dynamics") -> TwistNoise:
     """The twist noise of the model's 95 % position ellipse on ``runs`` (in-sample;
@@ -607,11 +613,12 @@ TAU_MIN_S, TAU_MAX_S = 1e-3, 3600.0
 def correlation_time_95(errors: Sequence[HeldOutErrors]) -> float:
     """τ [s] that puts the 95 % quantile of the squared Mahalanobis distances of ``errors``
     under the twist noise alone at the χ² 95 % value, within [1e-3, 3600] (3600 when the
-    quantile is not finite; 1/2 without distances). The distances scale with 1/(2τ): closed
-    form."""
+    quantile is not finite; 1/2 without distances; NaN distances left out). The distances
+    scale with 1/(2τ): closed form."""
     from ..model.covariance import CHI2_2D_95
 
     d2 = np.concatenate([h.d2(0.5, False) for h in errors]) if errors else np.zeros(0)
+    d2 = d2[~np.isnan(d2)]           # a singular covariance: inf (a miss) kept, NaN dropped
     if d2.size == 0:
         return 0.5
     q = float(np.quantile(d2, 0.95))

@@ -272,22 +272,27 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
         variances.append(twist_variance(p, train, rate_hz, kernel))
         scales += [scale_errors(p, r, rate_hz, kernel) for r in eval_folds[k]]
     scale = scale_error_sd(scales)
-    best: Optional[tuple[float, float, float, float]] = None   # (worst bag, T, τ, pooled)
+    # each part sized by its own held-out evidence and the two added: τ so that the twist
+    # noise alone holds 95 % of the held-out folds' truth (it does not depend on T), the scale
+    # error as measured on them; the sum errs on the safe side (part of it is in τ already)
+    tau = correlation_time_95([h for k, p in enumerate(fold_params)
+                               for h in held_out_errors(p, eval_folds[k], variances[k],
+                                                        rate_hz, kernel)])
+    # (score: the worst held-out bag's coverage, up to 95 %; T; pooled coverage)
+    best: Optional[tuple[float, float, float]] = None
     for t_s in SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,):
         held = [h for k, p in enumerate(fold_params)
                 for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel,
                                          scale, t_s)]
-        # each part sized by its own held-out evidence and the two added: τ so that the
-        # twist noise alone holds 95 % of the held-out folds' truth, the scale error as
-        # measured on them; the sum errs on the safe side (part of the scale error is in τ)
-        tau = correlation_time_95(held)
         inside = [h.d2(tau) <= CHI2_2D_95 for h in held]
         worst = min((float(np.mean(i)) for i in inside if i.size), default=math.nan)
         pooled = float(np.mean(np.concatenate(inside))) if inside else math.nan
-        if best is None or worst >= best[0]:     # ties: the longer T (fewer assumptions)
-            best = (worst, t_s, tau, pooled)
+        # covering a bag beyond 95 % earns nothing: among the T that reach it, the longest
+        score = min(worst, 0.95) if math.isfinite(worst) else -1.0
+        if best is None or score >= best[0]:     # ties: the longer T (fewer assumptions)
+            best = (score, t_s, pooled)
     assert best is not None
-    return twist_variance(params, fit_all, rate_hz, kernel), best[2], scale, best[1], best[3]
+    return twist_variance(params, fit_all, rate_hz, kernel), tau, scale, best[1], best[2]
 
 
 def folds_note(datas: Sequence[BagData]) -> str:
@@ -380,8 +385,10 @@ def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[st
             lines.append("    held-out mean position error [% of distance]: " + ", ".join(
                 f"{k} {v:.2f}" for k, v in c.scores.items()))
         sd = [math.sqrt(v) for v in c.variance]
-        sized = ("chosen so that the held-out folds' 95 % ellipses hold 95 % of their truth "
-                 f"samples ({100 * (c.coverage_cv or 0):.1f} %)" if c.coverage_cv is not None
+        sized = ("chosen so that the twist noise alone holds 95 % of the held-out folds' "
+                 "truth samples; with the scale error (sized and its T chosen on the same "
+                 f"folds) they hold {100 * (c.coverage_cv or 0):.1f} %"
+                 if c.coverage_cv is not None
                  else "chosen on the train bag itself (in-sample)")
         lines.append(f"    twist noise: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, omega "
                      f"{math.degrees(sd[5]):.2f} deg/s; drive-long scale error: speed "
