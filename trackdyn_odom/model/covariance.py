@@ -88,8 +88,9 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
     v_x, v_y, ω, as the models' ``run`` returns them).
 
     scale : float64[2 + m, 2], the scale errors' state, updated: row 0 the displacement d since
-        reset [m], row 1 (Θ the heading change since reset [rad], unused), row 2 + k the
-        position error e_k [m] for the yaw-rate scale error ``turn_nodes[k]``.
+        reset [m]; row 1 the heading change Θ since reset [rad] in its first column (the second
+        unused); row 2 + k the position error e_k [m] for the yaw-rate scale error
+        ``turn_nodes[k]``.
     pose : float64[3], the pose before the first row; updated to the last row.
     density : float64[3], spectral density S of the (v_x, v_y, ω) error [(m/s)² s, (rad/s)² s].
     speed_var : σ_v², the variance of the relative speed scale error.
@@ -172,17 +173,15 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
             _decorrelate(cov, scale, 0.0, turn_nodes, turn_weights,
                          turn_limit_rad / abs(scale[1, 0]), 1, 2, total)
         _cap(cov)
-        if keep or k == rows.shape[0] - 1:
+        if keep:
             _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
-            if keep:
-                for i in range(3):
-                    for j in range(3):
-                        history[k, i, j] = total[i, j]
+            for i in range(3):
+                for j in range(3):
+                    history[k, i, j] = total[i, j]
         x0 = x1
         y0 = y1
         th0 = th1
-    if rows.shape[0] == 0:
-        _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
+    _total(cov, scale, speed_var, turn_nodes, turn_weights, total)
     pose[0] = x0
     pose[1] = y0
     pose[2] = th0

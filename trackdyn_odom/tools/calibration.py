@@ -547,39 +547,46 @@ def scale_error_sd(errors: Sequence[tuple[float, float]], predictive: bool = Tru
 
 @dataclass
 class HeldOutErrors:
-    """One run's position errors and both parts of their covariance (see
+    """One run's position errors and the parts of their covariance (see
     :func:`held_out_errors`); :meth:`d2` combines them for a τ."""
 
     err: np.ndarray         # (n, 2) position error [m], frame aligned at the first sample
     noise_half: np.ndarray  # (n, 2, 2) twist noise's position covariance at τ = 1/2 [m²]
-    scale: np.ndarray       # (n, 2, 2) the scale errors' position covariance [m²]
+    scales: list[np.ndarray]   # per scale correlation time asked for: the scale errors'
+    #                            position covariance (n, 2, 2) [m²]
 
-    def d2(self, tau_s: float, with_scale: bool = True) -> np.ndarray:
-        """Squared Mahalanobis distances under the covariance with τ (and the scale error)."""
+    def d2(self, tau_s: float, scale: Optional[int] = 0) -> np.ndarray:
+        """Squared Mahalanobis distances under the covariance with τ and the scale error of
+        correlation time number ``scale`` (None: the twist noise alone)."""
         from ..model.covariance import mahalanobis2
 
         cov = 2.0 * tau_s * self.noise_half
-        return mahalanobis2(self.err, cov + self.scale if with_scale else cov)
+        return mahalanobis2(self.err, cov if scale is None else cov + self.scales[scale])
 
 
 def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
                     rate_hz: float = 100.0, model: str = "dynamics",
                     scale_error: Sequence[float] = (0.0, 0.0),
-                    scale_correlation_s: float = SCALE_CONSTANT_S) -> list[HeldOutErrors]:
-    """Per run, the truth positions' errors (after the first) and both parts of their
+                    scale_correlations_s: Sequence[float] = (SCALE_CONSTANT_S,)
+                    ) -> list[HeldOutErrors]:
+    """Per run, the truth positions' errors (after the first) and the parts of their
     covariance: twist noise ``variance`` at τ = 1/2, and the scale error ``scale_error``
-    (σ_v, σ_ω) with its correlation time, both tracks aligned at the run's first compared
-    sample, as ``replay`` scores them. The twist noise's part grows linearly with τ
-    (:mod:`..model.covariance`, P started at 0), so one propagation serves every τ."""
+    (σ_v, σ_ω) at each of ``scale_correlations_s``, both tracks aligned at the run's first
+    compared sample, as ``replay`` scores them. The twist noise's part grows linearly with τ
+    (:mod:`..model.covariance`, P started at 0), so one model run and propagation serve every
+    τ and correlation time."""
     from ..model.covariance import PoseCovariance
 
     out = []
     for run in runs:
         full = run_model(params, run, rate_hz, model)
-        noise, scale = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
-                                      0.5 * params.vehicle.tread_m, scale_error,
-                                      scale_correlation_s).parts(full)
-        noise, scale = noise[run.idx], scale[run.idx]
+
+        def parts(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+            noise, scale = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
+                                          0.5 * params.vehicle.tread_m, scale_error,
+                                          t_s).parts(full)
+            return noise[run.idx], scale[run.idx]
+
         m = full[run.idx]
         cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
         ct, st = math.cos(run.yaw[0]), math.sin(run.yaw[0])
@@ -588,8 +595,9 @@ def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[
         err = np.stack([cm * mx + sm * my - (ct * tx + st * ty),
                         -sm * mx + cm * my - (-st * tx + ct * ty)], axis=1)
         rot = np.array([[cm, sm], [-sm, cm]])
-        out.append(HeldOutErrors(err[1:], (rot @ noise[:, :2, :2] @ rot.T)[1:],
-                                 (rot @ scale[:, :2, :2] @ rot.T)[1:]))
+        each = [parts(t_s) for t_s in scale_correlations_s]
+        out.append(HeldOutErrors(err[1:], (rot @ each[0][0][:, :2, :2] @ rot.T)[1:],
+                                 [(rot @ sc[:, :2, :2] @ rot.T)[1:] for _, sc in each]))
     return out
 
 
@@ -617,7 +625,7 @@ def correlation_time_95(errors: Sequence[HeldOutErrors]) -> float:
     scale with 1/(2τ): closed form."""
     from ..model.covariance import CHI2_2D_95
 
-    d2 = np.concatenate([h.d2(0.5, False) for h in errors]) if errors else np.zeros(0)
+    d2 = np.concatenate([h.d2(0.5, None) for h in errors]) if errors else np.zeros(0)
     d2 = d2[~np.isnan(d2)]           # a singular covariance: inf (a miss) kept, NaN dropped
     if d2.size == 0:
         return 0.5

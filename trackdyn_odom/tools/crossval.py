@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 
 import numpy as np
 
-from ..model.covariance import CHI2_2D_95
+from ..model.covariance import CHI2_2D_95, PoseCovariance
 from ..model.parameters import NodeSettings, Parameters
 from .bagio import BagData, BagError
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
@@ -131,6 +131,13 @@ class CVChoice:
                 tau_key: float(f"{self.correlation_s:.4g}"),
                 scale_key: [float(f"{v:.4g}") for v in self.scale_error],
                 scale_tau_key: float(f"{self.scale_correlation_s:.4g}")}
+
+    def pose_covariance(self, rate_hz: float) -> PoseCovariance:
+        """The pose covariance these twist-noise parameters give the model, from a zero start
+        (as ``replay`` and ``evaluate`` score it)."""
+        return PoseCovariance([0.0] * 6, self.variance, self.correlation_s, 1.0 / rate_hz,
+                              0.5 * self.params.vehicle.tread_m, self.scale_error,
+                              self.scale_correlation_s)
 
     def line(self, model: str) -> str:
         if not self.scores:
@@ -275,17 +282,16 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
     # each part sized by its own held-out evidence and the two added: τ so that the twist
     # noise alone holds 95 % of the held-out folds' truth (it does not depend on T), the scale
     # error as measured on them; the sum errs on the safe side (part of it is in τ already)
-    tau = correlation_time_95([h for k, p in enumerate(fold_params)
-                               for h in held_out_errors(p, eval_folds[k], variances[k],
-                                                        rate_hz, kernel)])
+    times = SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,)
+    held = [h for k, p in enumerate(fold_params)
+            for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel, scale,
+                                     times)]
+    tau = correlation_time_95(held)
     # (score: the worst held-out bag's coverage, up to 95 %; T; pooled coverage)
     best: Optional[tuple[float, float, float]] = None
-    for t_s in SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,):
-        held = [h for k, p in enumerate(fold_params)
-                for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel,
-                                         scale, t_s)]
-        inside = [h.d2(tau) <= CHI2_2D_95 for h in held]
-        worst = min((float(np.mean(i)) for i in inside if i.size), default=math.nan)
+    for i, t_s in enumerate(times):
+        inside = [h.d2(tau, i) <= CHI2_2D_95 for h in held]
+        worst = min((float(np.mean(x)) for x in inside if x.size), default=math.nan)
         pooled = float(np.mean(np.concatenate(inside))) if inside else math.nan
         # covering a bag beyond 95 % earns nothing: among the T that reach it, the longest
         score = min(worst, 0.95) if math.isfinite(worst) else -1.0

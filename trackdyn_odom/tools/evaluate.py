@@ -31,7 +31,6 @@ import numpy as np
 
 from ..model.parameters import KinematicOptions, NodeSettings, Parameters
 from .bagio import NS, BagData, read_bag
-from ..model.covariance import PoseCovariance
 from .calibration import DEFAULT_FIT, KINEMATIC_FIT, prepare, run_model
 from .crossval import OBJECTIVES, CVChoice, ModelSpec, cross_validate, folds_note, prepare_folds
 from .evaluation import TruthTrack, trajectory_metrics
@@ -81,18 +80,8 @@ def model_parameters(base: Parameters) -> dict[str, Parameters]:
             "icr": plain.replace({"kinematic.model": "icr"})}
 
 
-Noise = tuple[list[float], float, list[float], float]
-
-
-def _noise_of(choice: Optional[CVChoice]) -> Optional[Noise]:
-    """(twist variance, correlation time, scale error, its correlation time) of a calibrated
-    model, None for the uncalibrated."""
-    return None if choice is None else (list(choice.variance), choice.correlation_s,
-                                        list(choice.scale_error), choice.scale_correlation_s)
-
-
 def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
-          noise: dict[str, Optional[Noise]],
+          choices: dict[str, CVChoice],
           gyro_scale: float = 1.0) -> dict[str, Any]:
     data, delay = _load(path, opts)
     # truth in an input outage is compared too, with the held pose the node publishes
@@ -104,11 +93,8 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
         full = run_model(params[m], run, opts.rate_hz, kind)
         rows[m] = full[run.idx]
         cov = None
-        if noise.get(m) is not None:
-            variance, tau_s, scale, scale_tau_s = noise[m]  # type: ignore[misc]
-            cov = PoseCovariance([0.0] * 6, variance, tau_s, 1.0 / opts.rate_hz,
-                                 0.5 * params[m].vehicle.tread_m, scale,
-                                 scale_tau_s).history(full)[run.idx]
+        if m in choices:
+            cov = choices[m].pose_covariance(opts.rate_hz).history(full)[run.idx]
         metrics[m] = trajectory_metrics(truth, rows[m], cov)
     extra: dict[str, Any] = {}
     if data.gyro is not None:
@@ -192,12 +178,11 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
             progress(c.line(m))
         params = dict(starts)
         params.update({m: c.params for m, c in choices.items()})
-        noise = {m: _noise_of(choices.get(m)) for m in MODELS}
         gyro_scale = gyro_scale_of([d for d, _ in loaded], opts.rate_hz, opts.settle_s,
                                    opts.settings)
         progress(f"replaying {len(test)} test bag(s)")
         tests = run_all(_test, test, [params] * len(test), [opts] * len(test),
-                        [noise] * len(test), [gyro_scale] * len(test))
+                        [choices] * len(test), [gyro_scale] * len(test))
     finally:
         if pool:
             pool.shutdown()
