@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import pytest
 
@@ -13,7 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def sand():
-    from trackdyn_odom.tools.paramfile import load
+    from trackdyn_odom.tools.io.paramfile import load
 
     params, _ = load(REPO / "config" / "sand.yaml")
     return params
@@ -27,6 +29,38 @@ def cli_cmd() -> list[str]:
         return [str(exe)]
     found = shutil.which("trackdyn-odom")
     return [found] if found else [sys.executable, "-m", "trackdyn_odom.cli"]
+
+
+@pytest.fixture(scope="session")
+def launch_stack(request) -> Optional[Path]:
+    """The install space of the Jazzy launch stack built from ../shared/ros2_launch (None: it
+    is already in this environment, a ROS machine); skips with one line where it cannot be
+    had (test/rosbuild.py says why the tests, not CI, build it)."""
+    from rosbuild import build_launch_stack, launch_stack_missing
+
+    why = launch_stack_missing()
+    if why is not None:
+        pytest.skip(why)
+    return build_launch_stack(request.config.cache.mkdir("ros2_launch"))
+
+
+@pytest.fixture(scope="session")
+def demo_run(cli_cmd, tmp_path_factory) -> tuple[subprocess.CompletedProcess, Path]:
+    """The quick start's main job, ``trackdyn-odom demo`` at its default rate, run once per
+    session (about 100 s): its result (text) and its output folder, for every test of it."""
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    res = subprocess.run([*cli_cmd, "demo", "--output", str(out)], capture_output=True,
+                         text=True, timeout=900)
+    return res, out
+
+
+@pytest.fixture(scope="session")
+def colcon_install(tmp_path_factory) -> Path:
+    """This package built with ``colcon build`` (ament_python), once per session: the install
+    space of ``ros2 run trackdyn_odom node`` and ``ros2 launch trackdyn_odom ...``."""
+    from rosbuild import colcon_build
+
+    return colcon_build([REPO], tmp_path_factory.mktemp("colcon_ws"), timeout_s=600.0)
 
 
 @pytest.fixture(scope="session", autouse=True)

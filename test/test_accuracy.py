@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools import scenarios
+from trackdyn_odom.tools.simulation import scenarios
 from trackdyn_odom.model.models import DynamicsModel
 
 FINE = 50

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools import scenarios
-from trackdyn_odom.tools.adapt import (AdaptSettings, Adapter, outage_metrics, outage_replay,
-                                       parse_outage)
-from trackdyn_odom.tools.bagio import NS, read_bag
-from trackdyn_odom.tools.calibration import BOUNDS
-from trackdyn_odom.tools.scenario_bags import write_scenario_bag
+from trackdyn_odom.tools.simulation import scenarios
+from trackdyn_odom.tools.adaptation.adapt import (AdaptSettings, Adapter, outage_metrics,
+                                                  outage_replay, parse_outage)
+from trackdyn_odom.tools.io.bagio import NS, read_bag
+from trackdyn_odom.tools.fitting.calibration import BOUNDS
+from trackdyn_odom.tools.simulation.scenario_bags import write_scenario_bag
 
 REPO = Path(__file__).resolve().parents[1]
 WARTHOG = REPO / "test" / "data" / "warthog_drive"
@@ -40,9 +40,11 @@ def test_adaptation_follows_a_terrain_change(switch_bag):
     # the window must hold mostly new terrain to follow it: 30 s here, so within 30 s
     rep = outage_replay(data, before, 100.0, AdaptSettings(window_s=30.0), outage)
     log = [e for e in rep["log"] if e["model"] == "dynamics"]
-    pre = [e["cost_before"] for e in log if e["t_s"] < SWITCH_S]
-    seen = max(e["cost_before"] for e in log if SWITCH_S <= e["t_s"] < SWITCH_S + 30.0)
-    after = next(e["cost_before"] for e in log if e["t_s"] >= SWITCH_S + 30.0)
+    # the window costs (a confirmation's costs are on the later reference only)
+    fits = [e for e in log if e["stage"] == "fit"]
+    pre = [e["cost_before"] for e in fits if e["t_s"] < SWITCH_S]
+    seen = max(e["cost_before"] for e in fits if SWITCH_S <= e["t_s"] < SWITCH_S + 30.0)
+    after = next(e["cost_before"] for e in fits if e["t_s"] >= SWITCH_S + 30.0)
     assert seen > 5.0 * max(pre)                 # the change shows in the window cost
     assert after < 2.0 * max(pre)                # and is followed within 30 s
     k = [e for e in log if e["accepted"]][-1]["values"]
@@ -150,7 +152,7 @@ def test_evaluate_outage_reports_fixed_and_adaptive_models(cli_cmd, tmp_path):
 def test_an_update_must_be_significant_and_stay_near_the_calibrated_set(sand):
     """The acceptance rules of the gyro issue: a paired test on the held-out residuals, a
     bounded step and a bounded drift from the calibrated values."""
-    from trackdyn_odom.tools.adapt import _bounded, significance
+    from trackdyn_odom.tools.adaptation.adapt import _bounded, significance
 
     rng = np.random.default_rng(0)
     old = rng.standard_normal(400)
@@ -200,7 +202,7 @@ def test_gyro_adaptation_follows_a_terrain_change_through_the_outage(switch_bag)
     follows the switch of the lateral shear ratio from the gyro alone."""
     import dataclasses
 
-    from trackdyn_odom.tools.bagio import Samples
+    from trackdyn_odom.tools.io.bagio import Samples
 
     path, before = switch_bag
     data = read_bag(path)
@@ -217,3 +219,179 @@ def test_gyro_adaptation_follows_a_terrain_change_through_the_outage(switch_bag)
     assert m["dynamics_imu_adaptive"]["mean_error_m"] < m["dynamics_imu"]["mean_error_m"]
     pose_log = [e for e in rep["log"] if e["model"] == "dynamics"]
     assert all(e["t_s"] < 50.0 for e in pose_log)      # the pose reference stops at the outage
+
+
+def test_splice_makes_one_continuous_drive():
+    from trackdyn_odom.tools.io.bagio import BagError
+    from trackdyn_odom.tools.io.splice import splice
+
+    a = read_bag(WARTHOG / "grass_2024_7_29a_seg01")
+    b = read_bag(WARTHOG / "grass_2024_7_29a_seg02")
+    s = splice([a, b], gap_s=2.0)
+    na, nb = a.truth.t_ns.size, b.truth.t_ns.size
+    assert s.truth.t_ns.size == na + nb and s.left.t_ns.size == a.left.t_ns.size + b.left.t_ns.size
+    assert s.truth.t_ns.dtype == np.int64 and np.all(np.diff(s.truth.t_ns) > 0)
+    assert np.all(np.diff(s.left.t_ns) > 0)
+    # the second drive starts gap_s after the first one ends, on the first one's clock
+    a_last = max(int(a.left.t_ns[-1]), int(a.right.t_ns[-1]), int(a.truth.t_ns[-1]))
+    b_first = min(int(b.left.t_ns[0]), int(b.right.t_ns[0]), int(b.truth.t_ns[0]))
+    shift = int(s.left.t_ns[a.left.t_ns.size]) - int(b.left.t_ns[0])
+    assert shift == a_last + 2 * NS - b_first
+    assert int(s.truth.t_ns[na]) == int(b.truth.t_ns[0]) + shift
+    # the truth continues from the first drive's last pose, rigidly moved
+    tr = s.truth
+    assert (tr.x_m[na], tr.y_m[na]) == pytest.approx((a.truth.x_m[-1], a.truth.y_m[-1]))
+    assert tr.yaw_rad[na] == pytest.approx(np.unwrap(a.truth.yaw_rad)[-1])
+    step_b = np.hypot(np.diff(b.truth.x_m), np.diff(b.truth.y_m))
+    assert np.hypot(np.diff(tr.x_m[na:]), np.diff(tr.y_m[na:])) == pytest.approx(step_b)
+    assert np.diff(tr.yaw_rad[na:]) == pytest.approx(np.diff(np.unwrap(b.truth.yaw_rad)))
+    assert s.end_ns == max(int(s.left.t_ns[-1]), int(s.right.t_ns[-1]), int(tr.t_ns[-1]))
+    with pytest.raises(BagError, match="no bags"):
+        splice([])
+    with pytest.raises(BagError, match="gap"):
+        splice([a, b], gap_s=-1.0)
+
+
+# -- issue 23 item 8: a reference that jumps and stays ----------------------------------------
+
+def test_a_reference_that_jumps_and_stays_is_a_new_frame_garbage_is_not():
+    from trackdyn_odom.tools.adaptation.adapt import NEW_FRAME_REFERENCES, WindowBuffer
+
+    buf = WindowBuffer(60.0, max_speed_mps=30.0)
+    t = 0
+    for k in range(50):                              # 10 Hz, 1 m/s along x
+        t = k * NS // 10
+        assert buf.add_reference(t, 0.1 * k, 0.0, 0.0)
+    rng = np.random.default_rng(0)
+    # isolated teleports (each followed by a good pose) never make a frame
+    for k in range(50, 150):
+        t = k * NS // 10
+        if k % 3 == 0:
+            assert not buf.add_reference(t, 0.1 * k + rng.normal(0, 500.0), 0.0, 0.0)
+        else:
+            assert buf.add_reference(t, 0.1 * k, 0.0, 0.0)
+    # consecutive teleports that disagree with each other never make a frame either
+    for k in range(150, 150 + 3 * NEW_FRAME_REFERENCES):
+        t = k * NS // 10
+        assert not buf.add_reference(t, 1000.0 * (k % 7) + 5000.0, 0.0, 0.0)
+    assert buf.frame_changes == 0
+    # a +5 km jump that stays: the N-th consistent pose is the new frame
+    k0 = 150 + 3 * NEW_FRAME_REFERENCES
+    for i in range(NEW_FRAME_REFERENCES):
+        t = (k0 + i) * NS // 10
+        ok = buf.add_reference(t, 5000.0 + 0.1 * i, 0.0, 0.0)
+        assert ok == (i == NEW_FRAME_REFERENCES - 1)
+    assert buf.frame_changes == 1 and buf.last_frame_change[0] == t
+    # the jump from the last pose accepted (k = 149, x = 14.9 m) to the new frame's first
+    assert buf.last_frame_change[1] == pytest.approx(5000.0 - 14.9)
+    refs = np.array([r[1] for r in buf._ref])
+    assert refs.size == NEW_FRAME_REFERENCES and refs.min() >= 5000.0
+    assert buf.add_reference(t + NS // 10, 5001.0, 0.0, 0.0)
+
+
+# -- issue 22: no harm on long drives and lagged truth; issue 23 item 8: a jumped reference ----
+
+def _lagged(data, lag_s):
+    from trackdyn_odom.tools.fitting.latency import shift_truth
+    return shift_truth(data, -lag_s)               # the truth later than the wheel speeds
+
+
+def _head(data, seconds):
+    """The first ``seconds`` of a bag (all topics)."""
+    import dataclasses
+
+    from trackdyn_odom.tools.io.bagio import Samples
+
+    end = min(int(data.left.t_ns[0]), int(data.right.t_ns[0])) + int(seconds * NS)
+
+    def cut(s):
+        k = s.t_ns <= end
+        return Samples(s.t_ns[k], s.u_mps[k])
+    tr = data.truth
+    k = tr.t_ns <= end
+    truth = dataclasses.replace(tr, t_ns=tr.t_ns[k], x_m=tr.x_m[k], y_m=tr.y_m[k],
+                                yaw_rad=tr.yaw_rad[k], omega_radps=None)
+    return dataclasses.replace(data, left=cut(data.left), right=cut(data.right), truth=truth,
+                               end_ns=end)
+
+
+def test_the_reference_lag_is_estimated_from_the_model_and_removed(switch_bag):
+    from trackdyn_odom.tools.adaptation.adapt import reference_lag_s, refit_models
+
+    path, params = switch_bag
+    window = _head(read_bag(path), 50.0)
+    assert reference_lag_s(window, params, 100.0) == pytest.approx(0.0, abs=0.02)
+    lagged = _lagged(window, 0.25)
+    assert reference_lag_s(lagged, params, 100.0) == pytest.approx(0.25, abs=0.03)
+    # each period removes the median of the recent estimates and this one's
+    out = refit_models(lagged, {"kinematic": params}, 100.0, AdaptSettings(),
+                       lags_s=[0.2, 0.2])
+    assert out["kinematic"].lag_s == pytest.approx(0.25, abs=0.03)
+    assert out["kinematic"].lag_removed_s == pytest.approx(0.2)
+    out = refit_models(lagged, {"kinematic": params}, 100.0,
+                       AdaptSettings(remove_lag=False))
+    assert out["kinematic"].lag_s is None and out["kinematic"].lag_removed_s == 0.0
+
+
+def test_a_candidate_is_switched_in_only_if_later_reference_confirms_it(switch_bag):
+    """A set that passed its own window is judged again on reference that came after it:
+    better there (significantly, and no worse than the calibrated set) or it is dropped."""
+    from trackdyn_odom.tools.adaptation.adapt import Outcome, confirm
+
+    path, truth_params = switch_bag
+    data = read_bag(path)
+    window = _head(data, 50.0)
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    wrong = truth_params.replace({"terrain.lateral_shear_ratio": 1.2})
+    s = AdaptSettings()
+
+    def pending(params, fitted_to_s):
+        return Outcome("dynamics", False, "", params, pending=True,
+                       fitted_to_ns=first + int(fitted_to_s * NS))
+
+    # not yet confirm_s of later reference: no decision
+    assert confirm(window, pending(truth_params, 47.0), wrong, wrong, 100.0, s) is None
+    good = confirm(window, pending(truth_params, 30.0), wrong, wrong, 100.0, s)
+    assert good is not None and good.accepted and good.params == truth_params
+    assert "confirmed on 20" in good.reason
+    bad = confirm(window, pending(wrong, 30.0), truth_params, truth_params, 100.0, s)
+    assert bad is not None and not bad.accepted and bad.params == truth_params
+    assert "no lower cost" in bad.reason
+    # better than the set in use but worse than the calibrated set: drifting away, refused
+    mid = truth_params.replace({"terrain.lateral_shear_ratio": 0.8})
+    drift = confirm(window, pending(mid, 30.0), wrong, truth_params, 100.0, s)
+    assert drift is not None and not drift.accepted and "calibrated set" in drift.reason
+    # better, but by less than min_improvement (10 %): a small step is noise, not a terrain
+    near = truth_params.replace({"terrain.lateral_shear_ratio": 0.5})
+    nearer = truth_params.replace({"terrain.lateral_shear_ratio": 0.497})
+    small = confirm(window, pending(nearer, 30.0), near, near, 100.0, s)
+    assert small is not None and not small.accepted and "by 10 %" in small.reason
+    assert 0.9 * small.cost_before < small.cost_after < small.cost_before
+    # the candidate's window has left the buffer: dropped
+    gone = confirm(_head(data, 50.0), pending(truth_params, -5.0), wrong, wrong, 100.0, s)
+    assert gone is not None and not gone.accepted and "left the buffer" in gone.reason
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [
+    "warthog_0729",
+    # the README's known limit (issue 22, open): one confirmed kinematic update, 1.07x as read
+    # and 1.15x with the lag; about 45 minutes on 2 cores
+    pytest.param("marmotte_run3", marks=pytest.mark.xfail(
+        strict=True, reason="kinematic adaptation harms on marmotte_run3 (README)")),
+])
+def test_default_adaptation_does_no_harm_on_a_long_spliced_drive(name):
+    """Issue 22 item 3: a drive of 3.5-7 minutes spliced from one day's bags, calibrated by
+    ``calibrate``'s code on other bags of the vehicle, replayed as ``replay --adapt --outage
+    <half>`` with the node's default adaptation: the adaptive outage error is at most 1.05x the
+    fixed model's, for both models, with the truth as logged and 0.2 s later still."""
+    from trackdyn_odom.tools.evaluation.long_drives import (LAGS_S, LONG_DRIVES, calibrated,
+                                                            drive_data, long_drive_row)
+
+    drive = LONG_DRIVES[name]
+    params = calibrated(drive, REPO / "test" / "data")
+    for lag in LAGS_S:
+        row = long_drive_row(name, drive_data(drive, REPO / "test" / "data", lag), params, lag)
+        assert row["length_s"] >= 180.0
+        for k in ("dynamics", "kinematic"):
+            assert row[k]["ratio"] <= 1.05, row

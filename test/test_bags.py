@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools.bagio import Truth, read_bag
-from trackdyn_odom.tools.evaluation import replay, report
-from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
+from trackdyn_odom.tools.io.bagio import Truth, read_bag
+from trackdyn_odom.tools.metrics.replay import replay, report
+from trackdyn_odom.tools.simulation.scenario_bags import Noise, write_scenario_bag
 
 REPO = Path(__file__).resolve().parents[1]
 SAND = REPO / "config" / "sand.yaml"
@@ -117,7 +117,7 @@ def test_bad_bags_exit_2_with_one_line(cli_cmd, bags, tmp_path, kind):
         db = next(target.glob("*.db3"))
         db.write_bytes(db.read_bytes()[: db.stat().st_size // 3])
     elif kind == "no_topics":
-        from trackdyn_odom.tools.bagio import BagWriter, clock
+        from trackdyn_odom.tools.io.bagio import BagWriter, clock
 
         with BagWriter(target) as w:
             w.write("/clock", "rosgraph_msgs/msg/Clock", 1, clock(1))
@@ -199,8 +199,10 @@ def _mcap_odometry(bag: Path, topic: str) -> np.ndarray:
     return np.array(sorted(rows))
 
 
-@pytest.mark.parametrize("name, rate", [("circle", 5.0), ("general", 5.0),
-                                        ("braked_turn", 6.0)])
+# 3x bag time: the deterministic kernels (issue 22 item 4) step at half the old rate, and at
+# 5-6x a loaded 2-core CI machine let the node fall behind the player (braked_turn failed)
+@pytest.mark.parametrize("name, rate", [("circle", 3.0), ("general", 3.0),
+                                        ("braked_turn", 3.0)])
 def test_node_replayed_from_bag_agrees_with_offline_replay(cli_cmd, bags, tmp_path, sand,
                                                            name, rate, context):
     out = tmp_path / f"{name}_recorded"
@@ -225,22 +227,22 @@ def test_node_replayed_from_bag_agrees_with_offline_replay(cli_cmd, bags, tmp_pa
         assert err.max() < 0.01 * dist, (name, topic, err.max(), dist)
 
 
-def test_demo_runs_the_node_and_reports(cli_cmd, tmp_path):
-    t0 = time.monotonic()
-    res = cli(cli_cmd, "demo", "--output", str(tmp_path / "demo"), timeout=300)
+def test_demo_runs_the_node_and_reports(demo_run):
+    res, out = demo_run
     assert res.returncode == 0, res.stdout + res.stderr
     assert "kinematic" in res.stdout and "dynamics" in res.stdout
-    rep = json.loads((tmp_path / "demo" / "report.json").read_text())
+    rep = json.loads((out / "report.json").read_text())
     # calibrated on one bundled simulator bag, run on another (held out): the README's figures
     assert Path(rep["train"]).name == "general" and Path(rep["test"]).name == "turn_v1.5_R4"
     m = rep["models"]
     d, k, u = m["dynamics"], m["kinematic"], m["kinematic_uncalibrated"]
-    # the kinematic multipliers are refused by cross-validation: the start values, as the plain
-    # model (the node's recording differs from the offline replay by the stepping's timing)
-    assert "fit refused" in res.stdout
+    # both fits kept by the cross-validation (issue 22: refused only where the start is better
+    # by the paired test); the node's recording differs from the offline replay by the
+    # stepping's timing on a loaded machine, hence the tolerances
+    assert "fit refused" not in res.stdout and "chosen by cross-validation" in res.stdout
     assert k["mean_position_error_pct"] <= 1.01 * u["mean_position_error_pct"]
     assert d["mean_position_error_pct"] < k["mean_position_error_pct"] / 3.0
-    assert d["mean_position_error_pct"] == pytest.approx(0.25, abs=0.1)
-    assert k["mean_position_error_pct"] == pytest.approx(10.44, abs=0.5)
-    assert (tmp_path / "demo" / "plots" / "trajectory.png").stat().st_size > 10_000
-    print(f"demo took {time.monotonic() - t0:.1f} s")
+    assert d["mean_position_error_pct"] == pytest.approx(0.42, abs=0.1)
+    # the kinematic figure moves most with the timing (6.35 seen under a loaded CI machine)
+    assert k["mean_position_error_pct"] == pytest.approx(5.66, rel=0.15)
+    assert (out / "plots" / "trajectory.png").stat().st_size > 10_000

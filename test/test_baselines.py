@@ -12,7 +12,7 @@ import pytest
 
 from trackdyn_odom.model.models import KinematicModel
 from trackdyn_odom.model.parameters import ParameterError, Parameters
-from trackdyn_odom.tools import scenarios
+from trackdyn_odom.tools.simulation import scenarios
 
 
 def plain_baseline(tread_m, ul, ur, dt=0.01):
@@ -39,7 +39,10 @@ def plain_baseline(tread_m, ul, ur, dt=0.01):
 def test_defaults_reproduce_the_plain_baseline_exactly(sand):
     _, ul, ur = scenarios.random_steps(30.0, seed=11)
     out = KinematicModel(sand).run(ul, ur)
-    np.testing.assert_array_equal(out, plain_baseline(sand.vehicle.tread_m, ul, ur))
+    # to the last bits only: the kernel takes sin and cos from detmath (fdlibm, the same bits on
+    # every CPU), the reference from numpy, which may differ from it in the last bit
+    np.testing.assert_allclose(out, plain_baseline(sand.vehicle.tread_m, ul, ur), rtol=1e-13,
+                               atol=1e-13)
 
 
 def test_tread_multiplier_scales_the_tread_like_wheel_separation_multiplier(sand):

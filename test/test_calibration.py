@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools.bagio import BagError, read_bag
-from trackdyn_odom.tools.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
+from trackdyn_odom.tools.io.bagio import BagError, read_bag
+from trackdyn_odom.tools.fitting.calibration import calibrate, mean_yaw_rate_error_deg_s, prepare
 from trackdyn_odom.model.parameters import NODE_KEYS
-from trackdyn_odom.tools.paramfile import load
-from trackdyn_odom.tools.scenario_bags import TABLE_2, write_circle_run_bag, write_scenario_bag
+from trackdyn_odom.tools.io.paramfile import load
+from trackdyn_odom.tools.simulation.scenario_bags import (TABLE_2, write_circle_run_bag,
+                                                          write_scenario_bag)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -119,7 +120,7 @@ def test_scale_error_spread_leaves_out_runs_that_say_nothing():
     RMS is widened to a new drive's spread (Student t, n / (n − 2), n at least 3), capped at 1."""
     import math
 
-    from trackdyn_odom.tools.calibration import scale_error_sd
+    from trackdyn_odom.tools.fitting.calibration import scale_error_sd
 
     nan = math.nan
     got = scale_error_sd([(0.02, nan), (0.03, 0.02), (0.01, -0.03), (-0.04, nan)])

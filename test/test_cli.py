@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools.simulate import OUTPUT_COLUMNS
+from trackdyn_odom.tools.simulation.simulate import OUTPUT_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -107,7 +107,7 @@ def test_bad_arguments_exit_2_with_one_line(cli_cmd, args, words):
 
 
 def test_cli_and_library_agree(cli_cmd, tmp_path, sand):
-    from trackdyn_odom.tools import scenarios
+    from trackdyn_odom.tools.simulation import scenarios
     from trackdyn_odom.model.models import DynamicsModel
 
     t, ul, ur = scenarios.braked_track(10.0)

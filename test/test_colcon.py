@@ -3,7 +3,6 @@ lib/trackdyn_odom/node starts with a params file and publishes odometry."""
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -19,23 +18,9 @@ from test_node import Listener
 REPO = Path(__file__).resolve().parents[1]
 
 
-def colcon() -> str:
-    exe = Path(sys.executable).parent / "colcon"
-    found = str(exe) if exe.exists() else shutil.which("colcon")
-    assert found, "colcon is not installed (it is in the package's test extra)"
-    return found
-
-
 @pytest.fixture(scope="module")
-def install_space(tmp_path_factory):
-    ws = tmp_path_factory.mktemp("colcon_ws")
-    res = subprocess.run([colcon(), "build", "--base-paths", str(REPO), "--build-base",
-                          str(ws / "build"), "--install-base", str(ws / "install")],
-                         cwd=ws, capture_output=True, text=True, timeout=600,
-                         env=dict(os.environ, PATH=f"{Path(sys.executable).parent}:"
-                                                   f"{os.environ.get('PATH', '')}"))
-    assert res.returncode == 0, res.stdout + res.stderr
-    return ws / "install"
+def install_space(colcon_install):
+    return colcon_install
 
 
 def test_colcon_install_layout(install_space):

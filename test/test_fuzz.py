@@ -269,7 +269,7 @@ def test_fuzz_parameter_files_in_process(tmp_path_factory, body):
     import time
 
     from trackdyn_odom.model.parameters import NODE_KEYS, ParameterError
-    from trackdyn_odom.tools.paramfile import load
+    from trackdyn_odom.tools.io.paramfile import load
 
     path = tmp_path_factory.mktemp("y") / "p.yaml"
     path.write_bytes(body)
@@ -352,7 +352,7 @@ def test_fuzz_calibrate(cli_cmd, tmp_path, spec, fit, settle):
     assert ok or spec not in (NORMAL, GAPPY) or settle != "0", text(res)
     if ok:
         from trackdyn_odom.model.parameters import NODE_KEYS
-        from trackdyn_odom.tools.paramfile import load
+        from trackdyn_odom.tools.io.paramfile import load
 
         load(out, None, NODE_KEYS)                     # a file the tools (and node) load
 
@@ -396,7 +396,7 @@ def test_fuzz_scenario(cli_cmd, tmp_path, name, noise, truth, where):
     res, elapsed = run_cli(cli_cmd, "scenario", name, "--output", bag, "--noise", noise,
                            *truth, timeout_s=120)
     if check(res, elapsed, 60.0, before):
-        from trackdyn_odom.tools.bagio import read_bag
+        from trackdyn_odom.tools.io.bagio import read_bag
 
         assert read_bag(bag).truth is not None
     elif where != "exists":

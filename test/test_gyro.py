@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trackdyn_odom.model.gyro import (GyroBias, fused_rows, observer_gain, run_observed,
-                                      yaw_rate_of)
+from trackdyn_odom.model.gyro import (GyroBias, GyroInput, fused_rows, observer_gain,
+                                      run_observed, yaw_rate_of)
 from trackdyn_odom.model.models import DynamicsModel, KinematicModel
 from trackdyn_odom.model.parameters import NodeSettings, Parameters
-from trackdyn_odom.tools.bagio import NS, Samples, read_bag
-from trackdyn_odom.tools.calibration import prepare
-from trackdyn_odom.tools.gyroaid import corrected_gyro, fit_gyro_scale, gyro_per_row, imu_rows
+from trackdyn_odom.tools.io.bagio import NS, Samples, read_bag
+from trackdyn_odom.tools.fitting.calibration import prepare
+from trackdyn_odom.tools.fitting.gyroaid import (corrected_gyro, fit_gyro_scale, gyro_per_row,
+                                                 imu_rows)
 
 PEER = Path(__file__).resolve().parent / "data" / "peer_tracked"
 
@@ -124,8 +125,8 @@ MARMOTTE = Path(__file__).resolve().parent / "data" / "marmotte_boreal"
 def test_the_nodes_stepping_with_the_gyro_is_the_offline_twin():
     """heading_source imu through FixedRateStepper (what the node and replay run) gives the
     same trajectories as the offline rows of evaluate, to rounding, on a real tracked drive."""
-    from trackdyn_odom.tools.evaluation import replay
-    from trackdyn_odom.tools.paramfile import load
+    from trackdyn_odom.tools.metrics.replay import replay
+    from trackdyn_odom.tools.io.paramfile import load
 
     params, _ = load(Path(__file__).resolve().parents[1] / "config" / "marmotte.yaml")
     data = read_bag(MARMOTTE / "marmotte_boreal_run2_part1")
@@ -176,3 +177,77 @@ def test_a_bad_or_silent_gyro_falls_back_to_the_models_heading_continuously():
                                                        "jump": 1}
     model_only = FixedRateStepper(Parameters(), 100.0, 0.5)
     assert model_only.add_gyro(dt, 0.3) == "unused"
+
+
+# -- issue 23 round 3: the bias only from a measured standstill, glitches never a baseline ------
+
+def test_no_bias_is_learnt_before_the_tracks_report_or_from_a_steady_turn():
+    """Before: speeds that were never received counted as standstill, so 3 s of a steady
+    0.5 rad/s turn before the speed driver came up became a 0.5 rad/s bias; and any quiet
+    standstill reading was taken, however large."""
+    bias = GyroBias()
+    t = 0
+    for _ in range(300):                        # 3 s turning, no track speed known (NaN)
+        t += 10_000_000
+        bias.update(t, 0.5, math.nan, math.nan)
+    assert not bias.known and bias.bias_radps == 0.0
+    for _ in range(300):                        # tracks measured still, gyro steady at 0.5
+        t += 10_000_000
+        bias.update(t, 0.5, 0.0, 0.0)
+    assert not bias.known and bias.bias_radps == 0.0 and bias.implausible > 0
+    for _ in range(200):                        # a real bias at a real standstill: learnt
+        t += 10_000_000
+        bias.update(t, 0.03, 0.0, 0.0)
+    assert bias.known and bias.bias_radps == pytest.approx(0.03)
+
+
+def test_the_stepper_knows_a_speed_only_from_a_fresh_sample():
+    from trackdyn_odom.model.stepping import FixedRateStepper
+
+    cfg = NodeSettings(heading_source="imu", input_timeout_s=0.5)
+    st = FixedRateStepper(Parameters(), 100.0, cfg.input_timeout_s, cfg)
+    for k in range(300):                        # the gyro before any track speed
+        st.add_gyro(k * 10_000_000, 0.5)
+    assert not st.gyro.bias.known
+    st.add_sample(3 * NS, 0, 0.0)
+    st.add_sample(3 * NS, 1, 0.0)
+    st.advance_to(3 * NS)
+    for k in range(300, 600):                   # tracks still (fresh for 0.5 s), then stale
+        st.add_gyro(k * 10_000_000, 0.01)
+    assert st.gyro.bias.known and st.gyro.bias.still_s < 0.6
+
+
+def test_a_glitch_of_two_readings_or_an_alternating_level_never_becomes_the_baseline():
+    """Before: a refusal dropped the jump filter's baseline, so the second of two 15 rad/s
+    readings was taken and the good 0.8 after it refused."""
+    g = GyroInput(max_jump_radps=5.0, timeout_s=0.2)
+    t = 0
+
+    def add(w):
+        nonlocal t
+        t += 5_000_000
+        return g.add(t, w, 1.0, 1.0)
+
+    assert add(0.8) == ""
+    assert [add(15.0), add(15.0), add(0.8), add(0.8)] == ["jump", "jump", "", ""]
+    assert [add(w) for w in (6.5, 0.8) * 20] == ["jump", ""] * 20
+    assert g.refused["jump"] == 22
+    # a level that stays (a gyro that really changed) is taken after 3 consistent readings
+    assert [add(7.0), add(7.1), add(7.0), add(7.05)] == ["jump", "jump", "", ""]
+    # after a gap longer than the timeout any rate is taken at once
+    t += 300_000_000
+    assert add(0.2) == ""
+
+
+def test_the_offline_twin_learns_no_bias_before_the_tracks_report():
+    """corrected_gyro (evaluate's gyro rows) follows the node's rule: the same bag with 3 s
+    of a 0.5 rad/s gyro before the first track speed gives no bias."""
+    t_g = np.arange(0, 600) * 10_000_000
+    w = np.where(t_g < 3 * NS, 0.5, 0.0)
+    t_u = np.arange(300, 600) * 10_000_000
+    data = type("Bag", (), {})()
+    data.gyro = Samples(t_g, w)
+    data.left = Samples(t_u, np.full(t_u.size, 1.0))
+    data.right = Samples(t_u, np.full(t_u.size, 1.0))
+    _, out, final = corrected_gyro(data, NodeSettings())
+    assert final == 0.0 and np.allclose(out[t_g >= 3 * NS], 0.0)

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from trackdyn_odom.model.parameters import Parameters
-from trackdyn_odom.tools.bagio import NS, BagWriter, float64, iter_raw, odometry, read_bag
+from trackdyn_odom.tools.io.bagio import NS, BagWriter, float64, iter_raw, odometry, read_bag
 
 REPO = Path(__file__).resolve().parents[1]
 SAND = REPO / "config" / "sand.yaml"
@@ -153,7 +153,7 @@ def gap_bag(tmp_path_factory) -> Path:
 
 def test_a_1000_hour_gap_is_prepared_in_constant_time_and_memory(gap_bag):
     """Before: 5.5 GB and MemoryError (each 10 ms step of the gap materialised)."""
-    from trackdyn_odom.tools.calibration import prepare, run_model
+    from trackdyn_odom.tools.fitting.calibration import prepare, run_model
 
     data = read_bag(gap_bag)
     tracemalloc.start()
@@ -173,7 +173,7 @@ def test_a_1000_hour_gap_is_prepared_in_constant_time_and_memory(gap_bag):
 def test_outage_replay_stops_the_adaptive_models_in_an_input_gap(gap_bag):
     """The adaptive twin steps the same rows as the fixed models: stopped in the gap (not
     stepped through it with the held speeds), one fit after the gap, not one per period."""
-    from trackdyn_odom.tools.adapt import AdaptSettings, outage_replay
+    from trackdyn_odom.tools.adaptation.adapt import AdaptSettings, outage_replay
 
     data = read_bag(gap_bag)
     end = int(data.truth.t_ns[-1]) + NS
@@ -194,7 +194,7 @@ def test_outage_replay_stops_the_adaptive_models_in_an_input_gap(gap_bag):
 def test_outage_replay_fits_a_period_apart_across_a_gap(tmp_path):
     """A gap ending just before a period boundary: the fit at its end, the next one a period
     later (as the node schedules them), not a second one at the boundary."""
-    from trackdyn_odom.tools.adapt import AdaptSettings, outage_replay
+    from trackdyn_odom.tools.adaptation.adapt import AdaptSettings, outage_replay
 
     data = read_bag(write_bag(tmp_path / "gap", seconds=20.0, gap_s=9.97))
     settings = AdaptSettings(window_s=15.0, period_s=5.0, max_evaluations=5)
@@ -449,7 +449,7 @@ def test_replay_json_has_no_nan_tokens(cli_cmd, tmp_path):
 
 
 def test_json_text_replaces_non_finite_numbers_and_says_why():
-    from trackdyn_odom.tools.files import json_text
+    from trackdyn_odom.tools.io.files import json_text
 
     out = _strict_json(json_text({"a": [1.0, math.nan], "b": {"c": math.inf}}))
     assert out["a"] == [1.0, None] and out["b"]["c"] is None
@@ -684,7 +684,7 @@ def test_an_output_that_would_overwrite_an_input_is_refused_first(cli_cmd, tmp_p
 @pytest.fixture(scope="module")
 def circle_bag(tmp_path_factory) -> Path:
     """A 60 s circle whose truth is consistent with its speeds (the model's own)."""
-    from trackdyn_odom.tools.scenario_bags import Noise, write_scenario_bag
+    from trackdyn_odom.tools.simulation.scenario_bags import Noise, write_scenario_bag
 
     path = tmp_path_factory.mktemp("circle") / "circle"
     write_scenario_bag("circle", path, Parameters(), "mcap", Noise.parse(""))
@@ -693,7 +693,7 @@ def circle_bag(tmp_path_factory) -> Path:
 
 def rewrite_truth(src: Path, dst: Path, edit: Callable[[int, object], None]) -> Path:
     """A copy of a bag with ``edit(k, msg)`` applied to its k-th truth message."""
-    from trackdyn_odom.tools.bagio import typestore
+    from trackdyn_odom.tools.io.bagio import typestore
 
     ts = typestore()
     k = 0
@@ -760,8 +760,8 @@ def test_one_truth_outlier_is_dropped_and_named(cli_cmd, circle_bag, tmp_path):
 
 def test_the_teleport_rule_is_the_one_adaptation_uses():
     """The bag reader and the adaptation window drop the same poses of the same track."""
-    from trackdyn_odom.tools.adapt import WindowBuffer
-    from trackdyn_odom.tools.bagio import drop_jumps
+    from trackdyn_odom.tools.adaptation.adapt import WindowBuffer
+    from trackdyn_odom.tools.io.bagio import drop_jumps
 
     rng = np.random.default_rng(3)
     t = T0_NS + np.arange(200, dtype=np.int64) * NS // 10
@@ -784,8 +784,12 @@ def test_an_absurd_truth_yaw_rate_is_refused(cli_cmd, tmp_path, command, rate, e
     bag = write_bag(tmp_path / "wild", yaw_rate=lambda k, s: rate if k % every == 5 % every
                     else 0.02)
     out = tmp_path / "out.yaml"
+    # evaluate's test bag: another, sane drive (the same bag as train and test is refused
+    # before it is read, issue 23 item 9)
+    sane = write_bag(tmp_path / "sane", yaw_rate=lambda k, s: 0.03) \
+        if command == "evaluate" else None
     args = {"replay": ["replay", bag], "calibrate": ["calibrate", bag, "--output", out],
-            "evaluate": ["evaluate", "--train", bag, "--test", bag, "--jobs", "1"]}[command]
+            "evaluate": ["evaluate", "--train", bag, "--test", sane, "--jobs", "1"]}[command]
     res, _ = run_cli(cli_cmd, *args, timeout_s=300)
     if command == "evaluate":         # its progress lines come first: one error line, last
         assert b"Traceback" not in res.stderr, res.stderr[-2000:]
@@ -830,7 +834,7 @@ def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
     file that replay --params then refused. The writer now runs the project's own loader on
     what it would write, whoever calls it (calibrate, demo, the node's save service)."""
     from trackdyn_odom.model.parameters import ParameterError
-    from trackdyn_odom.tools.paramfile import load, write_parameter_file
+    from trackdyn_odom.tools.io.paramfile import load, write_parameter_file
 
     out = tmp_path / "fitted.yaml"
     out.write_text(SAND.read_text())
@@ -876,7 +880,7 @@ def _rcl_parameters(path: Path) -> dict:
 def test_parameter_scalars_are_typed_as_rcl_types_them(tmp_path):
     """Before: the tools read parameter files as YAML 1.1 (PyYAML): '1e4' was a string,
     '13_000' an int; rcl, which gives the node its parameters, reads them the other way."""
-    from trackdyn_odom.tools.paramfile import read_ros_parameters
+    from trackdyn_odom.tools.io.paramfile import read_ros_parameters
 
     path = tmp_path / "scalars.yaml"
     path.write_text("trackdyn_odom:\n  ros__parameters:\n" + "".join(

@@ -19,7 +19,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from roshelpers import SimHarness, pose_of
-from trackdyn_odom.tools.simulate import simulate
+from trackdyn_odom.tools.simulation.simulate import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -13,9 +13,10 @@ from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
 
 from roshelpers import SimHarness
+from trackdyn_odom.model.stepping import NS
 from trackdyn_odom.model.models import DynamicsModel
 from trackdyn_odom.model.parameters import NODE_KEYS
-from trackdyn_odom.tools.paramfile import load
+from trackdyn_odom.tools.io.paramfile import load
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,6 +31,7 @@ class Drive:
         h.wait_for(lambda: self.ref.get_subscription_count() > 0, what="reference discovery")
         self.t_s = 0.0
         self.reference = True
+        self.offset_m = (0.0, 0.0)          # added to the reference's position (a datum change)
 
     def run(self, seconds: float) -> None:
         h = self.h
@@ -44,7 +46,8 @@ class Drive:
             if self.reference and k % 10 == 0:
                 x, y, th = self.truth.pose
                 msg = Odometry()
-                msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+                msg.pose.pose.position.x = x + self.offset_m[0]
+                msg.pose.pose.position.y = y + self.offset_m[1]
                 msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = (
                     math.sin(th / 2), math.cos(th / 2))
                 self.ref.publish(msg)
@@ -112,3 +115,80 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0 and "Traceback" not in err, err
+
+
+def _status(drive: Drive, cond, timeout_s: float = 20.0):
+    """The newest diagnostic status (level, message) once ``cond(level, message)`` holds, the
+    drive going on meanwhile (diagnostics run on the steady clock; a stopped /clock would be
+    a WARN of its own)."""
+    h = drive.h
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if h.got.diagnostics:
+            st = h.got.diagnostics[-1].status[0]
+            if cond(st.level, st.message):
+                return st.level, st.message
+        if time.monotonic() > deadline:
+            last = h.got.diagnostics[-1].status[0] if h.got.diagnostics else None
+            raise TimeoutError(f"last status: {last}")
+        drive.run(0.1)
+
+
+def test_a_reference_that_jumps_and_stays_becomes_a_new_frame(context, sand):
+    """Issue 23 item 8: after a +5 km jump the old rule refused every reference for
+    5000 m / 30 m/s = 167 s (the adaptation frozen, at level OK). Now the new place is taken
+    as a new frame after NEW_FRAME_REFERENCES consistent poses, and said so in the log; the
+    adaptation resumes there; a frozen adaptation is a WARN with its reason."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rcl_interfaces.msg import Log
+
+    from trackdyn_odom.tools.adaptation.adapt import NEW_FRAME_REFERENCES
+
+    # a 10 s window and a 1 s period: the first fit is due once the new frame holds 10 s
+    h = SimHarness(context, {"adapt": True, "adapt_window_s": 10.0, "adapt_period_s": 1.0},
+                   name="jump_tester")
+    logs: list[str] = []
+    h.tester.create_subscription(Log, "/rosout", lambda m: logs.append(m.msg), 100)
+    try:
+        drive = Drive(h, sand)
+        drive.reference = False
+        drive.run(1.0)
+        level, message = _status(drive, lambda lv, m: "adaptation frozen" in m)
+        assert level == DiagnosticStatus.WARN and "no reference accepted yet" in message
+        drive.reference = True
+        drive.run(2.0)
+        adapt = h.node._adapt
+        assert not adapt.frozen
+        level, message = _status(drive, lambda lv, m: "adaptation frozen" not in m)
+        assert level == DiagnosticStatus.OK, message
+        buffer = adapt.adapter.buffer
+        rejected = buffer.rejected_reference
+        drive.offset_m = (5000.0, 0.0)
+        drive.run(0.1 * (NEW_FRAME_REFERENCES - 1))      # one pose short of the new frame
+        assert buffer.rejected_reference == rejected + NEW_FRAME_REFERENCES - 1
+        assert buffer.frame_changes == 0 and adapt._future is None
+        drive.run(2.0)
+        assert buffer.frame_changes == 1 and not adapt.frozen
+        refs = np.array([r[1] for r in buffer._ref])
+        assert refs.min() > 4000.0                     # the window holds the new frame only
+        assert buffer.reference_span_s() > 1.5
+        assert buffer.rejected_reference == rejected + NEW_FRAME_REFERENCES - 1
+        h.spin_until(lambda: any("new reference frame" in m for m in logs), timeout_s=10.0,
+                     what="the new frame's log line")
+        line = next(m for m in logs if "new reference frame" in m)
+        assert "jumped 5000 m" in line
+        values = h.diagnostics_when(lambda d: d.get("reference_frame_changes") == "1")
+        assert "5000 m jump" in values["reference_last_frame_change"]
+        assert values["adapt_state"] == "adapting"
+        # the adaptation resumes in the new frame: a fit is handed over once it holds 10 s
+        # (take_window schedules the next fit a period after the hand-over)
+        frame_ns = buffer.last_frame_change[0]
+        drive.run(9.0)
+        assert adapt.adapter.next_fit_ns > frame_ns + NS, (adapt.adapter.next_fit_ns, frame_ns)
+        # a lost reference freezes the adaptation, and that is a WARN with its reason
+        drive.reference = False
+        drive.run(1.5)
+        level, message = _status(drive, lambda lv, m: "adaptation frozen" in m)
+        assert level == DiagnosticStatus.WARN and "no fresh reference" in message
+    finally:
+        h.close()

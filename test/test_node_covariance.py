@@ -236,6 +236,7 @@ def test_the_95_percent_ellipse():
     assert CHI2_2D_95 == pytest.approx(5.991, abs=1e-3)
 
 
+@pytest.mark.heavy
 def test_calibrated_ellipses_are_honest_on_the_other_day(tmp_path, cli_cmd):
     """Calibrate on the 2024-07-18 drives, replay the 2024-07-29 ones: the fraction of truth
     positions inside the published 95 % ellipse, over all test bags, is in [0.8, 0.99] for

@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
 from roshelpers import SimHarness, pose_of
-from trackdyn_odom.tools.simulate import simulate
+from trackdyn_odom.tools.simulation.simulate import simulate
 
 NS = 1_000_000_000
 

@@ -118,3 +118,47 @@ def test_gyro_adaptation_needs_the_gyro_subscription():
 
     with pytest.raises(ParameterError, match="heading_source = imu"):
         NodeSettings(adapt=True, adapt_reference="gyro")
+
+
+# -- issue 23 round 3 ---------------------------------------------------------------------------
+
+def test_a_turn_before_the_speed_driver_is_up_is_no_bias(gyro_node):
+    """Before: with no track speed received yet the speeds counted as standstill, so 3 s of a
+    steady 0.5 rad/s turn became a 0.5 rad/s bias and the straight drive after it was
+    published spinning at -0.5 rad/s with diagnostics OK."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    h, pub = gyro_node
+    t = _drive(h, pub, 0.0, 3.0, None, None, 0.5)          # gyro only, no track speeds
+    t = _drive(h, pub, t, 2.0, 1.0, 1.0, 0.0)              # straight, the gyro says straight
+    h.settle()
+    vals = h.diagnostics_when(lambda v: v.get("heading_from") == "imu")
+    assert vals["imu_bias_estimated"].startswith("no") and float(vals["imu_bias_radps"]) == 0
+    assert abs(h.got.odom[-1].twist.twist.angular.z) < 1e-6
+    assert abs(pose_of(h.got.odom[-1])[2]) < 1e-6
+    # tracks measured still while the gyro reads a steady 0.5 rad/s: no bias, and a WARN
+    _drive(h, pub, t, 2.0, 0.0, 0.0, 0.5)
+    status = None
+
+    def warned(v):
+        nonlocal status
+        status = h.got.diagnostics[-1].status[0]
+        return v.get("imu_bias_refused", "0") != "0"
+    vals = h.diagnostics_when(warned)
+    assert vals["imu_bias_estimated"].startswith("no")
+    assert status.level == DiagnosticStatus.WARN and "not taken as its bias" in status.message
+
+
+def test_a_two_reading_glitch_or_an_alternating_level_never_reaches_the_heading(gyro_node):
+    """Before: the jump filter dropped its baseline on a refusal: the second 15 rad/s reading
+    was taken and the good 0.8 after it refused; 0.8/6.5 alternating integrated 6.5."""
+    h, pub = gyro_node
+    t = _drive(h, pub, 0.0, 1.0, 1.0, 1.2, 0.8)
+    seq = iter([15.0, 15.0] + [6.5, 0.8] * 50)
+    t = _drive(h, pub, t, 2.0, 1.0, 1.2, lambda: next(seq, 0.8))
+    h.settle()
+    # 100 readings in 2 s: the two 15s and the 49 6.5s refused, 49 0.8s taken (and 50 before)
+    vals = h.diagnostics_when(lambda v: v.get("imu_refused_jump") == "51")
+    assert vals["imu_readings"] == "99"
+    assert h.got.odom[-1].twist.twist.angular.z == pytest.approx(0.8, abs=1e-6)
+    assert pose_of(h.got.odom[-1])[2] == pytest.approx(0.8 * 3.0, abs=0.05)

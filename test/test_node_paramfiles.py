@@ -190,7 +190,7 @@ def test_diff_drive_names_get_a_did_you_mean(cli_cmd):
 def test_the_node_and_the_tools_read_a_file_alike(context, tmp_path):
     """Issue 17.6: with a ``/**:`` and a ``trackdyn_odom:`` block the node applied both and
     simulate/replay only the latter (the endpoint moved from (36.5, 22.1) to (91.9, 68.0))."""
-    from trackdyn_odom.tools.paramfile import load
+    from trackdyn_odom.tools.io.paramfile import load
 
     path = tmp_path / "both.yaml"
     path.write_text("/**:\n  ros__parameters:\n    terrain.lateral_shear_ratio: 0.4\n"

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trackdyn_odom.tools.bagio import BagWriter, float64, odometry, read_bag
-from trackdyn_odom.tools.calibration import prepare
+from trackdyn_odom.tools.io.bagio import BagWriter, float64, odometry, read_bag
+from trackdyn_odom.tools.fitting.calibration import prepare
 
 NS = 1_000_000_000
 T0 = 1_721_335_345_000_000_001          # an epoch time whose last digit float64 cannot hold

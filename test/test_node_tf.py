@@ -9,19 +9,18 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import sysconfig
 import textwrap
 from pathlib import Path
 from typing import Optional
 
 import pytest
 
+from rosbuild import colcon_build, in_env as rosbuild_in_env, python_targets_cmake
+
 REPO = Path(__file__).resolve().parents[1]
-VENV = Path(sys.prefix)
 
 PACKAGE_XML = """<?xml version="1.0"?>
 <package format="3">
@@ -45,15 +44,7 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME} "msg/TFMessage.msg" DEPENDENCIES geometry_msgs)
-# the PyPI wheels export the Python include paths of the machine they were built on
-# (/opt/python/...): point their Python targets at this interpreter's
-find_package(Python3 REQUIRED COMPONENTS Interpreter Development NumPy)
-foreach(dep geometry_msgs std_msgs builtin_interfaces)
-  if(TARGET ${dep}::${dep}__rosidl_generator_py)
-    set_target_properties(${dep}::${dep}__rosidl_generator_py PROPERTIES
-      INTERFACE_INCLUDE_DIRECTORIES "${Python3_INCLUDE_DIRS};${Python3_NumPy_INCLUDE_DIRS}")
-  endif()
-endforeach()
+""" + python_targets_cmake(("geometry_msgs", "std_msgs", "builtin_interfaces")) + """\
 ament_export_dependencies(rosidl_default_runtime)
 ament_package()
 """
@@ -97,12 +88,6 @@ LISTENER = textwrap.dedent("""
 """)
 
 
-def _tool(name: str) -> str:
-    found = shutil.which(name)
-    assert found, f"{name} is needed to build tf2_msgs from its .msg"
-    return found
-
-
 @pytest.fixture(scope="module")
 def tf2_msgs_install(tmp_path_factory):
     """The install space of a tf2_msgs built here, or None where tf2_msgs is installed (a
@@ -111,31 +96,17 @@ def tf2_msgs_install(tmp_path_factory):
 
     if importlib.util.find_spec("tf2_msgs") is not None:
         return None
-    for tool in ("cmake", "c++", "cc"):
-        _tool(tool)
     ws = tmp_path_factory.mktemp("tf2_ws")
     pkg = ws / "src" / "tf2_msgs"
     (pkg / "msg").mkdir(parents=True)
     (pkg / "msg" / "TFMessage.msg").write_text("geometry_msgs/TransformStamped[] transforms\n")
     (pkg / "package.xml").write_text(PACKAGE_XML)
     (pkg / "CMakeLists.txt").write_text(CMAKE)
-    bindir = Path(sys.executable).parent
-    env = dict(os.environ, PATH=f"{bindir}:{os.environ.get('PATH', '')}",
-               AMENT_PREFIX_PATH=str(VENV), CMAKE_PREFIX_PATH=str(VENV))
-    colcon = str(bindir / "colcon") if (bindir / "colcon").exists() else _tool("colcon")
-    res = subprocess.run([colcon, "build", "--base-paths", str(ws / "src"), "--build-base",
-                          str(ws / "build"), "--install-base", str(ws / "install"),
-                          "--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}",
-                          f"-DPython3_INCLUDE_DIR={sysconfig.get_paths()['include']}"],
-                         cwd=ws, capture_output=True, text=True, timeout=900, env=env)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    return ws / "install"
+    return colcon_build([ws / "src"], ws)
 
 
 def in_env(install: Optional[Path], command: str) -> list[str]:
-    if install is None:
-        return ["bash", "-c", command]
-    return ["bash", "-c", f"source '{install}/setup.bash' && {command}"]
+    return rosbuild_in_env([install], command)
 
 
 def test_tf_is_broadcast_from_the_selected_model(tf2_msgs_install, cli_cmd):

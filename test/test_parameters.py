@@ -6,7 +6,7 @@ import math
 import pytest
 
 from trackdyn_odom.model.parameters import ParameterError, Parameters
-from trackdyn_odom.tools.paramfile import load, parse_assignments
+from trackdyn_odom.tools.io.paramfile import load, parse_assignments
 
 TABLE_1 = {
     "terrain.cohesion_pa": 1.3, "terrain.friction_angle_deg": 31.1,
@@ -143,20 +143,41 @@ def test_node_settings_share_the_spec_checks():
 
 
 def test_imports_go_one_way():
-    """model imports nothing of tools/ros/cli; tools never imports ros or rclpy."""
+    """model imports nothing of tools/ros/cli; tools never imports ros or rclpy; inside tools
+    each subpackage imports only those before it (tools/__init__.py's order)."""
     import ast
     from pathlib import Path
 
+    from trackdyn_odom import tools
+
     pkg = Path(__file__).resolve().parents[1] / "trackdyn_odom"
+    layers = list(tools.__all__)
+    assert sorted(layers) == sorted(d.name for d in (pkg / "tools").iterdir()
+                                    if (d / "__init__.py").is_file())
     forbidden = {"model": ("tools", "ros", "cli", "rclpy", "yaml", "rosbags"),
                  "tools": ("ros", "cli", "rclpy")}
+    checked = 0
     for sub, bad in forbidden.items():
-        for path in (pkg / sub).glob("*.py"):
+        for path in (pkg / sub).rglob("*.py"):
+            parts = path.relative_to(pkg.parent).with_suffix("").parts
+            here = list(parts[:-1])      # the package the module is in
             for node in ast.walk(ast.parse(path.read_text())):
                 names = []
                 if isinstance(node, ast.ImportFrom):
-                    names = [("." * node.level) + (node.module or "")]
+                    base = here[:len(here) - node.level + 1] if node.level else []
+                    names = [".".join(base + ([node.module] if node.module else []))]
+                    if node.module is None:
+                        names = [f"{names[0]}.{a.name}" for a in node.names]
                 elif isinstance(node, ast.Import):
                     names = [a.name for a in node.names]
                 for name in names:
-                    assert name.lstrip(".").split(".")[0] not in bad, f"{path.name}: {name}"
+                    dotted = name.split(".")
+                    top = dotted[1] if dotted[0] == "trackdyn_odom" and len(dotted) > 1 \
+                        else dotted[0]
+                    assert top not in bad, f"{path.name}: {name}"
+                    if sub == "tools" and len(parts) > 3 and dotted[:2] == [
+                            "trackdyn_odom", "tools"] and len(dotted) > 2:
+                        checked += 1
+                        assert layers.index(dotted[2]) <= layers.index(parts[2]), \
+                            f"{'/'.join(parts)} imports {name}: against tools' layer order"
+    assert checked > 30     # the walk saw the tools' own imports

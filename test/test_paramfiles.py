@@ -13,7 +13,7 @@ import yaml
 
 from trackdyn_odom.model.parameters import (OTHER_PACKAGE_NAMES, ParameterError, Parameters,
                                             other_names_table)
-from trackdyn_odom.tools.paramfile import (WRITE_KEY, load, merge_sections, parameter_sections,
+from trackdyn_odom.tools.io.paramfile import (WRITE_KEY, load, merge_sections, parameter_sections,
                                            read_ros_parameters, resolve, write_parameter_file)
 
 REPO = Path(__file__).resolve().parents[1]

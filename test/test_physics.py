@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trackdyn_odom.model import dynamics as dyn
-from trackdyn_odom.tools import scenarios
+from trackdyn_odom.tools.simulation import scenarios
 from trackdyn_odom.model.models import DynamicsModel, KinematicModel, pack_constants, quadrature
 from trackdyn_odom.model.parameters import Parameters
 

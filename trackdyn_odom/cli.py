@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 PROG = "trackdyn-odom"
 
@@ -44,7 +45,7 @@ def _output_file(path: str) -> str:
     """An output file checked before the work starts (a long run must not end in 'cannot
     write'): its directory writable, or a device or FIFO to write through; the file itself is
     written atomically later (tools/files.py)."""
-    from .tools.files import check_output_file
+    from .tools.io.files import check_output_file
 
     if path == "-":
         return path
@@ -64,7 +65,7 @@ _DEMO_OUTPUTS = ("calibrated.yaml", "recorded", "plots", "report.json")
 def _check_outputs_are_not_inputs(args: argparse.Namespace) -> None:
     """The one check, for every command, that no output would overwrite an input (``replay
     BAG --output BAG/BAG.mcap`` used to turn the bag's data into JSON): before any work."""
-    from .tools.files import input_clash
+    from .tools.io.files import input_clash
 
     def given(*names: str) -> list[str]:
         found: list[str] = []
@@ -89,7 +90,7 @@ def _check_outputs_are_not_inputs(args: argparse.Namespace) -> None:
 def _output_dir(path: str) -> Path:
     """An output directory checked writable (or creatable) before the work starts; the writer
     makes it when it writes."""
-    from .tools.files import check_output_dir
+    from .tools.io.files import check_output_dir
 
     try:
         return check_output_dir(path, may_create=True)
@@ -109,8 +110,8 @@ def load_params(args: argparse.Namespace):
     """Model parameters from --params/--set (bundled sand.yaml by default); node parameters
     in the same file are accepted and returned, so one file serves the node and the tools."""
     from .model.parameters import NODE_KEYS, NodeSettings
-    from .tools.paramfile import load, parse_assignments
-    from .tools.resources import config_path
+    from .tools.io.paramfile import load, parse_assignments
+    from .tools.io.resources import config_path
 
     path = args.params if args.params else config_path("sand.yaml")
     params, extras = load(path, parse_assignments(args.set), NODE_KEYS)
@@ -132,9 +133,9 @@ def _rate_hz(option: str, value: float) -> float:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .tools.files import atomic_file
-    from .tools.resources import data_path
-    from .tools.simulate import check_steps, read_inputs_csv, simulate_to_csv, summary
+    from .tools.io.files import atomic_file
+    from .tools.io.resources import data_path
+    from .tools.simulation.simulate import check_steps, read_inputs_csv, simulate_to_csv, summary
 
     rate = _rate_hz("--rate", args.rate)
     if args.output:
@@ -168,8 +169,8 @@ class _Discard(io.StringIO):
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from .ros.bench import imu_subscriber_floor, node_load
-    from .tools.bench import MAX_HOURS, MAX_NODE_SECONDS, run_benchmarks
-    from .tools.files import json_text
+    from .tools.evaluation.bench import MAX_HOURS, MAX_NODE_SECONDS, run_benchmarks
+    from .tools.io.files import json_text
 
     _bounded("--hours", args.hours, 0.0, MAX_HOURS, low_open=True)
     _bounded("--node-seconds", args.node_seconds, 0.0, MAX_NODE_SECONDS)
@@ -177,7 +178,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _bounded("--gyro-seconds", args.gyro_seconds, 0.0, MAX_NODE_SECONDS)
     if args.output:
         _output_file(args.output)
-    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy)
+    if args.against is not None and not (Path(args.against) / "trackdyn_odom" / "model"
+                                         / "models.py").is_file():
+        raise CliError(f"--against {args.against}: no trackdyn_odom source tree there")
+    report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy,
+                            against=None if args.against is None else Path(args.against))
     if args.node_seconds > 0:
         report["node"] = node_load(args.node_seconds)
     if args.adapt_seconds > 0:
@@ -210,9 +215,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_scenario(args: argparse.Namespace) -> int:
-    from .tools.bagio import BagError
-    from .tools.paramfile import apply_overrides, load, parse_assignments
-    from .tools.scenario_bags import Noise, write_scenario_bag
+    from .tools.io.bagio import BagError
+    from .tools.io.paramfile import apply_overrides, load, parse_assignments
+    from .tools.simulation.scenario_bags import Noise, write_scenario_bag
 
     _new_bag(args.output)
     params, _ = load_params(args)
@@ -242,9 +247,9 @@ def _new_bag(path: str) -> None:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .tools.bagio import BagError
-    from .tools.evaluation import input_warnings, replay, report, write_plots
-    from .tools.files import json_text
+    from .tools.io.bagio import BagError
+    from .tools.metrics.replay import input_warnings, replay, report, write_plots
+    from .tools.io.files import json_text
 
     outage = _outage_span(args)           # before the bag is read and replayed
     if args.output:
@@ -267,7 +272,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
         import dataclasses
 
-        from .tools.evaluation import metrics
+        from .tools.metrics.replay import metrics
 
         # the gyro-aided rows: the node's stepping with heading_source imu
         imu = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
@@ -278,12 +283,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if outage is not None:
         rep["outage"] = _outage(args, outage, data, params, node_cfg)
     if args.plots:
-        rep["plots"] = [str(p) for p in _plots(write_plots, data, result, args.plots)]
+        # the legends name the values the models ran with: the parameter file's
+        source = _params_source(args)
+        rep["plots"] = [str(p) for p in _plots(write_plots, data, result, args.plots,
+                                                f"kinematic ({source})",
+                                                f"dynamics ({source})")]
     text = json_text(rep)
     if args.output:
         _write(args.output, text + "\n")
-    print(text if not args.output else _table(rep))
+    print(text if not args.output else _table(rep, _params_source(args)))
     return 0
+
+
+def _params_source(args: argparse.Namespace) -> str:
+    """The values a replay ran with, for its labels: the parameter file (and --set)."""
+    source = Path(args.params).name if args.params else "bundled sand.yaml"
+    return source + (" with --set" if getattr(args, "set", None) else "")
 
 
 def _plots(write, *args) -> list:
@@ -297,7 +312,7 @@ def _plots(write, *args) -> list:
 def _outage_span(args: argparse.Namespace):
     """replay's --outage START_S[:END_S] and --adapt, checked before any work: (start, end or
     None), or None without --outage."""
-    from .tools.adapt import parse_outage
+    from .tools.adaptation.adapt import parse_outage
 
     if args.outage is None:
         if args.adapt:
@@ -313,8 +328,8 @@ def _outage_span(args: argparse.Namespace):
 def _outage(args: argparse.Namespace, span, data, params, node_cfg) -> dict:
     """replay's ``outage`` block over ``span`` (:func:`_outage_span`), with --adapt the
     adaptive rows."""
-    from .tools.adapt import AdaptSettings, outage_report
-    from .tools.bagio import BagError
+    from .tools.adaptation.adapt import AdaptSettings, outage_report
+    from .tools.io.bagio import BagError
 
     if data.truth is None:
         raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
@@ -326,7 +341,7 @@ def _outage(args: argparse.Namespace, span, data, params, node_cfg) -> dict:
 
 
 def _write(path: str, text: str) -> None:
-    from .tools.files import write_text_atomic
+    from .tools.io.files import write_text_atomic
 
     try:
         write_text_atomic(path, text)
@@ -348,7 +363,7 @@ def _read_args(args: argparse.Namespace, params, node_cfg) -> dict:
 
 
 def _truth_delay(args: argparse.Namespace):
-    from .tools.latency import parse_truth_delay
+    from .tools.fitting.latency import parse_truth_delay
 
     try:
         return parse_truth_delay(args.truth_delay)
@@ -359,14 +374,14 @@ def _truth_delay(args: argparse.Namespace):
 def _read_bag(args: argparse.Namespace, bag: str, params, node_cfg, progress: bool = False):
     """A bag read as the node would read it, its truth shifted by --truth-delay; returns
     (BagData, {truth_delay_s, truth_delay_source}). Bag errors become CliError."""
-    from .tools.bagio import BagError, read_bag
-    from .tools.latency import resolve_truth_delay
+    from .tools.io.bagio import BagError, read_bag
+    from .tools.fitting.latency import resolve_truth_delay
 
     try:
         data = read_bag(bag, progress=progress, **_read_args(args, params, node_cfg))
     except BagError as exc:
         raise CliError(str(exc)) from None
-    return resolve_truth_delay(data, _truth_delay(args))
+    return resolve_truth_delay(data, _truth_delay(args), node_cfg)
 
 
 def _add_objective_arg(p: argparse.ArgumentParser) -> None:
@@ -376,7 +391,33 @@ def _add_objective_arg(p: argparse.ArgumentParser) -> None:
                         "truth with noisy rates, e.g. lidar/ICP); 'auto' (default) chooses "
                         "between them by cross-validation over the train bags. Either way the "
                         "shrinkage towards the start values is cross-validated and a fit that "
-                        "is worse than the start on held-out bags is refused")
+                        "is significantly worse than the start on held-out bags is refused "
+                        "(see --accept-fit)")
+    p.add_argument("--accept-fit", nargs="?", type=float, const=1.0, default=None,
+                   metavar="SHRINK",
+                   help="skip the cross-validation: accept the fit on all train bags (with "
+                        "--objective, default rates), shrunk towards the start values by "
+                        "SHRINK (start + SHRINK (fit - start); default 1: the fit itself, 0: "
+                        "the start). Nothing is refused, and the twist noise and every figure "
+                        "measured on the train bags are then in-sample (a warning says so)")
+
+
+def _accept_shrink(args: argparse.Namespace) -> Optional[float]:
+    """--accept-fit's shrinkage, checked, with the warning that the figures are in-sample;
+    None without the flag."""
+    import math
+
+    from .tools.fitting.crossval import IN_SAMPLE_WARNING
+
+    s = args.accept_fit
+    if s is None:
+        return None
+    if not (math.isfinite(s) and 0.0 <= s <= 1.0):
+        raise CliError(f"--accept-fit {s:g}: a shrinkage in [0, 1] (1: the fit itself)")
+    if args.objective == "auto":
+        args.objective = "rates"
+    print(f"{PROG} {args.command}: {IN_SAMPLE_WARNING}", file=sys.stderr)
+    return float(s)
 
 
 def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
@@ -400,17 +441,18 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
                         "(default /imu/data)")
 
 
-def _table(rep: dict) -> str:
-    """Side-by-side summary of a replay report."""
-    from .tools.evaluation import comparison_table
+def _table(rep: dict, source: str) -> str:
+    """Side-by-side summary of a replay report; ``source``: the values the models ran with
+    (:func:`_params_source`)."""
+    from .tools.metrics.replay import comparison_table
 
     models = rep["models"]
     if "mean_position_error_m" not in models["dynamics"]:
         return (f"{rep['bag']}: {rep['duration_s']} s, no ground truth; dynamics path "
                 f"{models['dynamics']['distance_m']} m, "
-                f"kinematic {models['kinematic']['distance_m']} m")
+                f"kinematic {models['kinematic']['distance_m']} m (parameters: {source})")
     return "\n".join([f"{rep['bag']}: {rep['duration_s']} s, {rep['distance_m']} m of ground "
-                      "truth"] + comparison_table(models))
+                      f"truth; parameters: {source}"] + comparison_table(models))
 
 
 #: most worker processes of evaluate (each holds its bags and a numba runtime)
@@ -419,12 +461,31 @@ MAX_JOBS = 64
 MAX_SETTLE_S = 3600.0
 
 
+def _check_held_out(train: Sequence[str], test: Sequence[str]) -> None:
+    """Refuse a test bag that is also a train bag (the same path through symlinks or hard
+    links, or a copy with the same content): its figures would be in-sample, printed as the
+    held-out comparison. Refused rather than warned: a warning on stderr is lost once the
+    table or the JSON is copied (neither would say it), and every figure of ``evaluate`` is
+    defined as held out; ``calibrate`` prints the in-sample fit for who wants it."""
+    from .tools.io.files import same_inputs
+
+    shared = same_inputs(train, test)
+    if shared:
+        b, a, how = shared[0]
+        more = f" (and {len(shared) - 1} more)" if len(shared) > 1 else ""
+        raise CliError(f"test bag {b} is the train bag {a} ({how}){more}: its figures would "
+                       "be in-sample, not held out; give test bags the fit never saw "
+                       "(`calibrate` prints the in-sample fit)")
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from .tools.bagio import BagError
-    from .tools.calibration import DEFAULT_FIT
-    from .tools.adapt import AdaptSettings
-    from .tools.evaluate import EvalOptions, evaluate, public, stderr_progress, table, write_plots
-    from .tools.files import json_text
+    from .tools.io.bagio import BagError
+    from .tools.fitting.calibration import DEFAULT_FIT
+    from .tools.adaptation.adapt import AdaptSettings
+    from .tools.evaluation.evaluate import (EvalOptions, evaluate, public, table,
+                                            write_plots)
+    from .tools.io.progress import Progress
+    from .tools.io.files import json_text
 
     _bounded("--settle-s", args.settle_s, 0.0, MAX_SETTLE_S)
     if args.output:
@@ -438,22 +499,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if not fit or any(n.startswith("kinematic.") for n in fit):
             raise CliError(f"--fit {_one_line(repr(args.fit))}: give dynamics parameter names "
                            "(the kinematic baselines always fit their own)")
-        from .tools.calibration import _check_fit_names
+        from .tools.fitting.calibration import _check_fit_names
 
         _check_fit_names(fit)               # before the bags are read
     if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
         raise CliError(f"--jobs {args.jobs}: must be at least 1 and at most {MAX_JOBS}")
     if args.outage is not None and not 0.0 < args.outage < 1.0:
         raise CliError(f"--outage {args.outage:g}: a fraction of each test bag, in (0, 1)")
-    opts = EvalOptions(rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
+    _check_held_out(args.train, args.test)
+    accept = _accept_shrink(args)
+    opts = EvalOptions(accept_shrink=accept, rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
                        objective=args.objective, outage_fraction=args.outage,
                        adapt=AdaptSettings.from_node(node_cfg),
                        read_args=_read_args(args, params, node_cfg), settings=node_cfg)
+    # stage lines on stderr, flushed (also into a pipe); on a terminal also a status line:
+    # bags read, fits done, time left
+    meter = Progress(f"{PROG} evaluate")
     try:
-        rep = evaluate(args.train, args.test, params, opts, args.jobs or 0, stderr_progress)
+        rep = evaluate(args.train, args.test, params, opts, args.jobs or 0,
+                       lambda text: meter.line(f"evaluate: {text}"), meter)
     except BagError as exc:
         raise CliError(str(exc)) from None
+    finally:
+        meter.close()
     if args.plots:
         rep["plots"] = [str(p) for p in _plots(write_plots, rep, args.plots)]
     out = public(rep)
@@ -522,23 +591,33 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .ros.demo import run_demo
+    from .ros.demo import DEFAULT_TEST, DEFAULT_TRAIN, run_demo
+    from .tools.io.resources import bag_path
 
     _bounded("--rate", args.rate, 0.0, 100.0, low_open=True)
     _output_dir(args.output)
+    try:
+        bags = [args.train or str(bag_path(DEFAULT_TRAIN)),
+                args.test or str(bag_path(DEFAULT_TEST))]
+    except FileNotFoundError:
+        bags = []                           # no bundled bags: the demo says so itself
+    if bags:
+        _check_held_out(bags[:1], bags[1:])  # its table is the held-out comparison too
     return run_demo(args.output, args.rate, args.train, args.test, args.params)
 
 
 def cmd_warmup(args: argparse.Namespace) -> int:
     """Build the numba cache now (after an install, or in a deployment step), so that the
     node's and the demo's first start loads the kernels instead of compiling them."""
-    from .model._numba_cache import cache_dir, compile_notice
+    from .model._numba_cache import PROBLEM, compile_notice, effective_cache_dir
     from .model.stepping import warm_up_kernels
 
+    if PROBLEM:                  # compiling into a temporary directory would warm nothing up
+        raise CliError(PROBLEM[0])
     with compile_notice(lambda text: print(text, file=sys.stderr, flush=True)) as compiled:
         seconds = warm_up_kernels()
     state = "compiled" if compiled else "already cached, loaded"
-    print(f"model kernels {state} in {seconds:.1f} s ({cache_dir()})")
+    print(f"model kernels {state} in {seconds:.1f} s ({effective_cache_dir()})")
     return 0
 
 
@@ -547,14 +626,15 @@ def warmup_main() -> int:
     return main(["warmup", *sys.argv[1:]])
 
 
+#: least ground-truth path [m] the calibration bags must cover together (see cmd_calibrate)
+MIN_CALIBRATION_PATH_M = 1.0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     import time
 
-    from .tools.bagio import BagError
-    from .tools.calibration import _check_fit_names, prepare
-    from .tools.crossval import calibration_report, noise_parameters
-    from .tools.evaluation import input_warnings
-    from .tools.paramfile import write_parameter_file
+    from .tools.fitting.calibration import _check_fit_names
+    from .tools.io.progress import Progress
 
     t0 = time.monotonic()
     _bounded("--settle-s", args.settle_s, 0.0, MAX_SETTLE_S)
@@ -566,36 +646,76 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         if not fit:
             raise CliError(f"--fit {_one_line(repr(args.fit))}: no parameter names")
         _check_fit_names(fit)               # before the bags are read
-    datas, delays = [], []
+    accept = _accept_shrink(args)
+    # a status line on a terminal (bags read, fits done, time left); each line of the report
+    # is printed (and flushed) when it is known, so a pipe or a log follows the work too
+    meter = Progress(f"{PROG} calibrate")
+    try:
+        return _calibrate(args, params, node_cfg, fit, accept, meter, t0)
+    finally:
+        meter.close()
+
+
+def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional[float],
+               meter, t0: float) -> int:
+    import time
+
+    import numpy as np
+
+    from .tools.io.bagio import BagError
+    from .tools.fitting.calibration import prepare
+    from .tools.fitting.crossval import calibration_report, noise_parameters
+    from .tools.metrics.replay import input_warnings
+    from .tools.io.paramfile import write_parameter_file
+
+    datas, delays, paths_m = [], [], []
+    meter.start("bags read", len(args.bags))
     for bag in args.bags:
         data, delay = _read_bag(args, bag, params, node_cfg)
         delays.append(f"  {bag}: truth delay {delay['truth_delay_s']} s "
                       f"({delay['truth_delay_source']})")
         try:
-            prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg)    # one line if unusable
+            run = prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg)  # one line if unusable
         except BagError as exc:
             raise CliError(str(exc)) from None
         datas.append(data)
+        paths_m.append(float(np.hypot(np.diff(run.x), np.diff(run.y)).sum()))
+        meter.line(delays[-1], sys.stdout)
         for line in input_warnings(data, None, node_cfg.max_track_speed_mps):
-            print(f"{PROG} calibrate: warning: {bag}: {line}", file=sys.stderr)
+            meter.line(f"{PROG} calibrate: warning: {bag}: {line}")
+        meter.advance()
+    if sum(paths_m) < MIN_CALIBRATION_PATH_M:
+        # standing still, every model is exact: the fit, its errors in % of distance (inf)
+        # and a twist noise of ~0 (a file that claims near-perfect twist) would say nothing
+        raise CliError(f"the bags' ground truth moves {sum(paths_m):.2f} m in all (under "
+                       f"{MIN_CALIBRATION_PATH_M:g} m): they do not move, nothing to calibrate "
+                       "on; record a drive")
+    for bag, path_m in zip(args.bags, paths_m):
+        if path_m < MIN_CALIBRATION_PATH_M:
+            meter.line(f"{PROG} calibrate: warning: {bag}: its ground truth moves "
+                       f"{path_m:.2f} m: it does not move (it counts, as standstill, in the "
+                       "fit and the noise)")
     from concurrent.futures import ProcessPoolExecutor
 
-    from .tools.crossval import calibrate_bags
+    from .tools.fitting.crossval import calibrate_bags
 
     with ProcessPoolExecutor(max_workers=2) as pool:
         fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
-                                         node_cfg, args.objective, pool.map)
+                                         node_cfg, args.objective, pool.map, accept, meter)
     noise = noise_parameters(choices)
     gyro_lines = []
     if all(d.gyro is not None for d in datas):
-        from .tools.gyroaid import gyro_scale_of
+        from .tools.fitting.gyroaid import gyro_scale_of
 
+        meter.start("fitting the gyro scale", 0)
         noise["imu_yaw_scale"] = gyro_scale_of(datas, node_cfg.rate_hz, args.settle_s,
                                                node_cfg)
         gyro_lines.append(f"gyro ({args.imu_topic}): imu_yaw_scale {noise['imu_yaw_scale']:g}, "
                           "fitted against the truth heading over 20 s windows")
-    report = "\n".join(delays + [calibration_report(datas, choices, gyro_lines)])
-    print(report)
+    meter.close()
+    body = calibration_report(datas, choices, gyro_lines)
+    report = "\n".join(delays + [body])
+    print(body)                          # the delays were printed as the bags were read
     header = (f"Fitted by trackdyn-odom calibrate on {len(datas)} bag(s):\n"
               + "".join(f"  {b}\n" for b in args.bags)
               + f"base parameters: {args.params or 'bundled sand.yaml'}\n" + report)
@@ -642,10 +762,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "default 30)")
     p.add_argument("--node-seconds", type=float, default=20.0,
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
+    p.add_argument("--against", metavar="DIR",
+                   help="also time the dynamics model of the source tree DIR (an earlier "
+                        "checkout) in the same run, alternately with this one; prints the ratio")
     p.add_argument("--output", metavar="JSON", help="also write the report here")
     p.set_defaults(func=cmd_bench)
 
-    from .tools.scenarios import DRIVES
+    from .tools.simulation.scenarios import DRIVES
 
     p = sub.add_parser("scenario", help="write a synthetic driving scenario as a rosbag2 bag",
                        description="Write a scenario bag: /clock (100 Hz), left/right_sprocket_"
@@ -784,7 +907,47 @@ def build_parser() -> argparse.ArgumentParser:
 EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
+#: The libraries under numpy and scipy choose their code by the CPU they load on: glibc's libm
+#: an FMA build of exp, log, sin, cos, atan2, pow (numpy's float64 loops and Python's math call
+#: it), OpenBLAS a kernel per CPU family (dot, @, lstsq, SVD, hence scipy's least_squares), and
+#: numpy SIMD loops (tanh). Each rounds differently, and the fits' flat valleys turned those
+#: last bits into different fitted parameters and figures on different machines (issue 22
+#: item 4). The command line pins all three to their baseline code, which every x86-64 runs, so
+#: the same command prints the same figures everywhere (the model kernels do not need it: they
+#: use model/detmath.py). Set before the libraries load, so main() starts the process again
+#: with them when they are missing; TRACKDYN_ODOM_NATIVE_MATH=1 keeps the CPU's own code.
+PINNED_MATH_ENV = {
+    "OPENBLAS_CORETYPE": "Prescott",
+    "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4",
+}
+PINNED_GLIBC_TUNABLE = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX,-FMA4,-AVX512F"
+
+
+def pinned_math_env(environ: dict[str, str]) -> dict[str, str] | None:
+    """The environment with the CPU dispatch of libm, OpenBLAS and numpy pinned, or None where
+    ``environ`` has it already (or asks for the native code, or this is no x86-64 Linux)."""
+    import platform
+
+    if (environ.get("TRACKDYN_ODOM_NATIVE_MATH") == "1" or not sys.platform.startswith("linux")
+            or platform.machine().lower() not in ("x86_64", "amd64")):
+        return None
+    env = dict(environ)
+    env.update(PINNED_MATH_ENV)
+    tunables = env.get("GLIBC_TUNABLES", "")
+    if PINNED_GLIBC_TUNABLE not in tunables.split(":"):
+        # appended: the last setting of a tunable wins, the user's other tunables stay
+        env["GLIBC_TUNABLES"] = f"{tunables}:{PINNED_GLIBC_TUNABLE}" if tunables \
+            else PINNED_GLIBC_TUNABLE
+    return None if env == dict(environ) else env
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if argv is None:
+        env = pinned_math_env(dict(os.environ))
+        if env is not None:
+            # the same command again, with the pinned maths (see PINNED_MATH_ENV)
+            sys.stdout.flush()
+            os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["node"]:
         # everything after `node` belongs to ROS (--ros-args ...), not to argparse; first, so
@@ -795,8 +958,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
     from .model.parameters import ParameterError
-    from .tools.bagio import BagError
-    from .tools.simulate import InputError
+    from .tools.io.bagio import BagError
+    from .tools.simulation.simulate import InputError
 
     if hasattr(signal, "SIGXFSZ"):
         # past a file-size limit (ulimit -f) a write then fails with EFBIG, which the atomic
@@ -804,6 +967,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command not in BLOCK_BUFFERED:
+        _line_buffered(sys.stdout)
     try:
         _check_outputs_are_not_inputs(args)
         return args.func(args)
@@ -827,6 +992,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG} {args.command}: error: {NO_RCLPY} (no module {exc.name})",
               file=sys.stderr)
         return 2
+
+
+#: commands whose stdout stays block-buffered: ``simulate -o -`` writes its CSV there (data,
+#: not lines for a reader to follow; a flush per row would cost a system call each)
+BLOCK_BUFFERED = ("simulate",)
+
+
+def _line_buffered(stream) -> None:
+    """Each line a command prints flushed at once, also into a pipe or a file, which Python
+    buffers by blocks otherwise: ``calibrate`` on 1000 bags printed nothing for minutes, then
+    everything at its end (issue 23 item 10)."""
+    reconfigure = getattr(stream, "reconfigure", None)
+    if reconfigure is None:
+        return
+    try:
+        reconfigure(line_buffering=True)
+    except (ValueError, OSError):        # a closed or detached stream: leave it as it is
+        pass
 
 
 #: top-level modules of rclpy and the message packages the ROS commands import

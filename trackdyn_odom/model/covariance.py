@@ -57,6 +57,7 @@ from typing import Sequence
 import numpy as np
 
 from . import _numba_cache  # noqa: F401  (must precede the @njit(cache=True) decorators)
+from . import detmath as dm   # exp, sin, cos: the same bits on every CPU
 from numba import njit
 
 #: χ² quantile of 2 degrees of freedom at 95 %: (x, y) lies inside the 95 % error ellipse when
@@ -130,8 +131,8 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
         p22 = c2
         if abs(rows[k, 3]) + abs(rows[k, 4]) + half_tread * abs(rows[k, 5]) >= STILL_MPS:
             thm = 0.5 * (th0 + th1)
-            cs = math.cos(thm)
-            sn = math.sin(thm)
+            cs = dm.cos(thm)
+            sn = dm.sin(thm)
             p00 += a * cs * cs + b * sn * sn
             p11 += a * sn * sn + b * cs * cs
             p01 += (a - b) * cs * sn
@@ -155,8 +156,8 @@ def propagate_kernel(cov, scale, pose, rows, density, speed_var, turn_nodes, tur
         phi = scale[1, 0] + 0.5 * dth
         for j in range(m):
             ang = turn_nodes[j] * phi
-            ca = math.cos(ang) - 1.0
-            sa = math.sin(ang)
+            ca = dm.cos(ang) - 1.0
+            sa = dm.sin(ang)
             scale[2 + j, 0] += ca * uy + sa * ux
             scale[2 + j, 1] += sa * uy - ca * ux
         scale[1, 0] += dth
@@ -278,7 +279,7 @@ class PoseCovariance:
         self._nodes = nodes * float(sd[1]) if sd[1] > 0 else np.zeros(0)
         self._weights = weights if sd[1] > 0 else np.zeros(0)
         self.dt_s = float(dt_s)
-        self.scale_rho = math.exp(-self.dt_s / scale_correlation_s) \
+        self.scale_rho = dm.exp(-self.dt_s / scale_correlation_s) \
             if scale_correlation_s > 0 else 0.0
         self.turn_limit_rad = TURN_SD_MAX / float(sd[1]) if sd[1] > 0 else math.inf
         self.half_tread_m = float(half_tread_m)

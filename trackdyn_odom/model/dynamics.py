@@ -58,6 +58,7 @@ import math
 import numpy as np
 
 from . import _numba_cache  # noqa: F401  (must precede the @njit(cache=True) decorators)
+from . import detmath as dm   # exp, sin, cos, tanh: the same bits on every CPU
 from numba import njit
 
 def _helper(**options):
@@ -105,10 +106,46 @@ def _ros34pw2_tableau():
     b = np.array([2.4212380706095346e-01, -1.2232505839045147e+00, 1.5452602553351020e+00, g])
     bhat = np.array([3.7810903145819369e-01, -9.6042292212423178e-02, 0.5,
                      2.1793326075422950e-01])
-    ginv = np.linalg.inv(gam)
-    a = alpha @ ginv
+    # Gamma^-1 by forward substitution and the products as plain loops in a fixed order, not
+    # np.linalg.inv and @: those go through OpenBLAS, whose kernels (chosen by the CPU) round
+    # differently, and every step of the integrator carries these coefficients.
+    ginv = _lower_inverse(gam)
+    a = _matmul(alpha, ginv)
     c = np.tril(-ginv, -1)
-    return g, a, c, b @ ginv, (b - bhat) @ ginv
+    return g, a, c, _vecmat(b, ginv), _vecmat(b - bhat, ginv)
+
+
+def _lower_inverse(low: np.ndarray) -> np.ndarray:
+    """Inverse of a lower-triangular matrix by forward substitution, in Python floats."""
+    n = low.shape[0]
+    inv = np.zeros((n, n))
+    for j in range(n):
+        inv[j, j] = 1.0 / float(low[j, j])
+        for i in range(j + 1, n):
+            acc = 0.0
+            for k in range(j, i):
+                acc += float(low[i, k]) * float(inv[k, j])
+            inv[i, j] = -acc / float(low[i, i])
+    return inv
+
+
+def _matmul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x @ y summed left to right in Python floats (no BLAS)."""
+    out = np.zeros((x.shape[0], y.shape[1]))
+    for i in range(x.shape[0]):
+        out[i] = _vecmat(x[i], y)
+    return out
+
+
+def _vecmat(v: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """v @ y summed left to right in Python floats (no BLAS)."""
+    out = np.zeros(y.shape[1])
+    for j in range(y.shape[1]):
+        acc = 0.0
+        for k in range(y.shape[0]):
+            acc += float(v[k]) * float(y[k, j])
+        out[j] = acc
+    return out
 
 
 GAMMA, ROS_A, ROS_C, ROS_M, ROS_E = _ros34pw2_tableau()
@@ -129,10 +166,13 @@ def _contact(u, xp, half_l, umin, tc, xm, side):
         xm[side, i] = 0.5 * (xp[i] + x_e)
 
 
-_FAST = {"contract", "arcp", "afn", "reassoc", "nsz"}   # no nnan/ninf: NaN checks must stay
-
-
-@_helper(fastmath=_FAST)
+# No fastmath anywhere (it was {contract, arcp, afn, reassoc, nsz} here): reassociation lets
+# LLVM split these sums into as many partial sums as the target's vector has lanes, and
+# contraction fuses mul+add into FMA where the CPU has it, so the same inputs gave different
+# last bits on different CPUs (NUMBA_CPU_NAME=generic against this host), and the calibration's
+# flat valleys turned those bits into different fitted parameters. Every operation is now the
+# IEEE one in source order, whatever the vector width (test/test_determinism.py).
+@_helper()
 def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
     """Shear-force sums per road wheel of one track, for a unit pressure coefficient.
 
@@ -161,7 +201,7 @@ def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
             sv = math.sqrt(a * a + c * c)
             tk = t * inv_k
             z = tk * q
-            ee = math.exp(-z)
+            ee = dm.exp(-z)
             # 1 - exp(-z) without cancellation for small z (expm1 is several times slower)
             g = z * (1.0 - z * (0.5 - z * (1.0 / 6.0))) if z < 1e-4 else 1.0 - ee
             if sv > _S_EPS:
@@ -504,8 +544,8 @@ def _rolling_signs(prm, vx, om):
     hull's ground speed at the track, v_x - omega*y (MODEL.md 10; not the belt speed of Eq. 22).
     Mirror-exact: the left track's g of a mirrored state is the right track's g bit for bit."""
     half_b = 0.5 * prm[I_B]
-    return (math.tanh((vx - om * half_b) / prm[I_VEPS]),
-            math.tanh((vx - om * (-half_b)) / prm[I_VEPS]))
+    return (dm.tanh((vx - om * half_b) / prm[I_VEPS]),
+            dm.tanh((vx - om * (-half_b)) / prm[I_VEPS]))
 
 
 @_helper()
@@ -631,8 +671,8 @@ def _lusolve3(lu, piv, b, x):
 @_helper(inline="always")
 def _pose_rate(vx, vy, om, th, fp):
     """(dtheta, dX, dY) of the pose at heading th [rad] for body twist (vx, vy, om)."""
-    c = math.cos(th)
-    s = math.sin(th)
+    c = dm.cos(th)
+    s = dm.sin(th)
     fp[0] = om
     fp[1] = vx * c - vy * s
     fp[2] = vx * s + vy * c
@@ -658,8 +698,8 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
             lu[i, j] = (inv_hg if i == j else 0.0) - jm[i, j]
     if not _lu3(lu, piv):
         return np.inf
-    c0 = math.cos(y0[3])
-    s0 = math.sin(y0[3])
+    c0 = dm.cos(y0[3])
+    s0 = dm.sin(y0[3])
     jx_th = -(y0[0] * s0 + y0[1] * c0)      # dX'/dtheta
     jy_th = y0[0] * c0 - y0[1] * s0         # dY'/dtheta
     for st in range(4):
@@ -818,11 +858,11 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
                     t_rem -= h
                     nsub += 1
                     state[S_NSUB] += 1.0
-                    fac = 0.9 * max(err, 1e-12) ** (-1.0 / 3.0) if math.isfinite(err) else 0.2
+                    fac = 0.9 * dm.inv_cbrt(max(err, 1e-12)) if math.isfinite(err) else 0.2
                     state[S_HNEXT] = min(dt, h * min(4.0, max(0.2, fac)))
                     break
                 state[S_NREJ] += 1.0
-                h *= max(0.2, 0.9 * err ** (-1.0 / 3.0)) if math.isfinite(err) else 0.25
+                h *= max(0.2, 0.9 * dm.inv_cbrt(err)) if math.isfinite(err) else 0.25
                 h = max(h, H_MIN_S)
         if write:
             out[k, 0] = state[S_X]

@@ -7,10 +7,12 @@ radian. A gyro measures the rotation directly; what is left to a model is the bo
 kinematic one does not. No ROS inside: the node and the offline twin use the same code.
 
 * :class:`GyroBias` — the gyro's bias [rad/s], estimated while the vehicle stands still (both
-  tracks below ``still_speed_mps`` and the gyro quiet: the standard deviation of its readings
-  over the last ``window_s`` at most ``quiet_radps``) and tracked slowly (first-order,
+  tracks *measured* below ``still_speed_mps``: a side with no sample yet or only a stale one
+  is unknown, never still; and the gyro quiet: the standard deviation of its readings over the
+  last ``window_s`` at most ``quiet_radps``) and tracked slowly (first-order,
   ``time_constant_s``) over every later standstill; 0 (or ``initial_radps``) until the first
-  standstill.
+  standstill. A standstill whose mean reading exceeds ``max_bias_radps`` is no bias (a steady
+  turn that the track speeds miss, or a gyro fault) and is not learnt.
 * :func:`fused_rows` — rows (x, y, θ, v_x, v_y, ω) whose heading integrates the bias-corrected
   gyro and whose position integrates the model's own body velocity along that heading (REP-103:
   ω about +z, counter-clockwise positive, the gyro already in ``base_link``).
@@ -27,8 +29,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from . import detmath as dm
 from . import dynamics as dyn
 from .models import DynamicsModel
+from .parameters import NodeSettings
 
 __all__ = ["GyroBias", "GyroInput", "fused_rows", "observer_gain", "run_observed",
            "step_means", "yaw_rate_of"]
@@ -50,8 +54,11 @@ class GyroBias:
 
     def __init__(self, still_speed_mps: float = 0.02, quiet_radps: float = 0.02,
                  window_s: float = 1.0, time_constant_s: float = 30.0,
-                 initial_radps: float = 0.0) -> None:
+                 initial_radps: float = 0.0, max_bias_radps: float = 0.1) -> None:
         self.still_speed_mps = float(still_speed_mps)
+        self.max_bias_radps = float(max_bias_radps)
+        #: standstill windows refused as a bias (mean beyond ``max_bias_radps``)
+        self.implausible = 0
         self.quiet_radps = float(quiet_radps)
         self.window_ns = int(window_s * NS)
         self.time_constant_s = float(time_constant_s)
@@ -63,9 +70,11 @@ class GyroBias:
         self._last_ns: Optional[int] = None
 
     def update(self, t_ns: int, w_radps: float, u_l_mps: float, u_r_mps: float) -> None:
-        """One gyro reading with the track speeds at its time (constant time: running sums
-        over the standstill window)."""
+        """One gyro reading with the measured track speeds at its time (constant time: running
+        sums over the standstill window). A speed that is not known (no sample yet, or only a
+        stale one) is NaN: NaN is never still, so no bias is learnt before the tracks report."""
         t_ns = int(t_ns)
+        # NaN compares False: an unknown speed never counts as standing still
         still = abs(u_l_mps) < self.still_speed_mps and abs(u_r_mps) < self.still_speed_mps
         if not still or not math.isfinite(w_radps):
             self._recent.clear()
@@ -89,6 +98,13 @@ class GyroBias:
         mean = self._sum / n
         if max(0.0, self._sum2 / n - mean * mean) > self.quiet_radps ** 2:
             return                         # a vibrating or turning hull is not at rest
+        if abs(mean) > self.max_bias_radps or abs(w) > self.max_bias_radps + \
+                3.0 * self.quiet_radps:
+            # quiet but far from zero: a steady turn the track speeds miss, not a bias
+            self.implausible += 1
+            self._recent.clear()
+            self._sum = self._sum2 = 0.0
+            return
         if not self.known:
             self.bias_radps, self.known = mean, True
         else:
@@ -138,7 +154,7 @@ def fused_rows(rows: np.ndarray, w_gyro_radps: np.ndarray, dt_s: float,
     th = pose0[2] + np.cumsum(w * dt_s)
     th_mid = th - 0.5 * w * dt_s
     vx, vy = rows[:, 3], rows[:, 4]
-    c, s = np.cos(th_mid), np.sin(th_mid)
+    c, s = dm.cos_sin(np.ascontiguousarray(th_mid, dtype=float))   # the kernels' cos, sin
     out = rows.copy()
     out[:, 0] = pose0[0] + np.cumsum((c * vx - s * vy) * dt_s)
     out[:, 1] = pose0[1] + np.cumsum((s * vx + c * vy) * dt_s)
@@ -182,9 +198,19 @@ class GyroInput:
     ``max_jump_radps`` away from the previous good one is refused and counted by reason; the
     steps then have no fresh reading and fall back to the model's own yaw rate. Readings are
     kept until the stepping has passed them (bounded: at most :data:`MAX_READINGS`).
+
+    The jump test keeps its baseline through refusals: a glitch of one or two readings, or a
+    signal that alternates between a good and a bad level, never becomes the baseline. A new
+    level is taken only after :data:`NEW_LEVEL_READINGS` consecutive refused readings that
+    agree with each other (within ``max_jump_radps``): a gyro that really changed, e.g. after a
+    restart. After a gap longer than ``timeout_s`` the baseline is dropped (the hull may turn
+    at any rate when the gyro comes back).
     """
 
     MAX_READINGS = 20_000
+    #: consecutive, mutually consistent readings that make a jumped-to level the new baseline;
+    #: 3 refuses every glitch of one or two readings (at 200 Hz: 15 ms to take a new level)
+    NEW_LEVEL_READINGS = 3
 
     def __init__(self, scale: float = 1.0, timeout_s: float = 0.2, max_rate_radps: float = 20.0,
                  max_jump_radps: float = 5.0, bias: Optional[GyroBias] = None) -> None:
@@ -198,27 +224,46 @@ class GyroInput:
         self._t: list[int] = []            # readings not yet behind the stepping
         self._w: list[float] = []
         self._last_good: Optional[float] = None
+        self._last_good_ns: Optional[int] = None
+        self._new_level: list[float] = []  # consecutive jump-refused readings that agree
+
+    @classmethod
+    def from_settings(cls, cfg: "NodeSettings", scale: float) -> "GyroInput":
+        """The node's gyro input for ``cfg`` (its ``imu_*`` values): the one construction the
+        stepper and the offline tools share, so their refusal and bias rules cannot part."""
+        return cls(scale, cfg.imu_timeout_s, cfg.imu_max_rate_radps, cfg.imu_max_jump_radps,
+                   GyroBias(cfg.imu_still_speed_mps, cfg.imu_quiet_radps,
+                            time_constant_s=cfg.imu_bias_time_constant_s,
+                            max_bias_radps=cfg.imu_max_bias_radps))
 
     def add(self, t_ns: int, w_radps: float, u_l_mps: float, u_r_mps: float) -> str:
         """One reading [rad/s] about the vehicle's +z with the track speeds at its time;
         returns '' when taken, else the reason it was refused."""
         why = ""
+        t_ns = int(t_ns)
+        if self._last_good_ns is not None and t_ns - self._last_good_ns > self.timeout_ns:
+            self._last_good = None           # after a gap any rate may come back
+            self._new_level.clear()
         if not math.isfinite(w_radps):
             why = "not_finite"
         elif abs(w_radps) > self.max_rate_radps:
             why = "saturated"
         elif self._last_good is not None and abs(w_radps - self._last_good) > \
                 self.max_jump_radps:
-            why = "jump"
+            level = self._new_level
+            if level and abs(w_radps - level[-1]) > self.max_jump_radps:
+                level.clear()                # not the same new level: start again
+            level.append(float(w_radps))
+            if len(level) < self.NEW_LEVEL_READINGS:
+                why = "jump"                 # the baseline stays: a glitch never becomes one
         if why:
             self.refused[why] += 1
-            if why == "jump":
-                self._last_good = None       # the next reading starts a new baseline
             return why
-        t_ns = int(t_ns)
+        self._new_level.clear()
         if self._t and t_ns < self._t[-1]:
             t_ns = self._t[-1]               # time order; arrival order wins
         self._last_good = float(w_radps)
+        self._last_good_ns = t_ns
         self.bias.update(t_ns, float(w_radps), u_l_mps, u_r_mps)
         self._t.append(t_ns)
         self._w.append(float(w_radps))

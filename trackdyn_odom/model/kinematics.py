@@ -8,9 +8,8 @@ of the plain baseline v_x = (u_l + u_r)/2, omega = (u_r - u_l)/B.
 """
 from __future__ import annotations
 
-import math
-
 from . import _numba_cache  # noqa: F401  (must precede the @njit(cache=True) decorators)
+from . import detmath as dm   # sin, cos: the same bits on every CPU
 from numba import njit
 
 # State vector: X [m], Y [m], theta [rad], v_x [m/s], v_y [m/s], omega [rad/s].
@@ -48,13 +47,13 @@ def kinematic_run(state, coef, u_l, u_r, dt, out):
         if abs(dth) < 1e-6:
             # second-order midpoint: the exact arc formula loses digits for tiny dtheta
             thm = th0 + 0.5 * dth
-            state[K_X] += v * dt * math.cos(thm) - vy * dt * math.sin(thm)
-            state[K_Y] += v * dt * math.sin(thm) + vy * dt * math.cos(thm)
+            state[K_X] += v * dt * dm.cos(thm) - vy * dt * dm.sin(thm)
+            state[K_Y] += v * dt * dm.sin(thm) + vy * dt * dm.cos(thm)
         else:
             r = v / w
             ry = vy / w
-            d_sin = math.sin(th1) - math.sin(th0)
-            d_cos = math.cos(th1) - math.cos(th0)
+            d_sin = dm.sin(th1) - dm.sin(th0)
+            d_cos = dm.cos(th1) - dm.cos(th0)
             state[K_X] += r * d_sin + ry * d_cos
             state[K_Y] += -r * d_cos + ry * d_sin
         state[K_TH] = th1

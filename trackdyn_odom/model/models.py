@@ -12,6 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from . import dynamics as dyn
+from . import detmath as dm
 from . import kinematics as kin
 from .parameters import G_MPS2, Parameters
 
@@ -54,8 +55,8 @@ def pack_constants(p: Parameters) -> np.ndarray:
     c[dyn.I_KAPPA] = t.lateral_shear_ratio
     c[dyn.I_UMIN] = m.min_track_speed_mps
     c[dyn.I_VEPS] = m.rolling_sign_eps_mps
-    c[dyn.I_SIN_GF] = math.sin(math.radians(v.approach_angle_deg))
-    c[dyn.I_SIN_GR] = math.sin(math.radians(v.departure_angle_deg))
+    c[dyn.I_SIN_GF] = dm.sin(math.radians(v.approach_angle_deg))
+    c[dyn.I_SIN_GR] = dm.sin(math.radians(v.departure_angle_deg))
     c[dyn.I_ATOL_V] = m.abs_tolerance_mps
     c[dyn.I_ATOL_W] = m.abs_tolerance_mps / (0.5 * v.tread_m)
     c[dyn.I_RTOL] = m.rel_tolerance

@@ -26,6 +26,98 @@ from typing import Any, Iterator, Mapping, Optional
 NODE_NAME = "trackdyn_odom"
 #: Keys a ROS parameter file may carry that the package itself does not define.
 ROS_KEYS = frozenset({"use_sim_time", "start_type_description_service"})
+#: ROS-defined parameters of every node beside :data:`ROS_KEYS`: rclpy's QoS overrides
+#: (``qos_overrides./topic.publisher.reliability``), accepted under any key
+ROS_PREFIXES = ("qos_overrides.",)
+
+
+def is_ros_name(name: str) -> bool:
+    """A name ROS defines for every node (``use_sim_time``, ``qos_overrides.*``, ...)."""
+    return name in ROS_KEYS or name.startswith(ROS_PREFIXES)
+
+
+#: the values rclpy takes for the QoS policies this node lets be overridden
+#: (QoSOverridingOptions.with_default_policies(): history, depth, reliability), by rclpy's
+#: enums (rclpy/qos.py, Jazzy), lower case; "unknown" is a member there but no policy
+QOS_OVERRIDE_CHOICES = {"history": ("keep_last", "keep_all", "system_default"),
+                        "reliability": ("reliable", "best_effort", "best_available",
+                                        "system_default")}
+#: the depth a QoS override may give: as input_queue_size, a queue that fits in memory
+QOS_DEPTH_MAX = 10000
+
+
+def check_ros_value(name: str, value: Any) -> None:
+    """Raise ParameterError (one line) for a value of a ROS-defined parameter that rclpy would
+    not honour: ``use_sim_time`` and ``start_type_description_service`` must be bools (rclpy
+    logs an error for ``"true"`` or ``1`` and runs on the system clock), a QoS override's
+    ``history``/``reliability`` one of rclpy's policy names, its ``depth`` a whole number in
+    [0, QOS_DEPTH_MAX] (rclpy raises a traceback for the rest). Overrides of other policies
+    are not declared by the node and only warned about."""
+    if name in ROS_KEYS:
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r}: expected true or false (unquoted)")
+        return
+    if not name.startswith("qos_overrides."):
+        return
+    policy = name.rsplit(".", 1)[-1]
+    if policy in QOS_OVERRIDE_CHOICES:
+        choices = QOS_OVERRIDE_CHOICES[policy]
+        if not isinstance(value, str) or value.lower() not in choices:
+            raise ParameterError(f"{name} = {value!r}: must be one of {', '.join(choices)}")
+    elif policy == "depth":
+        if isinstance(value, bool) or not isinstance(value, int) \
+                or not 0 <= value <= QOS_DEPTH_MAX:
+            raise ParameterError(f"{name} = {value!r}: expected a whole number in "
+                                 f"[0, {QOS_DEPTH_MAX}]")
+
+
+#: the substitutions rcl expands in a topic name (rcl_expand_topic_name) that are valid in
+#: every namespace: ``{ns}``/``{namespace}`` make a '//' after a '/' and a trailing '/' in the
+#: root namespace, and at the start they say what a relative name says
+_TOPIC_SUBSTITUTIONS = frozenset({"node"})
+
+
+def topic_name_problem(name: str) -> Optional[str]:
+    """What makes ``name`` no ROS topic name, or None: rcl's rules for a topic name
+    (rcl_validate_topic_name: ASCII letters, digits, ``_``, ``/``, a leading ``~`` followed by
+    ``/``, the ``{node}`` substitution, no token starting with a digit, no trailing ``/``) and
+    for the expanded one (rmw_validate_full_topic_name: no ``//``), in any namespace: a name
+    accepted here is valid wherever the node runs. Re-implemented from rcl 9.2 (Jazzy) and
+    checked against rclpy in test_param_verdicts.py."""
+    if not name:
+        return "empty"
+    if name.endswith("/"):
+        return "ends with '/'"
+    if "//" in name:
+        return "'//' (an empty name token)"
+    depth, start = 0, 0
+    for i, c in enumerate(name):
+        if c.isascii() and (c.isalnum() or c == "_"):
+            continue
+        if c == "/" and not depth:
+            continue
+        if c == "~" and i == 0:
+            continue
+        if c == "{" and not depth:
+            depth, start = 1, i
+            continue
+        if c == "}" and depth:
+            depth = 0
+            if name[start + 1:i] in ("ns", "namespace"):
+                return (f"{name[start:i + 1]} is not valid in every namespace; a relative "
+                        "name is in the node's namespace already")
+            if name[start + 1:i] not in _TOPIC_SUBSTITUTIONS:
+                return f"unknown substitution {name[start:i + 1]!r}"
+            continue
+        return f"{c!r} at {i}" + (" (inside a substitution)" if depth else "")
+    if depth:
+        return f"unmatched '{{' at {start}"
+    if name.startswith("~") and len(name) > 1 and name[1] != "/":
+        return "'~' not followed by '/'"
+    for token in name.lstrip("~").split("/"):
+        if token[:1].isdigit():
+            return f"the name token {token!r} starts with a digit"
+    return None
 
 #: Names users of diff_drive_controller and robot_localization (Jazzy) look for:
 #: ``{their name: (their package, what this package has instead)}``. The did-you-mean of an
@@ -85,6 +177,7 @@ class Spec:
     length: Optional[int] = None
     not_all_zero: bool = False
     default_text: Optional[str] = None
+    topic: bool = False          # a ROS topic name: checked by rcl's rules (topic_name_problem)
 
     @property
     def lower(self) -> Optional[float]:
@@ -138,6 +231,9 @@ class Spec:
             if self.choices and value not in self.choices:
                 raise ParameterError(f"{name} = {value!r}: must be one of "
                                      f"{', '.join(self.choices)}")
+            problem = topic_name_problem(value) if self.topic else None
+            if problem is not None:
+                raise ParameterError(f"{name} = {value!r}: not a ROS topic name ({problem})")
             return value
         number = _number(name, value)
         if self.kind is int:
@@ -416,7 +512,7 @@ class NodeSettings(_Checked):
                      "`reference_topic` (the odometry itself is never moved by the reference)")
     reference_topic: str = _p("reference/odom", "–", "nav_msgs/Odometry position reference "
                               "(GNSS/INS, lidar localisation; pose in any fixed frame), with "
-                              "`adapt`")
+                              "`adapt`", topic=True)
     reference_timeout_s: float = _p(1.0, "s", "an older reference freezes the adaptation",
                                     gt=0.0, le=3600.0)
     adapt_window_s: float = _p(60.0, "s", "data each online fit sees", ge=10.0, le=600.0)
@@ -427,7 +523,7 @@ class NodeSettings(_Checked):
                              "`imu_topic` (bias-corrected) gives both models' heading, the "
                              "models their body velocity", choices=("model", "imu"))
     imu_topic: str = _p("imu/data", "–", "sensor_msgs/Imu topic of the gyro, with "
-                        "`heading_source: imu`")
+                        "`heading_source: imu`", topic=True)
     imu_timeout_s: float = _p(0.2, "s", "a gyro reading older than this is stale: the heading "
                               "falls back to the models' own yaw rate (diagnostic WARN)",
                               gt=0.0, le=60.0)
@@ -461,6 +557,11 @@ class NodeSettings(_Checked):
     imu_bias_time_constant_s: float = _p(30.0, "s", "after the first standstill the bias "
                                          "follows later standstills with this time constant",
                                          gt=0.0, le=1.0e5)
+    imu_max_bias_radps: float = _p(0.1, "rad/s", "the largest gyro bias taken as plausible: a "
+                                   "steady reading beyond this while the tracks stand still is "
+                                   "a turn the track speeds miss (or a faulty gyro), not a "
+                                   "bias, and is not learnt (diagnostic WARN)",
+                                   gt=0.0, le=1.0)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -483,8 +584,10 @@ class NodeSettings(_Checked):
     def from_values(cls, values: Mapping[str, Any]) -> "NodeSettings":
         """Settings from ``{name: value}`` (missing names keep their defaults); raises
         ParameterError for an unknown name or a bad value."""
-        for name in values:
-            if name not in NODE_SPEC_BY_NAME and name not in ROS_KEYS:
+        for name, value in values.items():
+            if is_ros_name(name):        # ROS's own (use_sim_time, qos_overrides.*): rclpy's
+                check_ros_value(name, value)      # verdict, not ours to store
+            elif name not in NODE_SPEC_BY_NAME:
                 raise ParameterError(f"unknown node parameter '{name}'")
         return cls(**{name: NODE_SPEC_BY_NAME[name].coerce(v) for name, v in values.items()
                       if name in NODE_SPEC_BY_NAME})
@@ -514,7 +617,7 @@ def model_keys() -> frozenset[str]:
 @dataclass(frozen=True)
 class Parameters:
     """A complete, validated model parameter set. Construct with :meth:`replace` or
-    :func:`trackdyn_odom.tools.paramfile.load`."""
+    :func:`trackdyn_odom.tools.io.paramfile.load`."""
 
     vehicle: Vehicle = field(default_factory=Vehicle)
     terrain: Terrain = field(default_factory=Terrain)
@@ -690,6 +793,37 @@ def markdown_table(specs: tuple[Spec, ...]) -> str:
         rows.append(f"| `{s.name}` | {s.unit} | {s.doc_default()} | {bounds or '–'} | "
                     f"{s.text} |")
     return "\n".join(rows)
+
+
+def edit_distance(a: str, b: str, limit: int = 2) -> int:
+    """Levenshtein distance with adjacent transpositions (a typo's swap costs 1), or
+    ``limit + 1`` once it is known to exceed ``limit``."""
+    if abs(len(a) - len(b)) > limit:
+        return limit + 1
+    prev2: list[int] = []
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        row = [i] + [0] * len(b)
+        for j, cb in enumerate(b, 1):
+            row[j] = min(prev[j] + 1, row[j - 1] + 1, prev[j - 1] + (ca != cb))
+            if i > 1 and j > 1 and ca == b[j - 2] and a[i - 2] == cb:
+                row[j] = min(row[j], prev2[j - 2] + 1)
+        if min(row) > limit:
+            return limit + 1
+        prev2, prev = prev, row
+    return prev[-1]
+
+
+def close_name(name: str, limit: int = 2) -> Optional[str]:
+    """The name of ours (or ROS's) within ``limit`` edits of ``name`` (``heading_sourse``),
+    the closest, or None: under a shared key (``/**``) such a name is a typo, not another
+    node's parameter."""
+    best: Optional[tuple[int, str]] = None
+    for ours in sorted(s.name for s in MODEL_SPECS + NODE_SPECS) + sorted(ROS_KEYS):
+        d = edit_distance(name, ours, limit)
+        if 0 < d <= limit and (best is None or d < best[0]):
+            best = (d, ours)
+    return best[1] if best else None
 
 
 def did_you_mean(name: str) -> str:

@@ -42,7 +42,8 @@ from typing import Optional
 import numpy as np
 
 from .covariance import PoseCovariance
-from .gyro import GyroBias, GyroInput, observer_gain, run_observed
+from . import detmath as dm
+from .gyro import GyroInput, observer_gain, run_observed
 from .models import DynamicsModel, KinematicModel
 from .parameters import NodeSettings, Parameters
 
@@ -84,10 +85,7 @@ class FixedRateStepper:
         dyn_scale = list(cfg.twist_scale_error)
         kin_scale = list(cfg.kinematic_twist_scale_error)
         if cfg.heading_source == "imu":
-            self.gyro = GyroInput(cfg.imu_yaw_scale, cfg.imu_timeout_s, cfg.imu_max_rate_radps,
-                                  cfg.imu_max_jump_radps,
-                                  GyroBias(cfg.imu_still_speed_mps, cfg.imu_quiet_radps,
-                                           time_constant_s=cfg.imu_bias_time_constant_s))
+            self.gyro = GyroInput.from_settings(cfg, cfg.imu_yaw_scale)
             # the heading's error is the gyro's, not the model's: so is the ω variance
             dyn_twist[5] = kin_twist[5] = cfg.imu_yaw_rate_variance
             # the gyro's scale is calibrated (imu_yaw_scale): no tread error reaches the heading
@@ -114,23 +112,31 @@ class FixedRateStepper:
         control cycle (a cold cache compiles for seconds: inputs would be lost meanwhile)."""
         self.dynamics_cov.propagate(self.dynamics.run(np.zeros(1), np.zeros(1)))
         self.kinematic_cov.propagate(self.kinematic.run(np.zeros(1), np.zeros(1)))
+        dm.cos(0.0), dm.sin(0.0)        # the gyro path's, called from Python
         self.reset()
 
     # -- the gyro (heading_source: imu) ---------------------------------------------------
     def add_gyro(self, t_ns: int, w_radps: float) -> str:
         """A gyro reading [rad/s] about the vehicle's +z at ``t_ns``; '' when taken, else why
         it was refused ('not_finite', 'saturated', 'jump'; 'unused' without
-        ``heading_source: imu``). The bias is learnt at standstill: the track speeds at the
-        reading's time are the newest samples of each side."""
+        ``heading_source: imu``). The bias is learnt at a *measured* standstill: the track
+        speeds at the reading's time are the newest samples of each side, unknown (NaN, never
+        still) for a side that has sent none yet or whose newest is older than the input
+        timeout: a gyro that turns before the speed driver is up is no bias."""
         if self.gyro is None:
             return "unused"
         speeds = list(self._held)
+        times = list(self._last_sample_ns)
         seen = [False, False]
-        for _, side, u in reversed(self._events):
+        for te, side, u in reversed(self._events):
             if not seen[side]:
-                speeds[side], seen[side] = u, True
+                speeds[side], times[side], seen[side] = u, te, True
                 if seen[0] and seen[1]:
                     break
+        for side in (0, 1):
+            t_side = times[side]
+            if t_side is None or int(t_ns) - t_side > self.input_timeout_ns:
+                speeds[side] = math.nan
         return self.gyro.add(t_ns, w_radps, speeds[0], speeds[1])
 
     def state_of(self, model: str) -> tuple[float, float, float, float, float, float]:
@@ -384,7 +390,7 @@ class FixedRateStepper:
                 rate = w[k] if ok[k] else float(rows[k, 5])   # no fresh gyro: the model's own
                 th_end = th + rate * dt_s
                 th_mid = th_end - 0.5 * rate * dt_s
-                c, s = math.cos(th_mid), math.sin(th_mid)
+                c, s = dm.cos(th_mid), dm.sin(th_mid)
                 vx, vy = float(rows[k, 3]), float(rows[k, 4])
                 x += (c * vx - s * vy) * dt_s
                 y += (s * vx + c * vy) * dt_s

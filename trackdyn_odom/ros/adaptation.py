@@ -2,15 +2,17 @@
 
 With ``adapt: true`` the node subscribes to ``reference_topic`` (nav_msgs/Odometry from a
 GNSS/INS driver or a lidar localiser; pose in any fixed frame) and keeps the window of
-:class:`trackdyn_odom.tools.adapt.Adapter`. Fits run in one worker *process* (spawned, so
+:class:`trackdyn_odom.tools.adaptation.adapt.Adapter`. Fits run in one worker *process* (spawned, so
 that it shares no DDS threads with the node, and the numba kernels never hold the node's
 GIL): the stepping timer only hands over a window and, when a result is back, switches
 accepted sets in at the next step boundary. A reference older than ``reference_timeout_s``
-freezes the adaptation (no new fits; the values in use stay). With ``adapt_reference: gyro``
-the window's reference is the gyro alone (good readings, bias-corrected, from the gyro input):
-adaptation goes on through a GNSS outage and freezes while the gyro is stale or bad;
-``both`` needs both. ``~/save_parameters``
-(std_srvs/Trigger) writes the current set as a complete parameter file to
+freezes the adaptation (no new fits; the values in use stay; a WARN on /diagnostics). A
+reference that jumps and stays is taken as a new frame after
+:data:`~trackdyn_odom.tools.adaptation.adapt.NEW_FRAME_REFERENCES` consistent poses (logged).
+With ``adapt_reference: gyro`` the window's reference is the gyro alone (good readings,
+bias-corrected, from the gyro input): adaptation goes on through a GNSS outage and freezes
+while the gyro is stale or bad; ``both`` needs both. ``~/save_parameters`` (std_srvs/Trigger)
+writes the current set as a complete parameter file to
 ``adapt_output_path``, which the node loads as it is.
 """
 from __future__ import annotations
@@ -25,11 +27,13 @@ from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_srvs.srv import Trigger
 
+from .params import ros_parameters
 from ..model.parameters import NodeSettings, ParameterError, Parameters
 from ..model.stepping import NS, FixedRateStepper
-from ..tools.adapt import AdaptSettings, Adapter, refit_models
-from ..tools.bagio import quaternion_yaw
-from ..tools.paramfile import write_parameter_file
+from ..tools.adaptation.adapt import (NEW_FRAME_REFERENCES, AdaptSettings, Adapter,
+                                        refit_models)
+from ..tools.io.bagio import quaternion_yaw
+from ..tools.io.paramfile import write_parameter_file
 
 __all__ = ["OnlineAdaptation"]
 
@@ -55,6 +59,8 @@ class OnlineAdaptation:
         self._future: Optional[Future] = None
         self._pool: Optional[ProcessPoolExecutor] = None
         self.frozen = True
+        self.frozen_reason = "no reference received yet"
+        self._frame_changes = 0
         self._uses_pose = cfg.adapt_reference in ("pose", "both")
         self._uses_gyro = cfg.adapt_reference in ("gyro", "both")
         if self._uses_pose:
@@ -76,9 +82,15 @@ class OnlineAdaptation:
     def _on_reference(self, msg: Odometry) -> None:
         t_ns = self._now_ns()      # the samples' clock: a reference's own stamps may differ
         p = msg.pose.pose
-        if self.adapter.buffer.add_reference(t_ns, p.position.x, p.position.y,
-                                             _yaw(p.orientation)):
+        buffer = self.adapter.buffer
+        if buffer.add_reference(t_ns, p.position.x, p.position.y, _yaw(p.orientation)):
             self._last_ref_ns = t_ns
+        if buffer.frame_changes != self._frame_changes and buffer.last_frame_change:
+            self._frame_changes = buffer.frame_changes
+            self._node.get_logger().warning(
+                f"reference jumped {buffer.last_frame_change[1]:.0f} m and stayed there for "
+                f"{NEW_FRAME_REFERENCES} consistent poses: taken as a new reference frame "
+                "(the window's older reference dropped; the odometry is not moved)")
 
     # -- stepping timer ----------------------------------------------------------------------
     def step(self, now_ns: int) -> None:
@@ -92,18 +104,30 @@ class OnlineAdaptation:
                 self._node.get_logger().warning(f"adaptation fit failed: {exc}")
                 outcomes = {}
             self.adapter.apply(outcomes, now_ns)
-            for model, out in outcomes.items():
-                if out.accepted:
-                    target = self._stepper.dynamics if model == "dynamics" \
-                        else self._stepper.kinematic
-                    target.set_parameters(out.params)
+            for model, res in outcomes.items():
+                for out in (res.confirmation, res):
+                    if out is not None and out.accepted:
+                        target = self._stepper.dynamics if model == "dynamics" \
+                            else self._stepper.kinematic
+                        target.set_parameters(out.params)
         timeout_ns = int(self._cfg.reference_timeout_s * NS)
         gyro_timeout_ns = int(self._cfg.imu_timeout_s * NS)
         # a stale reference, or a stale (or bad: refused readings are not fed) gyro, freezes
-        self.frozen = (self._uses_pose and (self._last_ref_ns is None
-                                            or now_ns - self._last_ref_ns > timeout_ns)) or \
-            (self._uses_gyro and (self._last_gyro_ns is None
-                                  or now_ns - self._last_gyro_ns > gyro_timeout_ns))
+        reasons = []
+        if self._uses_pose:
+            if self._last_ref_ns is None:
+                reasons.append(f"no reference accepted yet on {self._cfg.reference_topic}")
+            elif now_ns - self._last_ref_ns > timeout_ns:
+                reasons.append(f"no fresh reference for {(now_ns - self._last_ref_ns) / NS:.1f}"
+                               f" s (reference_timeout_s {self._cfg.reference_timeout_s:g})")
+        if self._uses_gyro:
+            if self._last_gyro_ns is None:
+                reasons.append("no good gyro reading yet")
+            elif now_ns - self._last_gyro_ns > gyro_timeout_ns:
+                reasons.append(f"no good gyro reading for "
+                               f"{(now_ns - self._last_gyro_ns) / NS:.1f} s")
+        self.frozen = bool(reasons)
+        self.frozen_reason = "; ".join(reasons)
         if self.frozen or self._future is not None or not self.adapter.due(now_ns):
             return
         window = self.adapter.take_window(now_ns)
@@ -114,11 +138,17 @@ class OnlineAdaptation:
                                              mp_context=multiprocessing.get_context("spawn"))
         self._future = self._pool.submit(refit_models, window, dict(self.adapter.params),
                                          self._cfg.rate_hz, self.adapter.settings,
-                                         dict(self.adapter.anchor))
+                                         dict(self.adapter.anchor), dict(self.adapter.pending),
+                                         list(self.adapter.lags_s))
 
     # -- diagnostics, service, shutdown ------------------------------------------------------
+    def warnings(self, now_ns: int) -> list[str]:
+        """The diagnostics' WARN lines: a frozen adaptation (the user asked for it and it
+        does not run)."""
+        return [f"adaptation frozen: {self.frozen_reason}"] if self.frozen else []
+
     def diagnostics(self, now_ns: int) -> dict[str, str]:
-        out = {"adapt_state": "frozen (no fresh reference)" if self.frozen else "adapting",
+        out = {"adapt_state": f"frozen ({self.frozen_reason})" if self.frozen else "adapting",
                "adapt_reference": self._cfg.adapt_reference}
         for model in self.adapter.params:
             last = self.adapter.last[model]
@@ -133,7 +163,15 @@ class OnlineAdaptation:
             for name, value in self.adapter.params[model].to_flat().items():
                 if name in (last.values if last is not None else {}):
                     out[name] = f"{value:.6g}"
-        out["reference_rejected"] = str(self.adapter.buffer.rejected_reference)
+        buffer = self.adapter.buffer
+        out["reference_rejected"] = str(buffer.rejected_reference)
+        if self._cfg.adapt_reference == "pose":
+            out["reference_lag_s"] = f"{self.adapter.lag_s:.3f}"
+        out["reference_frame_changes"] = str(buffer.frame_changes)
+        if buffer.last_frame_change is not None:
+            t, jump = buffer.last_frame_change
+            out["reference_last_frame_change"] = (f"{jump:.0f} m jump, "
+                                                  f"{(now_ns - t) / NS:.1f} s ago")
         return out
 
     def _on_save(self, request: Trigger.Request, response: Trigger.Response):
@@ -142,6 +180,7 @@ class OnlineAdaptation:
                   f"{self._node.get_fully_qualified_name()}: {self.adapter.accepted} accepted "
                   f"fits, {self.adapter.rejected} rejected.")
         extras: dict[str, Any] = {k: v for k, v in self._cfg.as_dict().items() if v is not None}
+        extras.update(ros_parameters(self._node))     # use_sim_time and qos_overrides too
         try:
             write_parameter_file(path, self.adapter.merged(), header, extras)
         except OSError as exc:

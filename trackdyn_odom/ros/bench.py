@@ -1,6 +1,7 @@
 """Benchmark of the node process: CPU at 100 Hz and input-to-odometry latency (rclpy).
 
-Part of ``trackdyn-odom bench``; the offline figures are in :mod:`trackdyn_odom.tools.bench`.
+Part of ``trackdyn-odom bench``; the offline figures are in
+:mod:`trackdyn_odom.tools.evaluation.bench`.
 """
 from __future__ import annotations
 

@@ -6,11 +6,15 @@ the ground truth is not made by this project's model. The demo
 1. calibrates both models on the train bag (``calibrate``: the dynamics model's terrain, the
    kinematic baseline's diff_drive_controller multipliers) and writes the parameter file;
 2. plays the held-out test bag through the node process on simulated time (/clock at 40 Hz, as
-   ``ros2 bag play``), records ``odom`` (dynamics) and ``odom_kinematic`` (the calibrated
-   baseline) to ``<out>/recorded`` (mcap);
+   ``ros2 bag play``), records ``odom`` (dynamics) and ``odom_kinematic`` (the baseline) to
+   ``<out>/recorded`` (mcap);
 3. prints the three models against the test bag's truth: the uncalibrated kinematic model
-   (offline replay), the calibrated kinematic baseline and the dynamics model (both from the
-   node), and writes ``<out>/report.json`` and the plots.
+   (offline replay), the kinematic baseline and the dynamics model (both from the node), and
+   writes ``<out>/report.json`` and the plots.
+
+Every label (table, legends, topic lines, ``report.json``'s ``values`` and ``topics``) names
+the values each model ran with, as the calibration decided: calibrated, the start values kept
+where the cross-validation refused the fit, or uncalibrated.
 """
 from __future__ import annotations
 
@@ -27,16 +31,17 @@ from typing import Optional
 
 import numpy as np
 
-from ..tools.bagio import NS, BagError, iter_raw, read_bag, typestore
-from ..tools.crossval import calibrate_bags, calibration_report, noise_parameters
-from ..tools.evaluation import (ReplayResult, TruthTrack, replay, trajectory_metrics,
+from ..tools.io.bagio import NS, BagError, iter_raw, read_bag, typestore
+from ..tools.fitting.crossval import (UNCALIBRATED, calibrate_bags, calibration_report,
+                                      noise_parameters)
+from ..tools.metrics.replay import (ReplayResult, TruthTrack, replay, trajectory_metrics,
                                 write_plots)
-from ..tools.evaluate import model_parameters
-from ..tools.files import json_text, replace_dir, write_text_atomic
+from ..tools.evaluation.evaluate import model_parameters
+from ..tools.io.files import json_text, replace_dir, write_text_atomic
 from ..model._numba_cache import compile_notice
 from ..model.stepping import warm_up_kernels
-from ..tools.paramfile import load, write_parameter_file
-from ..tools.resources import bag_path, config_path
+from ..tools.io.paramfile import load, write_parameter_file
+from ..tools.io.resources import bag_path, config_path
 
 DEFAULT_TRAIN = "peer_tracked/general"
 DEFAULT_TEST = "peer_tracked/turn_v1.5_R4"
@@ -46,8 +51,10 @@ TABLE = (("mean position error [m]", "mean_position_error_m"),
          ("final position error [m]", "final_position_error_m"),
          ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
          ("max heading error [deg]", "max_heading_error_deg"))
-COLUMNS = (("kinematic", "uncalibrated"), ("kinematic", "calibrated"),
-           ("dynamics", "calibrated"))
+#: the table's models, in column order
+KEYS = ("kinematic_uncalibrated", "kinematic", "dynamics")
+#: a column's width: room for the longest label of the values a model ran with
+COLUMN_WIDTH = 20
 
 
 def recorded_trajectories(bag: Path, query_ns: np.ndarray) -> ReplayResult:
@@ -134,14 +141,23 @@ def run_through_node(bag: Path, recorded: Path, params_file: Path, rate: float,
     return info
 
 
-def demo_table(models: dict[str, dict]) -> list[str]:
-    """The three models side by side: uncalibrated and calibrated kinematic, dynamics."""
-    keys = ("kinematic_uncalibrated", "kinematic", "dynamics")
-    lines = ["  " + " " * 38 + "".join(f"{a:>14s}" for a, _ in COLUMNS),
-             "  " + " " * 38 + "".join(f"{b:>14s}" for _, b in COLUMNS)]
+def demo_table(models: dict[str, dict], values: dict[str, str]) -> list[str]:
+    """The three models side by side, each headed by the values it ran with (``values``:
+    calibrated, the start kept where the fit was refused, uncalibrated)."""
+    w = COLUMN_WIDTH
+    lines = ["  " + " " * 38 + "".join(f"{k.split('_')[0]:>{w}s}" for k in KEYS),
+             "  " + " " * 38 + "".join(f"{values[k]:>{w}s}" for k in KEYS)]
     for label, key in TABLE:
-        lines.append(f"  {label:38s}" + "".join(f"{models[k][key]:>14}" for k in keys))
+        lines.append(f"  {label:38s}" + "".join(f"{models[k][key]:>{w}}" for k in KEYS))
     return lines
+
+
+def values_of(choices: dict) -> dict[str, str]:
+    """The values each of the demo's models ran with: the calibration's choice for the node's
+    two (a refused fit runs the start values), the plain kinematic model uncalibrated."""
+    return {"kinematic_uncalibrated": UNCALIBRATED,
+            **{m: choices[m].values if m in choices else UNCALIBRATED
+               for m in ("kinematic", "dynamics")}}
 
 
 def run_demo(out_dir: str, rate: float = 2.0, train: Optional[str] = None,
@@ -181,8 +197,12 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
     write_parameter_file(calibrated, fitted, f"trackdyn-odom demo: calibrated on {train_bag}\n"
                          + report, noise)
     print("\n".join("    " + line for line in report.splitlines()[:5]))
+    values = values_of(choices)
+    topics = {"/odom": f"dynamics model, {values['dynamics']}",
+              "/odom_kinematic": f"kinematic baseline, {values['kinematic']}"}
     print(f"2/3 playing the held-out {test_bag.name} at {rate:g}x through the node "
-          "(simulated time, /clock at 40 Hz)...")
+          "(simulated time, /clock at 40 Hz), recording "
+          + ", ".join(f"{t} ({d})" for t, d in topics.items()) + "...")
     run = run_through_node(test_bag, work / "recorded", calibrated, rate,
                            150 + os.getpid() % 80)
     node = recorded_trajectories(work / "recorded", data.truth.t_ns)
@@ -192,11 +212,12 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
     models = {"kinematic_uncalibrated": trajectory_metrics(truth, plain.kinematic),
               "kinematic": trajectory_metrics(truth, node.kinematic),
               "dynamics": trajectory_metrics(truth, node.dynamics)}
-    plots = [out / "plots" / p.name for p in write_plots(data, node, work / "plots",
-                                                          "kinematic (calibrated)")]
+    plots = [out / "plots" / p.name for p in write_plots(
+        data, node, work / "plots", f"kinematic ({values['kinematic']})",
+        f"dynamics ({values['dynamics']})")]
     rep = {"train": str(train_bag), "test": str(test_bag), "params": str(out / calibrated.name),
            "recorded": str(out / "recorded"), "distance_m": round(truth.distance_m, 2),
-           "models": models,
+           "models": models, "values": values, "topics": topics,
            "note": "calibrated on the train bag, run on the held-out test bag; both bags come "
                    "from an independent tracked-vehicle simulator (not this project's model)",
            "plots": [str(p) for p in plots]}
@@ -207,7 +228,7 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
         os.replace(work / name, out / name)
     print(f"3/3 the node's odometry against {test_bag.name}'s ground truth "
           f"({rep['distance_m']} m, held out):")
-    print("\n".join(demo_table(models)))
+    print("\n".join(demo_table(models, values)))
     print(f"report {out / 'report.json'}, plots in {out / 'plots'} "
           f"({time.monotonic() - t_start:.0f} s)")
     return 0 if run["node_exit"] == 0 else 1

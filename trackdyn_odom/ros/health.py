@@ -121,6 +121,8 @@ class GyroTask(HealthTask):
         self._timeout_s = cfg.imu_timeout_s
         self._stepper = stepper
         self._refused_before: dict[str, int] = {}
+        self._implausible_before = 0
+        self._max_bias_radps = cfg.imu_max_bias_radps
 
     def run(self, report: Report) -> None:
         st = self._stepper
@@ -137,11 +139,18 @@ class GyroTask(HealthTask):
         if any(new.values()):
             report.warns.append("gyro readings refused (" + ", ".join(
                 f"{n} {k.replace('_', ' ')}" for k, n in new.items() if n) + ")")
+        implausible = g.bias.implausible - self._implausible_before
+        self._implausible_before = g.bias.implausible
+        if implausible:
+            report.warns.append(
+                f"gyro reads a steady turn while the tracks stand still: not taken as its "
+                f"bias (beyond imu_max_bias_radps {self._max_bias_radps:g} rad/s)")
         report.values.update({
             "heading_from": "imu" if st.gyro_used else "model",
             "imu_age_s": "never" if age is None else f"{age:.3f}",
             "imu_bias_radps": f"{g.bias.bias_radps:.5f}",
             "imu_bias_estimated": "yes" if g.bias.known else "no (no standstill yet)",
+            "imu_bias_refused": str(g.bias.implausible),
             "imu_readings": str(g.accepted),
             **{f"imu_refused_{k}": str(v) for k, v in g.refused.items()},
         })
@@ -189,13 +198,17 @@ class SteppingTask(HealthTask):
 
 
 class ValuesTask(HealthTask):
-    """Key/values of another part (the online adaptation's)."""
+    """Key/values, and WARN lines, of another part (the online adaptation's)."""
 
-    def __init__(self, values: Callable[[int], dict[str, str]]) -> None:
+    def __init__(self, values: Callable[[int], dict[str, str]],
+                 warns: Optional[Callable[[int], list[str]]] = None) -> None:
         self._values = values
+        self._warns = warns
 
     def run(self, report: Report) -> None:
         report.values.update(self._values(report.now_ns))
+        if self._warns is not None:
+            report.warns.extend(self._warns(report.now_ns))
 
 
 class Diagnostics:

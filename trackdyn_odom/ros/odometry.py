@@ -24,13 +24,13 @@ from .inputs import JUMP_SPEEDUP, ImuInput, InputClock, InputStats, JointStateIn
 from .params import StartupError, declare_all, params_files as ros_params_files, \
     refuse_unknown
 from .publishing import OdometryOutputs
-from ..model._numba_cache import compile_notice
+from ..model._numba_cache import PROBLEM as CACHE_PROBLEM, compile_notice
 from ..model.covariance import STALE_TWIST_VARIANCE
 from ..model.parameters import MODEL_SPEC_BY_NAME, NODE_NAME, NodeSettings, ParameterError, \
     Parameters
 from ..model.stepping import NS, AdvanceResult, FixedRateStepper
-from ..tools.paramfile import foreign_names, key_matches, merge_sections, no_entry_message, \
-    parameter_sections, resolve
+from ..tools.io.paramfile import foreign_names, key_matches, merge_sections, no_entry_in_any, \
+    parameter_sections, resolve, skipped_file_message
 
 __all__ = ["OdometryNode", "StartupError", "JUMP_SPEEDUP"]
 
@@ -86,7 +86,7 @@ class OdometryNode(Node):
                if cfg.publish_tf else ""))
 
     # -- configuration -----------------------------------------------------------------------
-    def _configure(self, sections: list[tuple[str, dict[str, dict[str, Any]]]]) -> list[str]:
+    def _configure(self, sections: list[tuple[str, dict[str, dict[str, Any]]]]) -> dict[str, Any]:
         """``self.params`` and ``self.cfg`` from the declared parameters; returns the names
         given. Raises StartupError (one line) for anything the node cannot honour."""
         try:
@@ -114,16 +114,20 @@ class OdometryNode(Node):
 
     def _foreign_names(self, per_file: list[tuple[str, dict[str, dict[str, Any]]]]
                        ) -> frozenset[str]:
-        """Names of other nodes that shared keys of the params files give (ignored); raises
-        ParameterError for a file without an entry for this node."""
+        """Names of other nodes that shared keys of the params files give (ignored). A file
+        without an entry for this node is skipped with one INFO line, as rcl skips it (a
+        bringup's SetParametersFromFile hands every node of a group the same file); raises
+        ParameterError when none of the files has one (the node would run on defaults)."""
         fqn = self.get_fully_qualified_name()
-        for f, sections in per_file:
-            if not any(key_matches(k, fqn) for k in sections):
-                raise ParameterError(no_entry_message(f, sections, fqn))
+        without = [(f, s) for f, s in per_file if not any(key_matches(k, fqn) for k in s)]
+        if without and len(without) == len(per_file):
+            raise ParameterError(no_entry_in_any(without, fqn))
+        for f, sections in without:
+            self.get_logger().info(skipped_file_message(f, sections, fqn))
         resolved = resolve(merge_sections(s for _, s in per_file), fqn)
         return foreign_names(resolved.shared_only, ())
 
-    def _warn_unused_qos_overrides(self, given: list[str]) -> None:
+    def _warn_unused_qos_overrides(self, given: dict[str, Any]) -> None:
         unused = sorted(n for n in given if n.startswith("qos_overrides.")
                         and not self.has_parameter(n))
         if unused:
@@ -133,11 +137,14 @@ class OdometryNode(Node):
 
     def _load_kernels(self) -> None:
         """Every kernel loaded before the first cycle, not during it; a cold cache says so."""
+        if CACHE_PROBLEM:
+            self.get_logger().warning(CACHE_PROBLEM[0])
         with compile_notice(self.get_logger().warning) as compiled:
             self.stepper.warm_up()
         if compiled:
-            self.get_logger().info(f"model kernels compiled in {compiled[0]:.1f} s (cached "
-                                   "for the next start)")
+            where = "not cached: a temporary directory" if CACHE_PROBLEM else \
+                "cached for the next start"
+            self.get_logger().info(f"model kernels compiled in {compiled[0]:.1f} s ({where})")
 
     def _track_speed_input(self) -> NodeInput:
         cfg, radius = self.cfg, self.params.vehicle.sprocket_radius_m
@@ -156,7 +163,7 @@ class OdometryNode(Node):
         if st.gyro is not None:
             tasks.append(GyroTask(cfg, st))
         if self._adapt is not None:
-            tasks.append(ValuesTask(self._adapt.diagnostics))
+            tasks.append(ValuesTask(self._adapt.diagnostics, self._adapt.warnings))
         return tasks
 
     # -- what tests and tools read -----------------------------------------------------------

@@ -21,11 +21,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec,
-                                did_you_mean)
-from ..tools.paramfile import is_ros_name, parameter_sections
+                                check_ros_value, did_you_mean, is_ros_name)
+from ..tools.io.paramfile import parameter_sections
 
 __all__ = ["StartupError", "check_params_files", "declare_all", "descriptor", "params_files",
-           "refuse_unknown"]
+           "refuse_unknown", "ros_parameters"]
 
 class StartupError(Exception):
     """Configuration the node cannot honour: one line, exit status 2."""
@@ -94,9 +94,11 @@ def declare_all(node: Node) -> tuple[dict[str, Any], dict[str, Any]]:
     return model, settings
 
 
-def refuse_unknown(node: Node, foreign: Iterable[str] = ()) -> list[str]:
-    """Raise ParameterError naming the first given parameter that no spec defines; returns
-    the names given.
+def refuse_unknown(node: Node, foreign: Iterable[str] = ()) -> dict[str, Any]:
+    """Raise ParameterError naming the first given parameter that no spec defines, or a
+    ROS-defined one (``use_sim_time``, ``qos_overrides.*``) with a value rclpy would not honour
+    (:func:`check_ros_value`: rclpy logs an error and runs on the system clock, or raises a
+    traceback when it creates the publisher); returns ``{name: value}`` of the names given.
 
     ``node`` must have been created with ``automatically_declare_parameters_from_overrides``
     (the public way to see every name given by ``-p`` and params files); the declarations made
@@ -113,10 +115,14 @@ def refuse_unknown(node: Node, foreign: Iterable[str] = ()) -> list[str]:
         raise ParameterError(f"'{name}': unknown name" + did_you_mean(name) + (
             f" (and {len(unknown) - 1} more: {', '.join(unknown[1:4])})"
             if len(unknown) > 1 else "") + ", it would be ignored; check -p and the params file")
+    given = {name: node.get_parameter(name).value for name in names}
+    for name in names:
+        if is_ros_name(name):
+            check_ros_value(name, given[name])
     for name in names:
         if name not in ROS_KEYS:
             node.undeclare_parameter(name)
-    return list(names)
+    return given
 
 
 def params_files(args: Sequence[str]) -> list[str]:
@@ -141,3 +147,12 @@ def check_params_files(args: Sequence[str]) -> list[tuple[str, dict[str, dict[st
     reader of the offline tools), read before rcl parses them: a missing, binary or malformed
     file, or one rcl would spend minutes on (aliases), raises ParameterError with one line."""
     return [(name, parameter_sections(name)) for name in params_files(args)]
+
+
+def ros_parameters(node: Node) -> dict[str, Any]:
+    """The node's ROS-defined parameters a params file may give: ``use_sim_time`` and the
+    ``qos_overrides.*`` rclpy declared for its publishers and subscriptions (their values in
+    force), for a file the node writes (``~/save_parameters``) to run it the same way."""
+    names = ["use_sim_time"] + sorted(node.list_parameters(["qos_overrides"], 0).names)
+    return {name: node.get_parameter(name).value for name in names
+            if node.has_parameter(name)}

@@ -14,7 +14,7 @@ Hostile bags and signals:
 * a gap in the bag is waited out in real time, as ``ros2 bag play`` does, unless ``max_gap_s``
   shortens it (the clock then jumps forward over the rest of the gap);
 * SIGINT and SIGTERM stop playback or recording between two messages: the recorder finishes
-  its bag (it appears at its path only complete, :class:`~trackdyn_odom.tools.bagio.BagWriter`)
+  its bag (it appears at its path only complete, :class:`~trackdyn_odom.tools.io.bagio.BagWriter`)
   and both exit with status 0.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from ..tools.bagio import NS, BagError, BagWriter, _norm, _open_reader, messages, typestore
+from ..tools.io.bagio import NS, BagError, BagWriter, _norm, _open_reader, messages, typestore
 
 #: fastest playback speed (x real time)
 MAX_RATE = 1000.0

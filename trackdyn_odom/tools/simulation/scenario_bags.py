@@ -13,9 +13,9 @@ from typing import Optional
 
 import numpy as np
 
-from .bagio import NS, BagWriter, clock, float64, odometry
-from ..model.parameters import ParameterError, Parameters
-from ..model.stepping import FixedRateStepper
+from ..io.bagio import NS, BagWriter, clock, float64, odometry
+from ...model.parameters import ParameterError, Parameters
+from ...model.stepping import FixedRateStepper
 from .scenarios import DRIVES
 
 START_NS = 1000 * NS          # bag time of the first sample

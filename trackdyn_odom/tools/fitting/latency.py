@@ -26,19 +26,16 @@ from typing import Optional, Union
 
 import numpy as np
 
-from .bagio import NS, BagData
+from ...model.gyro import GyroInput
+from ...model.parameters import NodeSettings
+from ..io.bagio import NS, BagData, Samples
 
-__all__ = ["estimate_truth_delay_s", "parse_truth_delay", "resolve_truth_delay", "shift_truth"]
+__all__ = ["estimate_truth_delay_s", "parse_truth_delay", "resolve_truth_delay", "shift_truth",
+           "usable_gyro"]
 
 GRID_HZ = 100.0
 MIN_CORRELATION = 0.5
 MIN_YAW_RATE_STD = 0.02      # rad/s: below this the bag does not turn enough to align
-
-
-def _held(t_ns: np.ndarray, u: np.ndarray, grid_ns: np.ndarray) -> np.ndarray:
-    """Zero-order hold of samples (t_ns, u) at the grid times."""
-    i = np.searchsorted(t_ns, grid_ns, side="right") - 1
-    return u[np.clip(i, 0, u.size - 1)]
 
 
 MAX_GAP_S = 1.0          # a silence longer than this splits the bag into stretches
@@ -65,13 +62,27 @@ def _longest_stretch(data: BagData, start: int, end: int) -> tuple[int, int]:
 REFERENCES = ("gyro", "kinematic")
 
 
+def usable_gyro(gyro: Samples, settings: Optional[NodeSettings] = None) -> Samples:
+    """The readings the node takes (:class:`~trackdyn_odom.model.gyro.GyroInput`'s refusal
+    rules, built by :meth:`~trackdyn_odom.model.gyro.GyroInput.from_settings` from
+    ``settings``): one saturated or absurd reading (1e300) would otherwise swamp the
+    correlation (numpy overflow, then "too little turning")."""
+    cfg = settings if settings is not None else NodeSettings()
+    check = GyroInput.from_settings(cfg, 1.0)      # the node's construction
+    keep = np.fromiter((check.add(int(t), float(w), np.nan, np.nan) == ""   # no bias use
+                        for t, w in zip(gyro.t_ns, gyro.u_mps)), bool, gyro.t_ns.size)
+    return Samples(gyro.t_ns[keep], gyro.u_mps[keep]) if not keep.all() else gyro
+
+
 def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0,
-                           reference: str = "gyro") -> Optional[float]:
+                           reference: str = "gyro",
+                           settings: Optional[NodeSettings] = None) -> Optional[float]:
     """The truth's lag behind the sprocket speeds [s] (>= 0), or None if it cannot be told
     (no truth, no gyro for ``reference`` 'gyro', too little turning, weak correlation).
 
     ``reference``: 'gyro' aligns the truth yaw rate with the bag's gyro (the truth's latency
-    alone), 'kinematic' with (u_r - u_l) (latency plus the vehicle's yaw response).
+    alone; the readings the node refuses are left out, :func:`usable_gyro` with
+    ``settings``), 'kinematic' with (u_r - u_l) (latency plus the vehicle's yaw response).
     """
     if data.truth is None or data.truth.t_ns.size < 10:
         return None
@@ -80,6 +91,8 @@ def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0,
     if ok_l.sum() < 2 or ok_r.sum() < 2:
         return None
     gyro = data.gyro if reference == "gyro" else None
+    if gyro is not None:
+        gyro = usable_gyro(gyro, settings)
     if reference == "gyro" and (gyro is None or gyro.t_ns.size < 10):
         return None
     start = max(int(data.left.t_ns[0]), int(data.right.t_ns[0]), int(tr.t_ns[0]))
@@ -95,8 +108,8 @@ def estimate_truth_delay_s(data: BagData, max_delay_s: float = 1.0,
     if gyro is not None:
         w_kin = np.interp((grid - start) / NS, (gyro.t_ns - start) / NS, gyro.u_mps)
     else:
-        w_kin = (_held(data.right.t_ns[ok_r], data.right.u_mps[ok_r], grid)
-                 - _held(data.left.t_ns[ok_l], data.left.u_mps[ok_l], grid))
+        w_kin = (Samples(data.right.t_ns[ok_r], data.right.u_mps[ok_r]).held(grid)
+                 - Samples(data.left.t_ns[ok_l], data.left.u_mps[ok_l]).held(grid))
     w_truth = tr.yaw_rate_radps()
     finite = np.isfinite(w_truth)
     if finite.sum() < 10:
@@ -135,10 +148,11 @@ def shift_truth(data: BagData, delay_s: float) -> BagData:
 DelaySetting = Union[float, str]
 
 
-def resolve_truth_delay(data: BagData, setting: Optional[DelaySetting]
-                        ) -> tuple[BagData, dict]:
+def resolve_truth_delay(data: BagData, setting: Optional[DelaySetting],
+                        settings: Optional[NodeSettings] = None) -> tuple[BagData, dict]:
     """Apply ``--truth-delay`` to a bag: seconds, 'auto' (or None: the gyro where the bag has
-    one, else 0) or 'kinematic' (the kinematic yaw rate; see the module docstring).
+    one, else 0) or 'kinematic' (the kinematic yaw rate; see the module docstring);
+    ``settings``: the node's gyro limits (default: its defaults).
 
     Returns the shifted bag and ``{"truth_delay_s", "truth_delay_source"}`` for reports:
     source 'given', 'gyro', 'kinematic', or why 0 was used.
@@ -149,7 +163,7 @@ def resolve_truth_delay(data: BagData, setting: Optional[DelaySetting]
         delay, source = float(setting), "given"
     else:
         reference = "kinematic" if setting == "kinematic" else "gyro"
-        estimate = estimate_truth_delay_s(data, reference=reference)
+        estimate = estimate_truth_delay_s(data, reference=reference, settings=settings)
         if estimate is not None:
             delay, source = estimate, reference
         elif reference == "gyro" and data.gyro is None:

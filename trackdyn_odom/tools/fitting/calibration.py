@@ -28,10 +28,10 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from ..model.models import DynamicsModel, KinematicModel
-from ..model.parameters import NodeSettings, ParameterError, Parameters, model_keys
-from ..model.stepping import FixedRateStepper
-from .bagio import NS, BagData, BagError
+from ...model.models import DynamicsModel, KinematicModel
+from ...model.parameters import NodeSettings, ParameterError, Parameters, model_keys
+from ...model.stepping import FixedRateStepper
+from ..io.bagio import NS, BagData, BagError
 
 DEFAULT_FIT = ("terrain.shear_modulus_m", "terrain.lateral_shear_ratio",
                "terrain.rolling_resistance", "terrain.friction_angle_deg")
@@ -558,7 +558,7 @@ class HeldOutErrors:
     def d2(self, tau_s: float, scale: Optional[int] = 0) -> np.ndarray:
         """Squared Mahalanobis distances under the covariance with τ and the scale error of
         correlation time number ``scale`` (None: the twist noise alone)."""
-        from ..model.covariance import mahalanobis2
+        from ...model.covariance import mahalanobis2
 
         cov = 2.0 * tau_s * self.noise_half
         return mahalanobis2(self.err, cov if scale is None else cov + self.scales[scale])
@@ -574,18 +574,20 @@ def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[
     (σ_v, σ_ω) at each of ``scale_correlations_s``, both tracks aligned at the run's first
     compared sample, as ``replay`` scores them. The twist noise's part grows linearly with τ
     (:mod:`..model.covariance`, P started at 0), so one model run and propagation serve every
-    τ and correlation time."""
-    from ..model.covariance import PoseCovariance
+    τ and correlation time. P starts at the first compared sample, where the tracks are
+    aligned (a piece of a bag replayed with a lead-in of inputs before its truth)."""
+    from ...model.covariance import PoseCovariance
 
     out = []
     for run in runs:
         full = run_model(params, run, rate_hz, model)
+        s0 = int(run.idx[0])
 
         def parts(t_s: float) -> tuple[np.ndarray, np.ndarray]:
             noise, scale = PoseCovariance([0.0] * 6, list(variance), 0.5, 1.0 / rate_hz,
                                           0.5 * params.vehicle.tread_m, scale_error,
-                                          t_s).parts(full)
-            return noise[run.idx], scale[run.idx]
+                                          t_s).parts(full[s0:])
+            return noise[run.idx - s0], scale[run.idx - s0]
 
         m = full[run.idx]
         cm, sm = math.cos(m[0, 2]), math.sin(m[0, 2])
@@ -623,7 +625,7 @@ def correlation_time_95(errors: Sequence[HeldOutErrors]) -> float:
     under the twist noise alone at the χ² 95 % value, within [1e-3, 3600] (3600 when the
     quantile is not finite; 1/2 without distances; NaN distances left out). The distances
     scale with 1/(2τ): closed form."""
-    from ..model.covariance import CHI2_2D_95
+    from ...model.covariance import CHI2_2D_95
 
     d2 = np.concatenate([h.d2(0.5, None) for h in errors]) if errors else np.zeros(0)
     d2 = d2[~np.isnan(d2)]           # a singular covariance: inf (a miss) kept, NaN dropped

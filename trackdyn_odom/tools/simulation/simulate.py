@@ -23,8 +23,8 @@ from typing import Iterator, Optional, TextIO
 
 import numpy as np
 
-from ..model.models import DynamicsModel, KinematicModel
-from ..model.parameters import Parameters
+from ...model.models import DynamicsModel, KinematicModel
+from ...model.parameters import Parameters
 
 OUTPUT_COLUMNS = ("t", "dyn_x", "dyn_y", "dyn_theta", "dyn_vx", "dyn_vy", "dyn_omega",
                   "kin_x", "kin_y", "kin_theta")
@@ -257,7 +257,7 @@ def simulate_to_csv(params: Parameters, t_s: np.ndarray, u_l_mps: np.ndarray,
 
 def write_trajectories_csv(traj: Trajectories, target: str | Path | TextIO) -> None:
     """Write :data:`OUTPUT_COLUMNS` rows (to a path: atomically)."""
-    from .files import atomic_file
+    from ..io.files import atomic_file
 
     table = np.column_stack([traj.t_s, traj.dynamics, traj.kinematic[:, :3]])
     if not isinstance(target, (str, Path)):

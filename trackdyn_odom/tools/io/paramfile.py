@@ -36,13 +36,14 @@ import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from .files import write_text_atomic
-from ..model.parameters import (MODEL_SPEC_BY_NAME, NODE_KEYS, NODE_NAME, NODE_SPEC_BY_NAME,
-                                ROS_KEYS, ParameterError, Parameters, did_you_mean,
-                                model_keys)
+from ...model.parameters import (MODEL_SPEC_BY_NAME, NODE_KEYS, NODE_NAME, NODE_SPEC_BY_NAME,
+                                ROS_KEYS, ParameterError, Parameters, check_ros_value,
+                                close_name, did_you_mean, is_ros_name, model_keys)
 
 __all__ = ["read_ros_parameters", "load", "parse_assignments", "write_parameter_file",
            "safe_yaml", "read_yaml_file", "YamlRefused", "parameter_sections", "resolve",
-           "merge_sections", "key_matches", "Resolved"]
+           "merge_sections", "key_matches", "Resolved", "no_entry_in_any",
+           "skipped_file_message"]
 
 MAX_YAML_BYTES = 1_000_000      # parameter files are a few kB; bag metadata a few tens
 MAX_YAML_DEPTH = 64             # nesting levels (ROS parameter files use 3-4)
@@ -265,18 +266,10 @@ def read_yaml_file(path: str | Path, what: str = "file", rcl_scalars: bool = Fal
     return safe_yaml(text, rcl_scalars)
 
 
-#: ROS-defined parameters of every node beside :data:`ROS_KEYS`: rclpy's QoS overrides
-#: (``qos_overrides./topic.publisher.reliability``), accepted under any key
-ROS_PREFIXES = ("qos_overrides.",)
 #: first components of this package's own names: under a shared key (``/**``) an unknown
 #: name with one of these is a typo of ours, not another node's parameter
 OWN_GROUPS = frozenset(name.split(".", 1)[0] for name in model_keys())
 _TOKEN = re.compile(r"[A-Za-z0-9_]+|\*\*?")
-
-
-def is_ros_name(name: str) -> bool:
-    """A name ROS defines for every node (``use_sim_time``, ``qos_overrides.*``, ...)."""
-    return name in ROS_KEYS or name.startswith(ROS_PREFIXES)
 
 
 def _check_node_key(key: Any) -> str:
@@ -426,15 +419,45 @@ def file_node_fqn(sections: Mapping[str, Any]) -> str:
         raise ParameterError(f"keys for {len(named)} {NODE_NAME} nodes ({', '.join(named)}): "
                              "the offline tools read one node's parameters; give them a file "
                              "for one")
-    return named[0] if named else "/" + NODE_NAME
+    if named:
+        return named[0]
+    default = "/" + NODE_NAME
+    spaces = [k for k in sections if not is_own_key(k)]
+    if not spaces or any(key_matches(k, default) for k in sections):
+        return default
+    # only keys of a namespace (/x/*, /x/**): the node named trackdyn_odom there, as the
+    # node run in /x takes them
+    first = spaces[0].strip("/").split("/")
+    tokens = [t for t in first[:-1] if t != "**"] + [NODE_NAME]
+    return "/" + "/".join("ns" if t == "*" else t for t in tokens)
 
 
 def no_entry_message(path: str | Path, sections: Mapping[str, Any], fqn: str) -> str:
     """One line: the file has no key that applies to ``fqn``."""
-    found = _short(", ".join(map(str, sections)), 200) or "none"
-    return (f"{path}: no entry for the node {fqn} (keys: {found}); key its parameters "
-            f"'/**:' (any node, as launch_ros writes them) or '/**/{fqn.rsplit('/', 1)[-1]}:' "
-            "(that name in any namespace)")
+    return no_entry_in_any([(path, sections)], fqn)
+
+
+def _keys_text(sections: Mapping[str, Any]) -> str:
+    return _short(", ".join(map(str, sections)), 200) or "none"
+
+
+def no_entry_in_any(files: Iterable[tuple[str | Path, Mapping[str, Any]]], fqn: str) -> str:
+    """One line: none of ``files`` (path, sections) has a key that applies to ``fqn``."""
+    files = list(files)
+    if len(files) == 1:
+        where = f"{files[0][0]}: no entry for the node {fqn} (keys: {_keys_text(files[0][1])})"
+    else:
+        where = (f"none of the {len(files)} parameter files has an entry for the node {fqn} ("
+                 + "; ".join(f"{p}: {_keys_text(s)}" for p, s in files) + ")")
+    return (f"{where}; key its parameters '/**:' (any node, as launch_ros writes them) or "
+            f"'/**/{fqn.rsplit('/', 1)[-1]}:' (that name in any namespace)")
+
+
+def skipped_file_message(path: str | Path, sections: Mapping[str, Any], fqn: str) -> str:
+    """One line: a file without an entry for ``fqn``, beside files with one, is skipped (rcl
+    skips it: a bringup's shared file for other nodes)."""
+    return (f"{path}: no entry for the node {fqn} (keys: {_keys_text(sections)}): skipped, as "
+            "rcl skips it")
 
 
 def read_ros_parameters(path: str | Path, fqn: Optional[str] = None) -> dict[str, Any]:
@@ -446,7 +469,7 @@ def read_ros_parameters(path: str | Path, fqn: Optional[str] = None) -> dict[str
     resolved = resolve(sections, fqn)
     if not resolved.keys:
         raise ParameterError(no_entry_message(path, sections, fqn))
-    foreign = foreign_names(resolved.shared_only, ())
+    foreign = _in_file(path, foreign_names, resolved.shared_only, ())
     return {k: v for k, v in resolved.values.items() if k not in foreign}
 
 
@@ -462,20 +485,52 @@ def foreign_names(shared_only: Iterable[str], known: Iterable[str]) -> frozenset
     not ours (``known`` and the model's), not ROS's, and not in one of our groups
     (``vehicle.*``, ``terrain.*``, ...: a typo of ours is refused wherever it is)."""
     ours = frozenset(known) | model_keys() | NODE_KEYS
-    return frozenset(n for n in shared_only if n not in ours and not is_ros_name(n)
-                     and n.split(".", 1)[0] not in OWN_GROUPS)
+    foreign = frozenset(n for n in shared_only if n not in ours and not is_ros_name(n)
+                        and n.split(".", 1)[0] not in OWN_GROUPS)
+    for name in sorted(foreign):
+        # within 2 edits of a name of ours it is a typo (heading_sourse), not another node's:
+        # under /** (the key of every shipped and written file) it would run on the default
+        close = close_name(name)
+        if close is not None:
+            raise ParameterError(f"'{name}' under a shared key (/**): unknown name (did you "
+                                 f"mean '{close}'?), it would be ignored")
+    return foreign
 
 
 def _flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in tree.items():
         name = f"{prefix}{key}"
+        if isinstance(value, list):
+            _check_sequence(name, value)
         for k, v in (_flatten(value, name + ".") if isinstance(value, dict)
                      else {name: value}).items():
             if k in out:           # nested and dotted spellings of one name
                 raise ParameterError(f"{_short(k)} is given twice")
             out[k] = v
     return out
+
+
+#: rcl's parameter types of a YAML scalar, as its parser (rcl_yaml_param_parser) tells them
+_RCL_TYPES = {bool: "bool", int: "integer", float: "double", str: "string"}
+
+
+def _check_sequence(name: str, values: list) -> None:
+    """Raise ParameterError where rcl refuses a list: one of mixed types (``[0.001, 1]``: rcl
+    says "Sequence should be of same type"; the node exits 2 on it, so the tools refuse it
+    too), or of nested lists or mappings."""
+    kinds = []
+    for v in values:
+        kind = _RCL_TYPES.get(type(v))
+        if kind is None:
+            raise ParameterError(f"{_short(name)}: a list of {type(v).__name__}s; ROS parameter "
+                                 "lists hold numbers, bools or strings")
+        if kind not in kinds:
+            kinds.append(kind)
+    if len(kinds) > 1:
+        hint = " (write 1.0 for 1)" if set(kinds) == {"integer", "double"} else ""
+        raise ParameterError(f"{_short(name)}: a list mixing {' and '.join(kinds)} values; rcl "
+                             f"refuses it (a ROS parameter list has one type){hint}")
 
 
 def _typed(name: str, value: Any) -> Any:
@@ -519,7 +574,13 @@ def load(path: str | Path | None = None, overrides: Mapping[str, Any] | None = N
         for name, value in values.items():
             if name in known:
                 model_values[name] = value
-            elif name in allowed or is_ros_name(name):
+            elif is_ros_name(name):      # rclpy's verdict on it, in the tools as in the node
+                try:
+                    check_ros_value(name, value)
+                except ParameterError as exc:
+                    raise ParameterError(f"{exc}{where}") from None
+                extras[name] = value
+            elif name in allowed:
                 extras[name] = value
             else:
                 raise ParameterError(f"unknown parameter {_short(name)}{where} (value "
@@ -563,7 +624,13 @@ def write_parameter_file(path: str | Path, params: Parameters, header: str,
         tree.setdefault(section, {})[key] = float(f"{value:.6g}") if isinstance(value, float) \
             else value
     for k, v in (extras or {}).items():
-        tree[k] = list(v) if isinstance(v, tuple) else v
+        # qos_overrides./odom.publisher.depth nested, as rclpy documents them (a topic name
+        # holds no dot)
+        *groups, leaf = k.split(".") if k.startswith("qos_overrides.") else [k]
+        branch = tree
+        for g in groups:
+            branch = branch.setdefault(g, {})
+        branch[leaf] = list(v) if isinstance(v, tuple) else v
     # keyed "/**": applies to the node under any name and namespace, as launch_ros's own files
     body = yaml.safe_dump({WRITE_KEY: {"ros__parameters": tree}}, sort_keys=False)
     comment = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
@@ -578,7 +645,7 @@ def _check_loads(text: str, path: str | Path) -> None:
     import os
     import tempfile
 
-    from ..model.parameters import NODE_KEYS, NodeSettings
+    from ...model.parameters import NODE_KEYS, NodeSettings
 
     fd, name = tempfile.mkstemp(prefix=".trackdyn-check.", suffix=".yaml")
     try:

@@ -9,11 +9,13 @@ An output path that is not a regular file is never renamed over (:func:`output_t
 symlink is followed (the file it points to is written, the link stays), a character device
 (``/dev/null``, a terminal) or a FIFO is written through, a directory, block device or socket
 is refused. :func:`input_clash` tells whether an output would overwrite one of the command's
-inputs (the CLI refuses those before any work).
+inputs (the CLI refuses those before any work); :func:`same_inputs` whether two lists of inputs
+share one (the same path through symlinks or hard links, or a copy with the same content).
 """
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import math
 import os
@@ -22,11 +24,11 @@ import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Optional
+from typing import Any, Iterable, Iterator, Optional, Sequence
 
 __all__ = ["write_text_atomic", "atomic_file", "atomic_bag_dir", "new_bag_dir", "commit_bag_dir",
            "discard_bag_dir", "replace_dir", "check_output_dir", "check_output_file",
-           "output_target", "input_clash", "finite_json", "json_text"]
+           "output_target", "input_clash", "same_inputs", "finite_json", "json_text"]
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -215,6 +217,80 @@ def input_clash(output: str | Path, inputs: Iterable[str | Path],
         if replaces and out in inp.parents:
             return f"it holds the input {given}"
     return None
+
+
+#: a bag directory's file that names its data files (a renamed copy's differs): not content
+_BAG_INDEX = "metadata.yaml"
+
+
+def _data_files(path: Path) -> list[Path]:
+    """The files that hold an input's data: the file itself, or a directory's regular files
+    except a bag's ``metadata.yaml`` (sorted by name)."""
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        return []
+    try:
+        return sorted(p for p in path.iterdir() if p.is_file() and p.name != _BAG_INDEX)
+    except OSError:
+        return []
+
+
+def _sha256(path: Path) -> Optional[str]:
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
+
+
+def same_inputs(first: Sequence[str | Path], second: Sequence[str | Path]
+                ) -> list[tuple[str, str, str]]:
+    """The inputs of ``second`` that are also inputs of ``first``: (one of ``second``, the one
+    of ``first``, how: 'the same path' (through symlinks or hard links) or 'the same content'
+    (a copy: every data file byte for byte that of the other, whatever the names; a bag
+    directory's ``metadata.yaml`` is left out, it names the files)). A bag rewritten to another
+    storage format is not found. Missing or unreadable inputs are left to the reader. Cost:
+    the sizes of every file; contents are read only where the sizes of two inputs match."""
+    def sizes(path: Path) -> Optional[tuple[int, ...]]:
+        files = _data_files(path)
+        try:
+            return tuple(sorted(p.stat().st_size for p in files)) if files else None
+        except OSError:
+            return None
+
+    digests: dict[Path, Optional[tuple[str, ...]]] = {}
+
+    def content(path: Path) -> Optional[tuple[str, ...]]:
+        if path not in digests:
+            parts = [_sha256(p) for p in _data_files(path)]
+            digests[path] = None if any(d is None for d in parts) else \
+                tuple(sorted(d for d in parts if d is not None))
+        return digests[path]
+
+    left = [(str(a), Path(a)) for a in first]
+    left_sizes = {name: sizes(p) for name, p in left}
+    found: list[tuple[str, str, str]] = []
+    for b in second:
+        pb = Path(b)
+        if not pb.exists():
+            continue
+        sb = sizes(pb)
+        for name, pa in left:
+            try:
+                if pa.exists() and os.path.samefile(pa, pb):
+                    found.append((str(b), name, "the same path"))
+                    break
+            except OSError:
+                continue
+            if sb is not None and left_sizes[name] == sb and content(pb) is not None \
+                    and content(pb) == content(pa):
+                found.append((str(b), name, "the same content"))
+                break
+    return found
 
 
 def _umask() -> int:

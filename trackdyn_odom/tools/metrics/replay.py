@@ -14,11 +14,11 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .bagio import NS, BagData, BagError
-from .files import atomic_file
-from ..model.covariance import inside_ellipse_95
-from ..model.parameters import NodeSettings, Parameters
-from ..model.stepping import FixedRateStepper
+from ..io.bagio import NS, BagData, BagError
+from ..io.files import atomic_file
+from ...model.covariance import inside_ellipse_95
+from ...model.parameters import NodeSettings, Parameters
+from ...model.stepping import FixedRateStepper
 
 
 @dataclass
@@ -137,11 +137,102 @@ class TruthTrack:
         return cls(tx, ty, tth, omega_radps, path_length(tx, ty))
 
 
+#: the relative pose error's windows [s] (issue 22): a second, a few seconds of a manoeuvre,
+#: and a long stretch; the README's table shows the 5 s one
+RPE_WINDOWS_S = (1.0, 5.0, 20.0)
+#: a window counts in the translation figure [% of its distance] only where the truth moved at
+#: least this mean speed over it [m/s]: a percentage of a standstill's path means nothing
+#: (the heading figure takes every window)
+RPE_MIN_SPEED_MPS = 0.1
+#: a window is formed only where the truth has a sample within this factor of its length
+#: (no window across a gap in the truth)
+RPE_MAX_STRETCH = 1.25
+
+
+def rpe_key(window_s: float, quantity: str, stat: str) -> str:
+    """The metrics key of one relative-pose-error figure, e.g. ``rpe_5s_translation_pct_mean``
+    (quantity 'translation_pct' or 'heading_deg', stat 'mean' or 'p95')."""
+    return f"rpe_{window_s:g}s_{quantity}_{stat}"
+
+
+#: every relative-pose-error key, in table order
+RPE_KEYS = tuple(rpe_key(w, q, s) for w in RPE_WINDOWS_S
+                 for q in ("translation_pct", "heading_deg") for s in ("mean", "p95"))
+
+
+def window_pose_errors(model: tuple[np.ndarray, np.ndarray, np.ndarray],
+                       truth: tuple[np.ndarray, np.ndarray, np.ndarray],
+                       i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The relative pose error of windows (i[k], j[k]) of two trajectories (x [m], y [m],
+    heading [rad], each (n,)): per window, the distance [m] between the model's displacement,
+    in the frame of its own pose at i, and the truth's in the truth's (a heading error made
+    before the window does not count), and the heading change's error [rad], wrapped to
+    (-pi, pi]. This is E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j) of Sturm et al. (2012, the TUM RGB-D
+    benchmark) in the plane: |trans(E)| and angle(E). Shapes (m,), (m,)."""
+    d = []
+    for x, y, th in (model, truth):
+        dx = np.empty(i.size)
+        dy = np.empty(i.size)
+        for k in range(i.size):
+            a, b = int(i[k]), int(j[k])
+            c, s = math.cos(th[a]), math.sin(th[a])
+            ex, ey = x[b] - x[a], y[b] - y[a]
+            dx[k], dy[k] = c * ex + s * ey, -s * ex + c * ey
+        d.append((dx, dy, th[j] - th[i]))
+    err = np.hypot(d[0][0] - d[1][0], d[0][1] - d[1][1])
+    dh = d[0][2] - d[1][2]
+    return err, np.remainder(dh + math.pi, 2.0 * math.pi) - math.pi   # no SIMD sin/cos
+
+
+def relative_pose_error(t_s: np.ndarray, truth: TruthTrack, rows: np.ndarray,
+                        windows_s: tuple[float, ...] = RPE_WINDOWS_S) -> dict[str, Any]:
+    """Relative pose error of a model's rows (n, 6) at the truth samples (times t_s [s], (n,))
+    over every window of each length in ``windows_s`` [s] that starts at a truth sample (the
+    window ends at the first sample ``window`` later, if it comes within
+    :data:`RPE_MAX_STRETCH` of it): translation in % of the truth's path over the window
+    (windows where the truth moved at :data:`RPE_MIN_SPEED_MPS` or more) and heading [deg],
+    each as mean and 95th percentile. Keys :func:`rpe_key`; None (and a reason) where no
+    window fits."""
+    t = np.asarray(t_s, dtype=float)
+    s_m = np.r_[0.0, np.cumsum(np.hypot(np.diff(truth.x_m), np.diff(truth.y_m)))]
+    out: dict[str, Any] = {}
+    reasons: dict[str, str] = {}
+    for w in windows_s:
+        i = np.arange(t.size)
+        j = np.searchsorted(t, t + w - 1e-9)
+        ok = j < t.size
+        i, j = i[ok], j[ok]
+        ok = t[j] - t[i] <= RPE_MAX_STRETCH * w
+        i, j = i[ok], j[ok]
+        err, dh = window_pose_errors((rows[:, 0], rows[:, 1], rows[:, 2]),
+                                     (truth.x_m, truth.y_m, truth.theta_rad), i, j)
+        dist = s_m[j] - s_m[i]
+        moving = dist >= RPE_MIN_SPEED_MPS * (t[j] - t[i])
+        pct = 100.0 * err[moving] / dist[moving]
+        head = np.degrees(np.abs(dh))
+        for q, v, why in (("translation_pct", pct, f"no {w:g} s window where the truth moves"),
+                          ("heading_deg", head, f"the truth is shorter than {w:g} s")):
+            for stat, fn in (("mean", np.mean), ("p95", lambda a: np.percentile(a, 95.0))):
+                key = rpe_key(w, q, stat)
+                if v.size:
+                    out[key] = round(float(fn(v)), 3)
+                else:
+                    out[key] = None
+                    reasons[key] = why
+    if reasons:
+        out["null_reasons"] = reasons
+    return out
+
+
 def trajectory_metrics(truth: TruthTrack, rows: np.ndarray,
-                       cov: Optional[np.ndarray] = None) -> dict[str, Any]:
+                       cov: Optional[np.ndarray] = None,
+                       t_s: Optional[np.ndarray] = None) -> dict[str, Any]:
     """The paper's metrics of one model's rows (k, 6) at the truth samples, both trajectories
     aligned at the first sample; with the model's published covariances ``cov`` (k, 3, 3),
-    also ``position_coverage_95``: the fraction of truth positions inside the 95 % ellipse."""
+    also ``position_coverage_95``: the fraction of truth positions inside the 95 % ellipse;
+    with the samples' times ``t_s`` [s] (k,), also the relative pose error
+    (:func:`relative_pose_error`): what a model does over a few seconds, which the error since
+    the first sample (decided by the first heading error) hides."""
     x, y, th = _relative(rows[:, 0], rows[:, 1], rows[:, 2])
     err = np.hypot(x - truth.x_m, y - truth.y_m)
     extra: dict[str, Any] = {}
@@ -151,6 +242,10 @@ def trajectory_metrics(truth: TruthTrack, rows: np.ndarray,
     herr = np.degrees(np.abs(np.angle(np.exp(1j * (th - truth.theta_rad)))))
     werr = np.degrees(np.abs(rows[:, 5] - truth.omega_radps))
     dist = truth.distance_m
+    rpe = relative_pose_error(t_s, truth, rows) if t_s is not None else {}
+    reasons = rpe.pop("null_reasons", {})
+    if not dist > 0:
+        reasons = {"mean_position_error_pct": "the truth path has zero length", **reasons}
     return {
         "mean_position_error_m": round(float(err.mean()), 4),
         "max_position_error_m": round(float(err.max()), 4),
@@ -161,9 +256,9 @@ def trajectory_metrics(truth: TruthTrack, rows: np.ndarray,
         "mean_heading_error_deg": round(float(herr.mean()), 3),
         "max_heading_error_deg": round(float(herr.max()), 3),
         **extra,
+        **rpe,
         # JSON has no NaN: a value that cannot be had is null, with the reason beside it
-        **({"null_reasons": {"mean_position_error_pct": "the truth path has zero length"}}
-           if not dist > 0 else {}),
+        **({"null_reasons": reasons} if reasons else {}),
     }
 
 
@@ -183,7 +278,8 @@ def metrics(data: BagData, result: ReplayResult) -> dict[str, Any]:
     tr = data.truth
     assert tr is not None
     truth = TruthTrack.of(tr.x_m, tr.y_m, tr.yaw_rad, tr.yaw_rate_radps())
-    out = {name: trajectory_metrics(truth, arr, cov)
+    t_s = (tr.t_ns - tr.t_ns[0]) / NS
+    out = {name: trajectory_metrics(truth, arr, cov, t_s)
            for name, arr, cov in (("dynamics", result.dynamics, result.dynamics_cov),
                                   ("kinematic", result.kinematic, result.kinematic_cov))}
     return {"distance_m": round(truth.distance_m, 2), "models": out}
@@ -205,7 +301,12 @@ TABLE_ROWS = (("mean position error [m]", "mean_position_error_m"),
               ("mean position error [% of distance]", "mean_position_error_pct"),
               ("mean yaw-rate error [deg/s]", "mean_yaw_rate_error_deg_s"),
               ("max heading error [deg]", "max_heading_error_deg"),
-              ("truth inside the 95 % ellipse [fraction]", "position_coverage_95"))
+              ("truth inside the 95 % ellipse [fraction]", "position_coverage_95"),
+              *((f"RPE {w:g} s translation, {stat} [% of window]",
+                 rpe_key(w, "translation_pct", stat))
+                for w in RPE_WINDOWS_S for stat in ("mean", "p95")),
+              *((f"RPE {w:g} s heading, {stat} [deg]", rpe_key(w, "heading_deg", stat))
+                for w in RPE_WINDOWS_S for stat in ("mean", "p95")))
 
 
 def comparison_table(models: dict[str, dict[str, Any]], indent: str = "") -> list[str]:
@@ -280,22 +381,29 @@ def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_spee
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:
     """Write a matplotlib figure as a PNG at ``path`` and close it; written beside the target
-    and renamed, so a failure leaves no 0-byte or half-written PNG."""
+    and renamed, so a failure leaves no 0-byte or half-written PNG. The PNG's ``Description``
+    (a tEXt chunk) lists its legends' labels: what each line is and which values its model
+    ran with, readable by a script (and a test) as well as in the image."""
     import matplotlib.pyplot as plt
 
     try:
         fig.tight_layout()
+        labels = [t.get_text() for ax in fig.axes if ax.get_legend() is not None
+                  for t in ax.get_legend().get_texts()]
         with atomic_file(path) as tmp:
-            fig.savefig(tmp, dpi=dpi, format="png")
+            fig.savefig(tmp, dpi=dpi, format="png",
+                        metadata={"Description": "; ".join(dict.fromkeys(labels))})
     finally:
         plt.close(fig)
     return path
 
 
 def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
-                kinematic_label: str = "kinematic") -> list[Path]:
+                kinematic_label: str = "kinematic", dynamics_label: str = "dynamics"
+                ) -> list[Path]:
     """PNG figures like the paper's Figures 7-12; returns their paths. ``kinematic_label``
-    names the baseline in the legends (e.g. 'kinematic (calibrated)')."""
+    and ``dynamics_label`` name the models in the legends, with the values they ran with
+    where the caller knows them (e.g. 'kinematic (start: fit refused)')."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,8 +437,8 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
     fig, ax = plt.subplots(figsize=(6.5, 6))
     if truth is not None:
         ax.plot(tx, ty, "k", lw=1.6, label="ground truth")
-    ax.plot(dx, dy, lw=1.2, label="dynamics model")
-    ax.plot(kx, ky, lw=1.2, ls="--", label=f"{kinematic_label} model")
+    ax.plot(dx, dy, lw=1.2, label=dynamics_label)
+    ax.plot(kx, ky, lw=1.2, ls="--", label=kinematic_label)
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory")
     ax.axis("equal")
     ax.legend()
@@ -339,7 +447,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
     fig, ax = plt.subplots(figsize=(8, 3.2))
     if truth is not None:
         ax.plot(t, np.degrees(tth), "k", lw=1.4, label="ground truth")
-    ax.plot(t, np.degrees(dth), label="dynamics")
+    ax.plot(t, np.degrees(dth), label=dynamics_label)
     ax.plot(t, np.degrees(kth), ls="--", label=kinematic_label)
     ax.set(xlabel="time [s]", ylabel="heading [deg]", title="Heading")
     ax.legend()
@@ -348,7 +456,7 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
     fig, ax = plt.subplots(figsize=(8, 3.2))
     if truth is not None:
         ax.plot(t, np.degrees(tw), "k", lw=1.4, label="ground truth")
-    ax.plot(t, np.degrees(dyn[:, 5]), label="dynamics")
+    ax.plot(t, np.degrees(dyn[:, 5]), label=dynamics_label)
     ax.plot(t, np.degrees(kin[:, 5]), ls="--", label=kinematic_label)
     ax.set(xlabel="time [s]", ylabel="yaw rate [deg/s]", title="Yaw rate")
     ax.legend()
@@ -356,11 +464,11 @@ def write_plots(data: BagData, result: ReplayResult, out_dir: str | Path,
 
     if truth is not None:
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.2), sharex=True)
-        a1.plot(t, np.hypot(dx - tx, dy - ty), label="dynamics")
+        a1.plot(t, np.hypot(dx - tx, dy - ty), label=dynamics_label)
         a1.plot(t, np.hypot(kx - tx, ky - ty), ls="--", label=kinematic_label)
         a1.set(ylabel="position error [m]", title="Errors against ground truth")
         a1.legend()
-        a2.plot(t, np.degrees(np.abs(dyn[:, 5] - tw)), label="dynamics")
+        a2.plot(t, np.degrees(np.abs(dyn[:, 5] - tw)), label=dynamics_label)
         a2.plot(t, np.degrees(np.abs(kin[:, 5] - tw)), ls="--", label=kinematic_label)
         a2.set(xlabel="time [s]", ylabel="yaw-rate error [deg/s]")
         save(fig, "errors.png")

@@ -7,16 +7,26 @@ did not see, among the train bags themselves:
 
 * **Folds.** Each train bag is one fold (leave one bag out), at most :data:`MAX_FOLDS` folds
   (bags dealt round-robin into them). A single train bag is cut into MAX_FOLDS pieces in
-  time, each piece one fold: the fit of the others is scored on it.
+  time, each piece one fold: the fit of the others is scored on it. A piece is replayed with
+  the :data:`LEAD_IN_S` of inputs before it (its truth only from its own start): replayed
+  from rest while the vehicle drives, a dynamics model with little grip needs seconds to
+  reach the truth's speed, an error of the replay that the start values do not share (it
+  refused every fit from a sand-like start on the simulator, issue 22).
 * **Candidates.** For each fold and each objective of :data:`OBJECTIVES` the model is fitted
   on the other folds; each fit is scored at the shrinkages of :data:`SHRINKS`
-  (start + s (fit - start), s = 1 the fit itself) and so is the start (s = 0), by the mean
-  position error in % of distance on the held-out fold (the metric of ``evaluate``: each
-  held-out bag replayed whole, aligned at its first truth sample).
-* **Choice.** The candidate with the lowest mean held-out error over the folds wins; it is
-  refitted on all train bags and shrunk as chosen. Where the start wins, the fit is
-  **refused** (one line says so, with both figures) and the start values are kept: a
-  calibration never makes the held-out error worse than the train bags can tell.
+  (start + s (fit - start), s = 1 the fit itself) and so is the start (s = 0) on the
+  held-out fold by the relative pose error over consecutive :data:`SCORE_WINDOW_S` windows
+  (:func:`window_errors`; the score: their sum in % of the windows' distance). A mean
+  position error over a whole piece, aligned at its first sample, is decided by whichever
+  heading error comes first; the windows count each part of the drive once.
+* **Choice.** The fit candidate with the lowest score wins and is refitted on all train bags
+  and shrunk as chosen. It is **refused** (one line says so, with both figures and the test)
+  and the start values kept only where the start is better by a stated test: the paired
+  difference (fit − start) over the held-out windows has a mean more than :data:`REFUSE_T`
+  standard errors above zero (:func:`paired_t`). A start that scores lower by less is no
+  evidence against a fit that lowered the train bags' residuals.
+* **Override.** ``accept_shrink`` (``--accept-fit [S]``): no folds, the fit on all train bags
+  shrunk by S, its noise sized on them (in-sample, and the report says so).
 * **Noise.** The twist variances are the chosen fit's residuals on all train bags. The
   scale error that lasts a drive (``twist_scale_error``: a tread or slip of the drive's own,
   which the fit cannot know) is the RMS of the relative speed and yaw-rate scale errors of
@@ -29,7 +39,9 @@ did not see, among the train bags themselves:
   is covered best is kept: the shape of the ellipse that holds on every unseen drive.
 
 The cost is (folds × objectives) fits per model instead of one, run through the caller's
-``map_fn`` (a process pool in ``evaluate`` and ``calibrate``).
+``map_fn`` (a process pool in ``evaluate`` and ``calibrate``); a ``meter``
+(:class:`~trackdyn_odom.tools.io.progress.Progress`) counts the fits, the scoring and the
+noise sizing as they are done.
 """
 from __future__ import annotations
 
@@ -40,21 +52,46 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 
 import numpy as np
 
-from ..model.covariance import CHI2_2D_95, PoseCovariance
-from ..model.parameters import NodeSettings, Parameters
-from .bagio import BagData, BagError
+from ...model.covariance import CHI2_2D_95, PoseCovariance
+from ...model.parameters import NodeSettings, Parameters
+from ..io.bagio import NS, BagData, BagError
+from ..io.progress import Progress
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
-                          default_fit, held_out_errors, model_of, models_report, prepare,
+                          _windows, default_fit, held_out_errors, model_at_truth, model_of,
+                          models_report, prepare,
                           run_model, scale_error_sd, scale_errors, twist_noise,
                           twist_variance, SCALE_CONSTANT_S)
-from .evaluation import TruthTrack, trajectory_metrics
+from ..metrics.replay import TruthTrack, trajectory_metrics, window_pose_errors
 
 __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
            "calibration_report", "choose", "cross_validate", "cv_report", "fold_pieces",
            "folds_note", "noise_parameters",
-           "held_out_error_pct", "prepare_folds", "split_in_time"]
+           "held_out_error_pct", "prepare_folds", "split_in_time", "window_errors",
+           "fold_windows", "window_score_pct", "paired_t", "LEAD_IN_S", "SCORE_WINDOW_S",
+           "REFUSE_T", "IN_SAMPLE_WARNING", "CALIBRATED", "KEPT_START", "UNCALIBRATED"]
 
 MAX_FOLDS = 3
+#: the labels of the values a model ran with (issue 23 item 11: a plot called a model
+#: 'calibrated' whose fit had been refused): its calibrated values, the start values kept
+#: because the cross-validation refused the fit, or the start values with no fit tried
+CALIBRATED = "calibrated"
+KEPT_START = "start: fit refused"
+UNCALIBRATED = "uncalibrated"
+#: inputs replayed before a piece of a single train bag [s]: the dynamics model's transient
+#: from rest (to a few m/s at the simulator's 0.1 g of grip: 3 s) is over by its first truth
+#: sample
+LEAD_IN_S = 10.0
+#: the held-out score's window [s]: the model's displacement over each such window of the
+#: held-out truth, in the window's own start frame (a relative pose error), against the
+#: truth's; long enough that a yaw-rate error shows in the position, short enough that a
+#: 2-minute drive gives a dozen windows for the paired test
+SCORE_WINDOW_S = 10.0
+#: the fit is refused where the start values are better than the best fit on the held-out
+#: windows by more than this many standard errors of the paired difference (one-sided, about
+#: 2.3 % false refusals for independent windows), the rule of the online adaptation
+REFUSE_T = 2.0
+#: fewer held-out windows than this cannot refuse a fit (nothing to test)
+MIN_WINDOWS = 3
 #: objectives tried (calibration.OBJECTIVES)
 OBJECTIVES = ("rates", "trajectory")
 #: shrinkages of a fit towards its start tried (0, the start itself, is always a candidate)
@@ -64,27 +101,32 @@ SCALE_CORRELATIONS_S = (10.0, 30.0, 100.0, 300.0, SCALE_CONSTANT_S)
 MapFn = Callable[..., Iterable[Any]]
 
 
-def split_in_time(data: BagData, parts: int) -> list[BagData]:
+def split_in_time(data: BagData, parts: int, lead_in_s: float = LEAD_IN_S) -> list[BagData]:
     """``data`` cut in time into ``parts`` pieces with equal shares of its sprocket samples
-    (samples, truth and gyro; a long silence does not leave a piece empty)."""
+    (a long silence does not leave a piece empty). Each piece's truth is its own share; its
+    inputs (sprocket speeds and gyro) start ``lead_in_s`` earlier (not before the bag), so a
+    model replayed over the piece enters its truth in the state the drive put it in, not from
+    rest while the vehicle moves (the truth of the lead-in is another piece's: not used)."""
     t = np.sort(np.concatenate([data.left.t_ns, data.right.t_ns]))
     edges = [int(t[0])] + [int(t[(t.size * k) // parts]) for k in range(1, parts)] + \
         [int(t[-1]) + 1]
+    lead_ns = int(round(lead_in_s * NS))
     out = []
     for k in range(parts):
         a, b = edges[k], edges[k + 1]
+        a_in = max(edges[0], a - lead_ns)
 
-        def cut(s):
+        def cut(s, lo):
             if s is None:
                 return None
-            keep = (s.t_ns >= a) & (s.t_ns < b)
+            keep = (s.t_ns >= lo) & (s.t_ns < b)
             return dataclasses.replace(s, **{f.name: getattr(s, f.name)[keep]
                                              for f in dataclasses.fields(s)
                                              if isinstance(getattr(s, f.name), np.ndarray)})
         out.append(dataclasses.replace(
             data, path=data.path.with_name(f"{data.path.name}.part{k + 1}of{parts}"),
-            left=cut(data.left), right=cut(data.right), truth=cut(data.truth),
-            gyro=cut(data.gyro), start_ns=a, end_ns=b - 1))
+            left=cut(data.left, a_in), right=cut(data.right, a_in), truth=cut(data.truth, a),
+            gyro=cut(data.gyro, a_in), start_ns=a_in, end_ns=b - 1))
     return out
 
 
@@ -122,6 +164,10 @@ class CVChoice:
     scale_error: list[float] = field(default_factory=lambda: [0.0, 0.0])   # (σ_v, σ_ω)
     scale_correlation_s: float = SCALE_CONSTANT_S     # its correlation time T [s]
     coverage_cv: Optional[float] = None   # held-out 95 % coverage with the chosen τ
+    #: candidate label -> paired t of (candidate − start) over the held-out windows
+    t_stats: dict[str, float] = field(default_factory=dict)
+    windows: int = 0                  # held-out windows scored
+    in_sample: bool = False           # accepted without cross-validation (--accept-fit)
 
     @property
     def noise(self) -> dict[str, object]:
@@ -139,20 +185,37 @@ class CVChoice:
                               0.5 * self.params.vehicle.tread_m, self.scale_error,
                               self.scale_correlation_s)
 
+    @property
+    def values(self) -> str:
+        """What the model ran with, for every label (plots, tables, topics):
+        :data:`CALIBRATED`, or :data:`KEPT_START` where the cross-validation refused the fit."""
+        return KEPT_START if self.refused else CALIBRATED
+
     def line(self, model: str) -> str:
+        if self.in_sample:
+            return (f"{model}: objective {self.objective}, shrinkage {self.shrink:g} accepted "
+                    "without cross-validation (--accept-fit): nothing was refused, and its "
+                    "noise and residual figures are in-sample (measured on the bags it was "
+                    "fitted to)")
         if not self.scores:
             return (f"{model}: objective {self.objective}, not cross-validated (the bag is too "
                     "short to cut into pieces that can be fitted and scored): nothing could be "
                     "refused")
-        best = min(self.scores.values())
         start = self.scores["start"]
+        fits = {k: v for k, v in self.scores.items() if k != "start"}
+        best_label = min(fits, key=lambda k: (fits[k], k)) if fits else "start"
+        best = self.scores[best_label]
+        t = self.t_stats.get(best_label, math.nan)
+        test = (f"paired t {t:+.2f} over {self.windows} held-out {SCORE_WINDOW_S:g} s windows"
+                if math.isfinite(t) else f"{self.windows} held-out windows: too few to test")
         if self.refused:
-            return (f"{model}: fit refused: on held-out folds every fit was worse than the "
-                    f"start values ({start:.2f} % of distance with the start values); start "
-                    "values kept")
+            return (f"{model}: fit refused: on held-out folds the start values are better "
+                    f"than the best fit ({start:.2f} against {best:.2f} % of distance, "
+                    f"{test} > {REFUSE_T:g}); start values kept")
         return (f"{model}: objective {self.objective}, shrinkage {self.shrink:g} chosen by "
                 f"cross-validation ({best:.2f} % of distance held out, {start:.2f} % with the "
-                "start values)")
+                f"start values; {test}, the start is refused as better only above "
+                f"{REFUSE_T:g})")
 
 
 def _shrunk(start: Parameters, fit: FitResult, s: float) -> Parameters:
@@ -175,11 +238,63 @@ def held_out_error_pct(params: Parameters, runs: Sequence[Run], kernel: str,
     return float(np.mean(errs)) if errs else math.nan
 
 
-def choose(means: dict[str, float]) -> tuple[Optional[str], float]:
-    """The candidate with the lowest mean held-out error: (objective, shrinkage), or
-    (None, 0.0) where the start values ('start') are best or tie: the fit is refused."""
-    best = min(means, key=lambda label: (means[label], label != "start"))
-    if best == "start" or not math.isfinite(means[best]):
+def window_errors(params: Parameters, run: Run, kernel: str, rate_hz: float,
+                  window_s: float = SCORE_WINDOW_S) -> tuple[np.ndarray, np.ndarray]:
+    """The model's relative pose error over consecutive windows of ``window_s`` of the run's
+    truth (none spanning an input outage): per window the distance [m] between the model's
+    displacement, in the frame of its own heading at the window's start, and the truth's in
+    the truth's (a heading error made before the window does not count in it), and the
+    truth's path length over the window [m]. Shapes (n,), (n,)."""
+    m = model_at_truth(params, run, rate_hz, kernel)
+    pairs = np.asarray(_windows(run.t_s, window_s, run), dtype=np.int64).reshape(-1, 2)
+    i, j = pairs[:, 0], pairs[:, 1]
+    err, _ = window_pose_errors((m[:, 0], m[:, 1], m[:, 2]), (run.x, run.y, run.yaw), i, j)
+    s_m = np.r_[0.0, np.cumsum(np.hypot(np.diff(run.x), np.diff(run.y)))]
+    return err, s_m[j] - s_m[i]
+
+
+def fold_windows(params: Parameters, runs: Sequence[Run], kernel: str, rate_hz: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`window_errors` of every run, concatenated."""
+    parts = [window_errors(params, r, kernel, rate_hz) for r in runs]
+    return (np.concatenate([p[0] for p in parts]) if parts else np.zeros(0),
+            np.concatenate([p[1] for p in parts]) if parts else np.zeros(0))
+
+
+def window_score_pct(err_m: np.ndarray, dist_m: np.ndarray) -> float:
+    """The held-out score: the windows' summed relative pose error in % of their summed
+    distance (inf without distance)."""
+    total = float(np.sum(dist_m))
+    return 100.0 * float(np.sum(err_m)) / total if total > 0 else math.inf
+
+
+def paired_t(err_m: np.ndarray, start_err_m: np.ndarray) -> float:
+    """Paired t statistic of (fit − start) per held-out window: > 0 where the start values
+    are better; NaN with fewer than :data:`MIN_WINDOWS` windows, 0 where they agree."""
+    d = np.asarray(err_m) - np.asarray(start_err_m)
+    d = d[np.isfinite(d)]
+    if d.size < MIN_WINDOWS:
+        return math.nan
+    se = float(np.std(d, ddof=1)) / math.sqrt(d.size)
+    mean = float(np.mean(d))
+    if se == 0.0:
+        return 0.0 if mean == 0.0 else math.copysign(math.inf, mean)
+    return mean / se
+
+
+def choose(scores: dict[str, float], t_stats: dict[str, float]
+           ) -> tuple[Optional[str], float]:
+    """The fit candidate ('objective@shrinkage') with the lowest held-out score; refused,
+    (None, 0.0), only where no candidate has a finite score or the start values ('start')
+    are better than it by the paired test (:data:`REFUSE_T` standard errors,
+    :func:`paired_t`). A start that scores lower by less than that is no evidence against
+    the fit, which lowered the train bags' residuals: the fit is kept."""
+    fits = {k: v for k, v in scores.items() if k != "start" and math.isfinite(v)}
+    if not fits:
+        return None, 0.0
+    best = min(fits, key=lambda label: (fits[label], label))
+    t = t_stats.get(best, math.nan)
+    if math.isfinite(t) and t > REFUSE_T or t == math.inf:
         return None, 0.0
     obj, s = best.split("@")
     return obj, float(s)
@@ -193,48 +308,68 @@ def _fit_job(args: tuple) -> FitResult:
 def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
                    fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
                    map_fn: MapFn = map,
-                   objectives: Sequence[str] = OBJECTIVES) -> dict[str, CVChoice]:
+                   objectives: Sequence[str] = OBJECTIVES,
+                   accept_shrink: Optional[float] = None,
+                   meter: Optional[Progress] = None) -> dict[str, CVChoice]:
     """Choose, fit and size the noise of each model by cross-validation over the folds.
 
     ``fit_folds[k]`` / ``eval_folds[k]``: fold k's runs prepared for fitting (settling time,
     no stale samples) and for scoring (every truth sample); ``fit_all``: all train runs for
-    the final fit. Returns each model's :class:`CVChoice`.
+    the final fit. ``accept_shrink`` (the user's override): no cross-validation, each model
+    fitted on ``fit_all`` with the first of ``objectives`` and shrunk by it towards its start,
+    its noise sized in-sample. ``meter``: counts the work done (fits, scored folds, noise).
+    Returns each model's :class:`CVChoice`.
     """
+    meter = meter if meter is not None else Progress("", enabled=False)
     k_folds = len(fit_folds)
+    if accept_shrink is not None:
+        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0], accept_shrink,
+                              True, meter)
     if k_folds < 2:
-        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0])
+        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0], meter=meter)
     jobs = []
     for name, spec in models.items():
         for k in range(k_folds):
             train = [r for j in range(k_folds) if j != k for r in fit_folds[j]]
             for obj in objectives:
                 jobs.append((name, k, obj, (train, spec, obj, rate_hz)))
-    results = list(map_fn(_fit_job, [j[3] for j in jobs]))
+    meter.start(f"fits on {k_folds} folds", len(jobs))
+    results = list(meter.count(map_fn(_fit_job, [j[3] for j in jobs])))
     fold_fits: dict[tuple[str, int, str], FitResult] = {
         (name, k, obj): res for (name, k, obj, _), res in zip(jobs, results)}
     choices: dict[str, CVChoice] = {}
     final_jobs = []
+    meter.start("scoring the held-out folds", len(models) * k_folds)
     for name, spec in models.items():
-        scores: dict[str, list[float]] = {"start": []}
+        errs: dict[str, list[np.ndarray]] = {"start": []}
+        dists = []
         for k in range(k_folds):
-            scores["start"].append(held_out_error_pct(spec.start, eval_folds[k], spec.kernel,
-                                                      rate_hz))
+            e, d = fold_windows(spec.start, eval_folds[k], spec.kernel, rate_hz)
+            errs["start"].append(e)
+            dists.append(d)
             for obj in objectives:
                 for s in SHRINKS:
                     p = _shrunk(spec.start, fold_fits[(name, k, obj)], s)
-                    scores.setdefault(f"{obj}@{s:g}", []).append(
-                        held_out_error_pct(p, eval_folds[k], spec.kernel, rate_hz))
-        means = {label: float(np.nanmean(v)) if np.isfinite(v).any() else math.inf
-                 for label, v in scores.items()}
-        chosen, shrink = choose(means)
-        choices[name] = CVChoice(spec.kernel, chosen, shrink, means, chosen is None, None,
-                                 spec.start)
+                    errs.setdefault(f"{obj}@{s:g}", []).append(
+                        fold_windows(p, eval_folds[k], spec.kernel, rate_hz)[0])
+            meter.advance()
+        dist = np.concatenate(dists)
+        pooled = {label: np.concatenate(v) for label, v in errs.items()}
+        scores = {label: window_score_pct(e, dist) for label, e in pooled.items()}
+        t_stats = {label: paired_t(e, pooled["start"]) for label, e in pooled.items()
+                   if label != "start"}
+        chosen, shrink = choose(scores, t_stats)
+        choices[name] = CVChoice(spec.kernel, chosen, shrink, scores, chosen is None, None,
+                                 spec.start, t_stats=t_stats, windows=int(dist.size))
         if chosen is not None:
             final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz)))
-    for (name, _), res in zip(final_jobs, map_fn(_fit_job, [j[1] for j in final_jobs])):
+    meter.start("fits on all train bags", len(final_jobs))
+    for (name, _), res in zip(final_jobs, meter.count(map_fn(_fit_job,
+                                                             [j[1] for j in final_jobs]))):
         c = choices[name]
         c.fit = res
         c.params = _shrunk(models[name].start, res, c.shrink)
+    meter.start("sizing the twist noise", len(models))
     for name, spec in models.items():
         c = choices[name]
         fold_params = []
@@ -247,22 +382,30 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
         (c.variance, c.correlation_s, c.scale_error, c.scale_correlation_s,
          c.coverage_cv) = _cv_noise(
             c.params, fold_params, fit_folds, eval_folds, fit_all, spec.kernel, rate_hz)
+        meter.advance()
     return choices
 
 
 def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
-                   map_fn: MapFn, objective: str) -> dict[str, CVChoice]:
-    """Too little data to cross-validate: each model fitted on all of it with ``objective``,
-    its noise sized on the same data (in-sample), and nothing refused (said in the report)."""
+                   map_fn: MapFn, objective: str, shrink: float = 1.0,
+                   in_sample: bool = False, meter: Optional[Progress] = None
+                   ) -> dict[str, CVChoice]:
+    """Too little data to cross-validate, or the user's ``--accept-fit`` (``in_sample``):
+    each model fitted on all of it with ``objective`` and shrunk by ``shrink`` towards its
+    start, its noise sized on the same data (in-sample), nothing refused (said in the
+    report)."""
     names = list(models)
-    fits = list(map_fn(_fit_job, [(list(fit_all), models[n], objective, rate_hz)
-                                  for n in names]))
+    meter = meter if meter is not None else Progress("", enabled=False)
+    meter.start("fits on all train bags", len(names))
+    fits = list(meter.count(map_fn(_fit_job, [(list(fit_all), models[n], objective, rate_hz)
+                                              for n in names])))
     out = {}
     for name, fit in zip(names, fits):
-        noise = twist_noise(fit.params, fit_all, rate_hz, models[name].kernel)
-        out[name] = CVChoice(models[name].kernel, objective, 1.0, {}, False, fit, fit.params,
+        params = _shrunk(models[name].start, fit, shrink)
+        noise = twist_noise(params, fit_all, rate_hz, models[name].kernel)
+        out[name] = CVChoice(models[name].kernel, objective, shrink, {}, False, fit, params,
                              noise.variance, noise.correlation_s, noise.scale_error,
-                             noise.scale_correlation_s, None)
+                             noise.scale_correlation_s, None, in_sample=in_sample)
     return out
 
 
@@ -323,7 +466,8 @@ def _prepare_job(args: tuple) -> Optional[tuple[Run, Run]]:
 
 
 def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
-                  settings: Optional[NodeSettings] = None, map_fn: MapFn = map
+                  settings: Optional[NodeSettings] = None, map_fn: MapFn = map,
+                  meter: Optional[Progress] = None
                   ) -> tuple[list[list[Run]], list[list[Run]], list[Run]]:
     """The train bags as folds (:func:`fold_pieces`): runs for fitting and for scoring per
     fold, and all train bags' fitting runs (whole bags, for the final fit). A single bag whose
@@ -332,8 +476,10 @@ def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
     folds = fold_pieces(datas)
     pieces = [d for fold in folds for d in fold]
     single = len(datas) == 1
-    prepared = list(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings, single)
-                                          for d in pieces]))
+    meter = meter if meter is not None else Progress("", enabled=False)
+    meter.start("preparing the folds' pieces", len(pieces))
+    prepared = list(meter.count(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings, single)
+                                                      for d in pieces])))
     if any(p is None for p in prepared):
         return [], [], [prepare(datas[0], rate_hz, settle_s, settings)]
     fit_folds, eval_folds, k = [], [], 0
@@ -350,20 +496,29 @@ def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
 def calibrate_bags(datas: Sequence[BagData], base: Parameters,
                    fit: Optional[Sequence[str]] = None, rate_hz: float = 100.0,
                    settle_s: float = 5.0, settings: Optional[NodeSettings] = None,
-                   objective: str = "auto", map_fn: MapFn = map
+                   objective: str = "auto", map_fn: MapFn = map,
+                   accept_shrink: Optional[float] = None, meter: Optional[Progress] = None
                    ) -> tuple[Parameters, dict[str, CVChoice]]:
     """What ``calibrate`` fits: the dynamics model (its ``fit`` names) and the configured
     kinematic baseline (the ``kinematic.*`` names), cross-validated over the train bags;
     ``fit`` None: :func:`calibration.default_fit`. ``objective`` 'auto' tries every one of
-    :data:`OBJECTIVES`. Returns the parameters with each model's chosen values, and the
-    choices (keyed 'dynamics', 'kinematic')."""
+    :data:`OBJECTIVES` (with ``accept_shrink``, the override of :func:`cross_validate`: the
+    first, ``rates``); ``meter`` counts the work. Returns the parameters with each model's
+    chosen values, and the choices (keyed 'dynamics', 'kinematic')."""
     names = list(default_fit(base) if fit is None else fit)
     specs = {kernel: ModelSpec(kernel, base, tuple(n for n in names if model_of(n) == kernel))
              for kernel in ("dynamics", "kinematic")}
     specs = {k: v for k, v in specs.items() if v.names}
     objectives = OBJECTIVES if objective == "auto" else (objective,)
-    folds = prepare_folds(datas, rate_hz, settle_s, settings, map_fn)
-    choices = cross_validate(*folds, specs, rate_hz, map_fn, objectives)
+    fit_folds: list[list[Run]] = []
+    eval_folds: list[list[Run]] = []
+    if accept_shrink is not None:      # no folds needed: the whole bags only
+        fit_all = [prepare(d, rate_hz, settle_s, settings) for d in datas]
+    else:
+        fit_folds, eval_folds, fit_all = prepare_folds(datas, rate_hz, settle_s, settings,
+                                                       map_fn, meter)
+    choices = cross_validate(fit_folds, eval_folds, fit_all, specs, rate_hz, map_fn,
+                             objectives, accept_shrink, meter)
     merged = {n: choices[model_of(n)].params.get(n) for n in names}
     return base.replace(merged), choices
 
@@ -382,14 +537,24 @@ def calibration_report(datas: Sequence[BagData], choices: dict[str, CVChoice],
                      + ([models_report(fits)] if fits else []))
 
 
+IN_SAMPLE_WARNING = ("warning: --accept-fit: the fit is accepted without cross-validation; "
+                     "its twist noise and every figure measured on the train bags are "
+                     "in-sample (on the bags it was fitted to) and say nothing of drives it "
+                     "has not seen")
+
+
 def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[str]:
     """Report lines of a cross-validated calibration: choice, held-out scores, noise."""
-    lines = [f"cross-validation: {folds_note(datas)}"]
+    if any(c.in_sample for c in choices.values()):
+        lines = [IN_SAMPLE_WARNING]
+    else:
+        lines = [f"cross-validation: {folds_note(datas)}"]
     for kernel, c in choices.items():
         lines.append(f"  {c.line(kernel)}")
         if c.scores:
-            lines.append("    held-out mean position error [% of distance]: " + ", ".join(
-                f"{k} {v:.2f}" for k, v in c.scores.items()))
+            lines.append(f"    held-out relative pose error over {SCORE_WINDOW_S:g} s windows "
+                         "[% of distance]: " + ", ".join(
+                             f"{k} {v:.2f}" for k, v in c.scores.items()))
         sd = [math.sqrt(v) for v in c.variance]
         sized = ("chosen so that the twist noise alone holds 95 % of the held-out folds' "
                  "truth samples; with the scale error (sized and its T chosen on the same "
@@ -399,6 +564,7 @@ def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[st
         lines.append(f"    twist noise: sigma v_x {sd[0]:.3f} m/s, v_y {sd[1]:.3f} m/s, omega "
                      f"{math.degrees(sd[5]):.2f} deg/s; drive-long scale error: speed "
                      f"{100 * c.scale_error[0]:.1f} %, yaw rate {100 * c.scale_error[1]:.1f} % "
-                     f"(held out, correlation time {c.scale_correlation_s:.4g} s); twist "
+                     f"({'held out' if c.coverage_cv is not None else 'in-sample'}, "
+                     f"correlation time {c.scale_correlation_s:.4g} s); twist "
                      f"error correlation time {c.correlation_s:.4g} s, " + sized)
     return lines

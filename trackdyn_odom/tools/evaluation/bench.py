@@ -5,6 +5,7 @@ machine; absolute figures depend on the machine.
 """
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -16,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from . import scenarios
-from ..model.models import DynamicsModel, KinematicModel
-from ..model.parameters import Parameters
+from ..simulation import scenarios
+from ...model.models import DynamicsModel, KinematicModel
+from ...model.parameters import Parameters
 
 #: longest random drive of ``bench --hours`` (one hour takes about 15 s here; inputs and rows
 #: are held in memory, 64 bytes per 10 ms step)
@@ -69,6 +70,62 @@ def speed(hours: float = 1.0, rate_hz: float = 100.0, seed: int = 1) -> dict[str
     }
 
 
+#: times the dynamics model of the package on sys.path over saved inputs; written against the
+#: oldest API (models.DynamicsModel, parameters.Parameters) so that earlier checkouts run it too
+_SPEED_PROBE = """
+import json, sys, time
+import numpy as np
+from trackdyn_odom.model.models import DynamicsModel
+from trackdyn_odom.model.parameters import Parameters
+ul, ur = np.load(sys.argv[1]), np.load(sys.argv[2])
+m = DynamicsModel(Parameters(), 100.0)
+m.run(ul[:10], ur[:10])          # compile or load outside the timing
+best = float("inf")
+for _ in range(int(sys.argv[3])):
+    m.reset()
+    t0 = time.perf_counter()
+    m.run(ul, ur)
+    best = min(best, time.perf_counter() - t0)
+print(json.dumps({"steps_per_s": ul.size / best, "substeps": m.counters["substeps"]}))
+"""
+
+
+def speed_against(other: Path, hours: float = 0.25, rounds: int = 3,
+                  rate_hz: float = 100.0) -> dict[str, Any]:
+    """Dynamics steps/s of this package against the package in the source tree ``other`` (an
+    earlier checkout), on the same random drive, each in a fresh process with its own empty
+    numba cache, alternately ``rounds`` times (best of each): the same run, so the ratio holds
+    on a noisy machine. ``other`` is put first on PYTHONPATH; the NUMBA_/GLIBC_ variables of
+    this process pass to both alike."""
+    other = Path(other).resolve()
+    if not (other / "trackdyn_odom" / "model" / "models.py").is_file():
+        raise ValueError(f"{other} holds no trackdyn_odom source tree")
+    here = Path(__file__).resolve().parents[3]
+    _, ul, ur = scenarios.random_steps(hours * 3600.0, rate_hz, seed=1)
+    best = {"this": 0.0, "other": 0.0}
+    substeps = {}
+    with tempfile.TemporaryDirectory(prefix="trackdyn_bench_against_") as tmp:
+        np.save(f"{tmp}/ul.npy", ul)
+        np.save(f"{tmp}/ur.npy", ur)
+        for _ in range(rounds):
+            for label, tree in (("this", here), ("other", other)):
+                path = os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")])
+                env = dict(os.environ, TRACKDYN_ODOM_CACHE_DIR=f"{tmp}/cache_{label}",
+                           PYTHONPATH=path)
+                env.pop("NUMBA_CACHE_DIR", None)
+                res = subprocess.run([sys.executable, "-c", _SPEED_PROBE, f"{tmp}/ul.npy",
+                                      f"{tmp}/ur.npy", "2"], env=env, cwd=tree, check=True,
+                                     capture_output=True, text=True)
+                got = json.loads(res.stdout.strip().splitlines()[-1])
+                best[label] = max(best[label], got["steps_per_s"])
+                substeps[label] = got["substeps"]
+    return {"other_tree": str(other), "input": f"{hours:g} h of random steps at {rate_hz:g} Hz "
+            f"({ul.size} steps), best of {rounds} alternating fresh processes",
+            "this_steps_per_s": round(best["this"]), "other_steps_per_s": round(best["other"]),
+            "this_over_other": round(best["this"] / best["other"], 3),
+            "this_substeps": substeps["this"], "other_substeps": substeps["other"]}
+
+
 def start_times() -> dict[str, float]:
     """Import + loading every kernel the node steps with [s] in a fresh interpreter, with an
     empty cache (a first start: numba compiles) and then with the cache that run built."""
@@ -110,9 +167,9 @@ def accuracy(fine_factor: int = 50, rate_hz: float = 100.0) -> dict[str, Any]:
 def replay_speed(minutes: float = 10.0) -> dict[str, Any]:
     """Offline replay of a ``minutes`` long 50 Hz bag (random steps, ground truth at 20 Hz),
     bag reading included, against real time."""
-    from .bagio import read_bag
-    from .evaluation import replay, report
-    from .scenario_bags import Noise, write_scenario_bag
+    from ..io.bagio import read_bag
+    from ..metrics.replay import replay, report
+    from ..simulation.scenario_bags import Noise, write_scenario_bag
 
     params = Parameters()
     with tempfile.TemporaryDirectory(prefix="trackdyn_bench_bag_") as tmp:
@@ -132,9 +189,9 @@ def replay_speed(minutes: float = 10.0) -> dict[str, Any]:
 
 def calibration_speed(minutes: float = 5.0) -> dict[str, Any]:
     """Calibrating K, kappa, f, phi on one ``minutes`` long 50 Hz drive with ground truth."""
-    from .bagio import read_bag
-    from .calibration import calibrate, prepare
-    from .scenario_bags import write_scenario_bag
+    from ..io.bagio import read_bag
+    from ..fitting.calibration import calibrate, prepare
+    from ..simulation.scenario_bags import write_scenario_bag
 
     truth = Parameters().replace({"terrain.lateral_shear_ratio": 0.5,
                                   "terrain.shear_modulus_m": 0.03})
@@ -155,8 +212,8 @@ def scale_error_cost(seconds: float = 120.0, repeats: int = 3) -> dict[str, Any]
     """The node's stepping (both models and their covariances, 50 Hz inputs, a timer call per
     20 ms) over ``seconds`` of driving, without and with a calibrated scale error (σ_v 0.05,
     σ_ω 0.2: the yaw rate's carried at 61 values), best of ``repeats``, in the same run."""
-    from ..model.parameters import NodeSettings
-    from ..model.stepping import NS, FixedRateStepper
+    from ...model.parameters import NodeSettings
+    from ...model.stepping import NS, FixedRateStepper
 
     def run(scale: tuple[float, float]) -> float:
         st = FixedRateStepper(Parameters(), 100.0, 0.5,
@@ -179,7 +236,8 @@ def scale_error_cost(seconds: float = 120.0, repeats: int = 3) -> dict[str, Any]
             "ratio": round(scaled / plain, 3)}
 
 
-def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, Any]:
+def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
+                   against: Path | None = None) -> dict[str, Any]:
     """All offline figures as one JSON-ready dict (the node's CPU and latency are measured by
     :func:`trackdyn_odom.ros.bench.node_load`, which needs rclpy)."""
     import numba
@@ -195,6 +253,8 @@ def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True) -> dict[str, 
     report["replay"] = replay_speed()
     report["calibration"] = calibration_speed()
     report["stepping_with_scale_error"] = scale_error_cost()
+    if against is not None:
+        report["speed_against"] = speed_against(against, min(hours, 0.25))
     if accuracy_runs:
         report["accuracy_vs_50x_finer"] = accuracy()
     return report

@@ -13,7 +13,7 @@ from typing import Iterable, Optional
 
 import numpy as np
 
-from ..model.gyro import yaw_rate_of
+from ...model.gyro import yaw_rate_of
 
 NS = 1_000_000_000
 
@@ -163,6 +163,21 @@ class Samples:
 
     t_ns: np.ndarray
     u_mps: np.ndarray
+
+    def held(self, at_ns: np.ndarray, timeout_ns: Optional[int] = None) -> np.ndarray:
+        """Zero-order hold: the newest speed [m/s] at or before each of ``at_ns`` [ns] (n,).
+
+        Without ``timeout_ns`` a time before the first sample gets the first speed; with it,
+        NaN where no sample is fresh (none yet, or the newest older than ``timeout_ns``): the
+        node's rule for the speeds the gyro's bias is learned against. No samples: NaN."""
+        if self.u_mps.size == 0:
+            return np.full(np.shape(at_ns), np.nan)
+        i = np.searchsorted(self.t_ns, at_ns, side="right") - 1
+        ic = np.clip(i, 0, self.u_mps.size - 1)
+        if timeout_ns is None:
+            return self.u_mps[ic]
+        fresh = (i >= 0) & (at_ns - self.t_ns[ic] <= timeout_ns)
+        return np.where(fresh, self.u_mps[ic], np.nan)
 
 
 @dataclass
@@ -361,7 +376,7 @@ def read_bag(path: str | Path, input_topics: tuple[str, str] = ("left_sprocket_s
     one line.
     """
     if max_speed_mps is None:
-        from ..model.parameters import NODE_SPEC_BY_NAME
+        from ...model.parameters import NODE_SPEC_BY_NAME
 
         max_speed_mps = float(NODE_SPEC_BY_NAME["max_track_speed_mps"].default)
     if truth_stamp not in ("header", "log"):

@@ -40,16 +40,19 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from ..model.models import DynamicsModel, KinematicModel
-from ..model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
-from ..model.stepping import NS
-from .bagio import BagData, BagError, Samples, Truth, teleport
-from .calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
-                          model_at_truth, objective_cost, prepare, run_rows, scaled_residuals)
-from .evaluation import path_length
+from ...model.models import DynamicsModel, KinematicModel
+from ...model.parameters import NODE_SPEC_BY_NAME, NodeSettings, Parameters
+from ...model.stepping import NS
+from ..io.bagio import BagData, BagError, Samples, Truth, teleport
+from ..fitting.calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
+                                   model_at_truth, objective_cost, prepare, run_model, run_rows,
+                                   scaled_residuals)
+from ..fitting.latency import estimate_truth_delay_s, shift_truth
+from ..metrics.replay import path_length
 
-__all__ = ["AdaptSettings", "Adapter", "Outcome", "WindowBuffer", "outage_replay",
-           "outage_metrics", "outage_report", "parse_outage", "refit", "refit_models"]
+__all__ = ["AdaptSettings", "Adapter", "NEW_FRAME_REFERENCES", "Outcome", "WindowBuffer",
+           "confirm", "outage_replay", "outage_metrics", "outage_report", "parse_outage",
+           "reference_lag_s", "refit", "refit_models", "significance"]
 
 
 def _node_default(name: str) -> Any:
@@ -75,6 +78,18 @@ class AdaptSettings:
     dynamics_fit: tuple[str, ...] = DEFAULT_FIT
     kinematic_fit: Optional[tuple[str, ...]] = None   # default: the baseline's own set
     reference: str = _node_default("adapt_reference")     # pose | gyro | both
+    #: a set that passed its window is switched in only once it is also better on this much
+    #: reference that came after its window [s] (0: at once, as before)
+    confirm_s: float = 5.0
+    #: estimate the pose reference's lag behind the wheel speeds in each window and remove it
+    #: (the median over the last ``lag_history`` windows) before fitting and scoring
+    remove_lag: bool = True
+    max_lag_s: float = 1.0
+    lag_history: int = 12
+    #: the least relative cost drop, on the held-out part and on the later reference, that
+    #: counts as better: the harmful walks on long drives were 0.1-5 % steps, a changed
+    #: terrain is a 50-90 % drop (set from those, not tuned on a drive; README, long drives)
+    min_improvement: float = 0.1
 
     @classmethod
     def from_node(cls, cfg: NodeSettings) -> "AdaptSettings":
@@ -99,6 +114,23 @@ class Outcome:
     cost_before: float = math.nan
     cost_after: float = math.nan
     values: dict[str, float] = field(default_factory=dict)
+    #: passed every test on its window; ``params`` is the candidate, switched in once it is
+    #: confirmed on later reference (:attr:`AdaptSettings.confirm_s`)
+    pending: bool = False
+    fitted_to_ns: int = 0                  # the end of the window the set was fitted on
+    #: this window's estimate of the reference's lag [s] (None: not determined), and the lag
+    #: removed from the window (the median of the recent estimates)
+    lag_s: Optional[float] = None
+    lag_removed_s: float = 0.0
+    #: the decision on the previous candidate taken in the same period, before this fit
+    confirmation: Optional["Outcome"] = None
+    #: no fit this period: the last candidate still waits for later reference
+    waiting: bool = False
+
+
+#: consistent reference poses in a row, each a jump from the window's reference, after which
+#: their place is taken as a new reference frame (10: 1 s of a 10 Hz reference)
+NEW_FRAME_REFERENCES = 10
 
 
 class WindowBuffer:
@@ -116,6 +148,12 @@ class WindowBuffer:
         self._ref: deque = deque()
         self._gyro: deque = deque()
         self.rejected_reference = 0
+        #: poses refused as a jump from the window's reference that agree with each other:
+        #: the start of a new frame if :data:`NEW_FRAME_REFERENCES` of them come in a row
+        self._jumped: list[tuple[int, float, float, float]] = []
+        self.frame_changes = 0
+        #: (time [ns], jump [m]) of the last new frame taken, or None
+        self.last_frame_change: Optional[tuple[int, float]] = None
 
     def add_gyro(self, t_ns: int, w_radps: float) -> None:
         if math.isfinite(w_radps) and (not self._gyro or int(t_ns) > self._gyro[-1][0]):
@@ -133,12 +171,33 @@ class WindowBuffer:
         if not (math.isfinite(x_m) and math.isfinite(y_m) and math.isfinite(yaw_rad)):
             self.rejected_reference += 1
             return False
+        pose = (t_ns, float(x_m), float(y_m), float(yaw_rad))
         if self._ref:
             t0, x0, y0, _ = self._ref[-1]
             if teleport((t_ns - t0) / NS, math.hypot(x_m - x0, y_m - y0), self.max_speed_mps):
-                self.rejected_reference += 1          # out of order, or a teleport
-                return False
-        self._ref.append((t_ns, float(x_m), float(y_m), float(yaw_rad)))
+                # out of order, or a teleport: refused, unless it is the N-th pose in a row
+                # at a new place that the others agree with (a datum change, a relocalised
+                # map): that place is then the new frame, else the adaptation would stay
+                # frozen for jump / max_speed seconds (9 h for 1000 km)
+                in_order = t_ns > t0
+                if in_order:
+                    if self._jumped:
+                        tj, xj, yj, _ = self._jumped[-1]
+                        if teleport((t_ns - tj) / NS, math.hypot(x_m - xj, y_m - yj),
+                                    self.max_speed_mps):
+                            self._jumped.clear()      # not consistent: a new candidate
+                    self._jumped.append(pose)
+                if not in_order or len(self._jumped) < NEW_FRAME_REFERENCES:
+                    self.rejected_reference += 1
+                    return False
+                jump_m = math.hypot(self._jumped[0][1] - x0, self._jumped[0][2] - y0)
+                self._ref.clear()          # the old frame's poses cannot be mixed with these
+                self._ref.extend(self._jumped[:-1])
+                self._jumped.clear()
+                self.frame_changes += 1
+                self.last_frame_change = (t_ns, jump_m)
+        self._jumped.clear()
+        self._ref.append(pose)
         self._trim(t_ns)
         return True
 
@@ -150,6 +209,7 @@ class WindowBuffer:
 
     def clear_reference(self) -> None:
         self._ref.clear()
+        self._jumped.clear()
 
     def reference_span_s(self) -> float:
         """Seconds of reference in the window (the gyro's with ``reference: gyro``; with
@@ -236,7 +296,14 @@ def _value(params: Parameters, name: str) -> float:
 
 def significance(r_old: np.ndarray, r_new: np.ndarray) -> float:
     """How many standard errors the mean per-residual improvement r_old² − r_new² lies above
-    zero (a paired test; +inf for an exact, positive improvement)."""
+    zero (a paired test; +inf for an exact, positive improvement).
+
+    Neighbouring residuals are correlated (a 5-10 Hz, lagged reference), so this overstates
+    the evidence for small changes; it is kept as it is because the remedies measured were
+    too weak where a change is real (the method of batch means over 10 slices gave 1.6-2.0
+    standard errors for a 10x cost drop after a terrain switch). Small changes are stopped by
+    :attr:`AdaptSettings.min_improvement` and the confirmation on later reference instead.
+    """
     d = r_old ** 2 - r_new ** 2
     if d.size < 2:
         return 0.0
@@ -244,6 +311,16 @@ def significance(r_old: np.ndarray, r_new: np.ndarray) -> float:
     if sd == 0.0:
         return math.inf if mean > 0 else 0.0
     return mean / (sd / math.sqrt(d.size))
+
+
+def _improvement(current: Parameters, candidate: Parameters, run: Run, rate_hz: float,
+                 kind: str, settings: AdaptSettings) -> tuple[float, float, float]:
+    """(cost of ``current``, cost of ``candidate``, :func:`significance` of the improvement)
+    on ``run``."""
+    goal = settings.fit_objective
+    r_cur = scaled_residuals(current, [run], rate_hz, kind, goal)
+    r_new = scaled_residuals(candidate, [run], rate_hz, kind, goal)
+    return float(np.sum(r_cur ** 2)), float(np.sum(r_new ** 2)), significance(r_cur, r_new)
 
 
 def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
@@ -291,21 +368,30 @@ def refit(window: BagData, current: Parameters, model: str, rate_hz: float,
         return Outcome(model, False, f"bounded set not usable: {exc}", current)
     out = Outcome(model, False, "", current, fit.cost_before, cost_after, values)
     kept = f" ({', '.join(held)} kept)" if held else ""
-    sig = significance(
-        scaled_residuals(current, [held_out], rate_hz, kind, settings.fit_objective),
-        scaled_residuals(candidate, [held_out], rate_hz, kind, settings.fit_objective)) \
-        if math.isfinite(cost_after) else 0.0
+    held_cur, held_new, sig = _improvement(current, candidate, held_out, rate_hz, kind,
+                                           settings)
+    if not math.isfinite(cost_after):
+        sig = 0.0
+    held_gain = 1.0 - held_new / max(held_cur, 1e-300)
     if not (math.isfinite(cost_after) and cost_after < fit.cost_before * (1 - 1e-3)):
         out.reason = "does not lower the window cost" + kept
     elif not sig >= settings.min_significance:
         out.reason = (f"not a significant improvement on the window's recent, held-out part "
                       f"({sig:.1f} standard errors, {settings.min_significance:g} needed)"
                       + kept)
+    elif not held_gain >= settings.min_improvement:
+        out.reason = (f"too small an improvement on the window's recent, held-out part "
+                      f"({100 * held_gain:.1f} %, {100 * settings.min_improvement:g} % needed)"
+                      + kept)
     elif weak:
         out.reason = f"ill-conditioned: {', '.join(weak)} not determined by the window"
     elif not all(math.isfinite(v) and BOUNDS[n][0] <= v <= BOUNDS[n][1]
                  for n, v in values.items()):
         out.reason = "a value outside its fit range"
+    elif settings.confirm_s > 0:
+        out.pending, out.params = True, candidate
+        out.reason = (f"passed its window; to be confirmed on {settings.confirm_s:g} s of later "
+                      "reference" + kept)
     else:
         out.accepted, out.reason, out.params = True, "accepted" + kept, candidate
     return out
@@ -323,14 +409,123 @@ def _on_bound(name: str, value: float) -> bool:
     return value - lo < 1e-3 * (hi - lo) or hi - value < 1e-3 * (hi - lo)
 
 
+def reference_lag_s(window: BagData, params: Parameters, rate_hz: float,
+                    max_lag_s: float = 1.0) -> Optional[float]:
+    """The window's pose reference's lag behind its wheel speeds [s], or None if the window
+    cannot tell (too little turning, weak correlation).
+
+    The reference's yaw rate is aligned with the dynamics model's (``params``) on the wheel
+    speeds' clock, by :func:`.latency.estimate_truth_delay_s` (the model's yaw rate standing
+    in for a gyro): the model includes the vehicle's own yaw response, which the kinematic
+    yaw rate does not, so what is left is the reference's latency (plus the model's error in
+    that response).
+    """
+    try:
+        run = prepare(window, rate_hz, settle_s=0.0)
+    except BagError:
+        return None
+    rows = run_model(params, run, rate_hz, "dynamics")
+    fresh = np.ones(run.ul.size, dtype=bool)
+    fresh[run.stale_steps] = False
+    dt_ns = int(round(NS / rate_hz))
+    # row k is the state after the step that ends at step starts[k] + 1
+    t_ns = run.t_start_ns + (run.starts[:-1] + 1) * dt_ns
+    model_rate = Samples(t_ns[fresh].astype(np.int64), rows[fresh, 5])
+    return estimate_truth_delay_s(dataclasses.replace(window, gyro=model_rate),
+                                  max_delay_s=max_lag_s, reference="gyro")
+
+
+def confirm(window: BagData, pending: Outcome, current: Parameters, anchor: Parameters,
+            rate_hz: float, settings: AdaptSettings) -> Optional[Outcome]:
+    """Decide on a candidate (``pending``) on the reference that came after the window it was
+    fitted on — data the fit never saw, later in time, so a set that only fitted its window's
+    noise or a passing disturbance fails here. Accepted if on that part its cost is lower
+    than the set in use's by at least ``min_improvement`` (relative), significantly
+    (:func:`significance`, ``min_significance``), and
+    no higher a cost than the calibrated set (``anchor``): a drift away from the calibration
+    must keep paying. None while there is not yet ``confirm_s`` of such reference."""
+    model = pending.model
+    kind = "dynamics" if model == "dynamics" else "kinematic"
+    out = Outcome(model, False, "", current, values=dict(pending.values),
+                  fitted_to_ns=pending.fitted_to_ns)
+    try:
+        run = prepare(window, rate_hz, settings.settle_s)
+    except BagError:
+        return None
+    after_s = (pending.fitted_to_ns - run.t_start_ns) / NS
+    later = run.t_s > after_s
+    if run.t_s[0] > after_s:
+        out.reason = "not confirmed: its window has left the buffer (reference lost)"
+        return out
+    # (the time passed, not the truth's span: a 5-10 Hz reference never spans it exactly)
+    if (int(window.end_ns) - pending.fitted_to_ns) / NS < settings.confirm_s or later.sum() < 5:
+        return None
+    part = _part(run, later)
+    goal = settings.fit_objective
+    cost_cur, cost_new, sig = _improvement(current, pending.params, part, rate_hz, kind,
+                                           settings)
+    cost_anchor = cost_cur if anchor == current else \
+        objective_cost(anchor, [part], rate_hz, kind, goal)
+    out.cost_before, out.cost_after = cost_cur, cost_new
+    if not math.isfinite(cost_new):
+        sig = 0.0
+    span = f"{run.t_s[-1] - after_s:.1f} s of later reference"
+    if not (math.isfinite(cost_new) and cost_new < cost_cur * (1.0 - settings.min_improvement)):
+        out.reason = (f"not confirmed: no lower cost on {span} by "
+                      f"{100 * settings.min_improvement:g} % (min_improvement)")
+    elif not sig >= settings.min_significance:
+        out.reason = (f"not confirmed: not a significant improvement on {span} ({sig:.1f} "
+                      f"standard errors, {settings.min_significance:g} needed)")
+    elif not cost_new <= cost_anchor:
+        out.reason = f"not confirmed: worse than the calibrated set on {span}"
+    else:
+        out.accepted, out.params = True, pending.params
+        out.reason = f"accepted: confirmed on {span} ({sig:.1f} standard errors)"
+    return out
+
+
 def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
-                 settings: AdaptSettings, anchors: Optional[dict[str, Parameters]] = None
-                 ) -> dict[str, Outcome]:
-    """:func:`refit` of every model (a module-level function: the node runs it in a worker
-    process, so that the fit never blocks its stepping timer); ``anchors``: each model's
-    calibrated set (default: the sets in use)."""
-    return {m: refit(window, p, m, rate_hz, settings, (anchors or {}).get(m))
-            for m, p in params.items()}
+                 settings: AdaptSettings, anchors: Optional[dict[str, Parameters]] = None,
+                 pending: Optional[dict[str, Optional[Outcome]]] = None,
+                 lags_s: Sequence[float] = ()) -> dict[str, Outcome]:
+    """One period of the adaptation on ``window`` (a module-level function: the node runs it
+    in a worker process, so that it never blocks the stepping timer).
+
+    For each model: the reference's lag is estimated and removed (``remove_lag``; the median
+    of ``lags_s``, the recent windows' estimates, and this one's); a ``pending`` candidate is
+    decided on the reference after its window (:func:`confirm`, the Outcome's
+    ``confirmation``); then :func:`refit`, from the confirmed set if there is one.
+    ``anchors``: each model's calibrated set (default: the sets in use).
+    """
+    lag: Optional[float] = None
+    removed = 0.0
+    if settings.remove_lag and settings.reference == "pose" and params:
+        # the dynamics model's yaw rate (of the dynamics set; a Parameters holds both)
+        lag = reference_lag_s(window, params.get("dynamics") or next(iter(params.values())),
+                              rate_hz, settings.max_lag_s)
+        recent = [*lags_s, lag] if lag is not None else list(lags_s)
+        removed = float(np.median(recent)) if recent else 0.0
+        window = shift_truth(window, removed)
+    out = {}
+    for m, p in params.items():
+        anchor = (anchors or {}).get(m) or p
+        conf = None
+        cand = (pending or {}).get(m)
+        if cand is not None:
+            conf = confirm(window, cand, p, anchor, rate_hz, settings)
+            if conf is not None and conf.accepted:
+                p = conf.params
+        if cand is not None and conf is None:
+            # still waiting for later reference: no new fit until this one is decided
+            res = Outcome(m, False, "waiting for later reference to confirm the last fit", p,
+                          waiting=True)
+        else:
+            res = refit(window, p, m, rate_hz, settings, anchor)
+            res.fitted_to_ns = int(window.end_ns)
+            res.confirmation = conf
+        res.lag_s, res.lag_removed_s = lag, removed
+        out[m] = res
+    return out
 
 
 class Adapter:
@@ -349,6 +544,10 @@ class Adapter:
         self.last: dict[str, Optional[Outcome]] = {m: None for m in models}
         self.last_accept_ns: dict[str, Optional[int]] = {m: None for m in models}
         self.next_fit_ns: Optional[int] = None
+        #: candidates that passed their window, waiting for later reference
+        self.pending: dict[str, Optional[Outcome]] = {m: None for m in models}
+        #: the recent windows' estimates of the reference's lag [s]
+        self.lags_s: deque = deque(maxlen=max(1, settings.lag_history))
 
     def due(self, now_ns: int) -> bool:
         """A fit is due: a period has passed and the window holds enough reference."""
@@ -368,9 +567,16 @@ class Adapter:
         window = self.take_window(now_ns)
         if window is None:
             return {}
-        outcomes = refit_models(window, self.params, self.rate_hz, self.settings, self.anchor)
+        outcomes = refit_models(window, self.params, self.rate_hz, self.settings, self.anchor,
+                                self.pending, list(self.lags_s))
         self.apply(outcomes, now_ns)
         return outcomes
+
+    @property
+    def lag_s(self) -> float:
+        """The reference's lag removed from the windows now [s] (median of the recent
+        estimates; 0 before any)."""
+        return float(np.median(self.lags_s)) if self.lags_s else 0.0
 
     def merged(self) -> Parameters:
         """The current set: the dynamics model's parameters with the baseline's section."""
@@ -383,14 +589,27 @@ class Adapter:
         return dyn.replace({f"kinematic.{k}": v for k, v in vars(kin.kinematic).items()})
 
     def apply(self, outcomes: dict[str, Outcome], now_ns: int) -> None:
+        """Take one period's outcomes (:func:`refit_models`): confirmed candidates switch in,
+        new candidates wait, rejections are counted."""
+        lag = next((o.lag_s for o in outcomes.values() if o.lag_s is not None), None)
+        if lag is not None:
+            self.lags_s.append(lag)
         for m, out in outcomes.items():
-            self.last[m] = out
-            if out.accepted:
-                self.params[m] = out.params
-                self.accepted[m] += 1
-                self.last_accept_ns[m] = now_ns
-            else:
-                self.rejected[m] += 1
+            for o in (out.confirmation, out):
+                if o is None or o.waiting:
+                    continue
+                self.last[m] = o
+                if o.accepted:
+                    self.params[m] = o.params
+                    self.accepted[m] += 1
+                    self.last_accept_ns[m] = now_ns
+                    self.pending[m] = None
+                elif o.pending:
+                    self.pending[m] = o
+                else:
+                    self.rejected[m] += 1
+                    if o is out.confirmation:
+                        self.pending[m] = None
 
 
 # -- offline twin ------------------------------------------------------------------------------
@@ -421,8 +640,8 @@ def outage_replay(data: BagData, fixed: Parameters, rate_hz: float, settings: Ad
     log: list[dict[str, Any]] = []
     gyro = None
     if data.gyro is not None:
-        from ..model.parameters import NodeSettings
-        from .gyroaid import corrected_gyro, gyro_per_row, imu_rows
+        from ...model.parameters import NodeSettings
+        from ..fitting.gyroaid import corrected_gyro, gyro_per_row, imu_rows
 
         node = NodeSettings()
         g_t, g_w, _ = corrected_gyro(data, node, gyro_scale)
@@ -479,7 +698,7 @@ def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
             if gyro is None:
                 run_rows(model, run, row, stop, outs[m])
             else:
-                from .gyroaid import observed_rows
+                from ..fitting.gyroaid import observed_rows
 
                 observed_rows(model, run, row, stop, outs[m], gyro[2], rate_hz)
         row = stop
@@ -510,21 +729,24 @@ def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
                 # a gap, not one per period it spans)
                 t_fit += period_ns * ((now - t_fit) // period_ns + 1)
                 outcomes = {}
-            for m, out in outcomes.items():
-                if out.accepted:
-                    models[m].set_parameters(out.params)
-                log.append({"t_s": round((now - first) / NS, 2), "model": m,
-                            "accepted": out.accepted, "reason": out.reason,
-                            "cost_before": _num(out.cost_before),
-                            "cost_after": _num(out.cost_after),
-                            "values": {k: float(f"{v:.6g}")
-                                       for k, v in out.values.items()}})
+            for m, res in outcomes.items():
+                for stage, out in (("confirm", res.confirmation), ("fit", res)):
+                    if out is None or out.waiting:
+                        continue
+                    if out.accepted:
+                        models[m].set_parameters(out.params)
+                    log.append({"t_s": round((now - first) / NS, 2), "model": m,
+                                "stage": stage, "accepted": out.accepted,
+                                "pending": out.pending, "reason": out.reason,
+                                "cost_before": _num(out.cost_before),
+                                "cost_after": _num(out.cost_after),
+                                "lag_removed_s": round(res.lag_removed_s, 3),
+                                "values": {k: float(f"{v:.6g}")
+                                           for k, v in out.values.items()}})
     if gyro is not None:
-        from ..model.gyro import fused_rows
+        from ..fitting.gyroaid import fused_run_rows
 
-        moving = np.ones(n, dtype=bool)
-        moving[run.stale_steps] = False
-        outs = {m: fused_rows(r, gyro[2], dt_ns / NS, moving=moving) for m, r in outs.items()}
+        outs = {m: fused_run_rows(r, run, gyro[2], rate_hz) for m, r in outs.items()}
     return outs, log
 
 
@@ -616,7 +838,8 @@ def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: A
         log = replayed["log"]
         out["adaptation"] = {
             m: {"accepted": sum(1 for e in log if e["model"] == m and e["accepted"]),
-                "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]),
+                "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]
+                                and not e["pending"]),
                 "values": next((e["values"] for e in reversed(log)
                                 if e["model"] == m and e["accepted"]), {})}
             for m in ("dynamics", "kinematic", "dynamics_imu")

@@ -12,6 +12,10 @@ from pathlib import Path
 
 PACKAGE = "trackdyn_odom"
 _HERE = Path(__file__).resolve().parent
+#: the source checkout (or site-packages) that holds the trackdyn_odom package
+_CHECKOUT = _HERE.parents[2]
+#: files shipped inside the package: tools/simulation/data
+_DATA = _HERE.parent / "simulation" / "data"
 
 
 def _share_dirs() -> list[Path]:
@@ -33,7 +37,7 @@ def _share_dirs() -> list[Path]:
 def config_path(name: str = "sand.yaml") -> Path:
     """Path of a bundled parameter file, e.g. ``config_path("sand.yaml")``."""
     candidates = [d / "config" / name for d in _share_dirs()] + \
-        [_HERE.parents[1] / "config" / name]
+        [_CHECKOUT / "config" / name]
     for c in candidates:
         if c.is_file():
             return c
@@ -44,7 +48,7 @@ def config_path(name: str = "sand.yaml") -> Path:
 def bag_path(name: str) -> Path:
     """Directory of a bundled bag, e.g. ``bag_path("peer_tracked/general")``."""
     candidates = [d / "bags" / name for d in _share_dirs()] + \
-        [_HERE.parents[1] / "test" / "data" / name]
+        [_CHECKOUT / "test" / "data" / name]
     for c in candidates:
         if (c / "metadata.yaml").is_file():
             return c
@@ -53,8 +57,8 @@ def bag_path(name: str) -> Path:
 
 
 def data_path(name: str) -> Path:
-    """Path of a file shipped inside the package (``trackdyn_odom/data``)."""
-    path = _HERE / "data" / name
+    """Path of a file shipped inside the package (``trackdyn_odom/tools/simulation/data``)."""
+    path = _DATA / name
     if not path.is_file():
         raise FileNotFoundError(f"bundled data file {name!r} not found in {path.parent}")
     return path
