@@ -372,42 +372,6 @@ def test_a_candidate_is_switched_in_only_if_later_reference_confirms_it(switch_b
     assert gone is not None and not gone.accepted and "left the buffer" in gone.reason
 
 
-def test_an_accepted_set_that_stops_paying_goes_back_to_the_calibrated_set(switch_bag):
-    """Issue 22 item 3: on the reference since the set in use was accepted, the calibrated set
-    is compared with it; where the calibrated set costs less, the node goes back to it. A set
-    that is better there (a real change of terrain) stays."""
-    from trackdyn_odom.tools.adaptation.adapt import Outcome, recheck
-
-    path, truth_params = switch_bag
-    data = read_bag(path)
-    window = _head(data, 50.0)
-    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
-    wrong = truth_params.replace({"terrain.lateral_shear_ratio": 1.2})
-    s = AdaptSettings()
-    since = first + int(30.0 * NS)
-    back = recheck(window, wrong, truth_params, since, "dynamics", 100.0, s)
-    assert back is not None and back.accepted and back.reverted
-    assert back.params == truth_params and back.cost_after < back.cost_before
-    assert "reverted to the calibrated set" in back.reason
-    # the set in use is the better one on the later reference: it stays
-    assert recheck(window, truth_params, wrong, since, "dynamics", 100.0, s) is None
-    # less than confirm_s of reference since it was accepted: no verdict yet
-    assert recheck(window, wrong, truth_params, first + int(47.0 * NS), "dynamics", 100.0,
-                   s) is None
-    # the set in use is the calibrated set: nothing to compare
-    assert recheck(window, truth_params, truth_params, since, "dynamics", 100.0, s) is None
-    # the Adapter switches back, counts it and forgets when the set was accepted
-    adapter = Adapter(wrong, 100.0, s, models=("dynamics",))
-    adapter.anchor = {"dynamics": truth_params}
-    adapter.in_use_since_ns["dynamics"] = since
-    back.decided_ns = int(window.end_ns)
-    adapter.apply({"dynamics": Outcome("dynamics", False, "no gain", truth_params,
-                                       recheck=back)}, int(window.end_ns))
-    assert adapter.params["dynamics"] == truth_params
-    assert adapter.reverted["dynamics"] == 1 and adapter.accepted["dynamics"] == 0
-    assert adapter.in_use_since_ns["dynamics"] is None
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     "warthog_0729",

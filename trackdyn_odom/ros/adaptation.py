@@ -105,7 +105,7 @@ class OnlineAdaptation:
                 outcomes = {}
             self.adapter.apply(outcomes, now_ns)
             for model, res in outcomes.items():
-                for out in (res.recheck, res.confirmation, res):
+                for out in (res.confirmation, res):
                     if out is not None and out.accepted:
                         target = self._stepper.dynamics if model == "dynamics" \
                             else self._stepper.kinematic
@@ -139,8 +139,7 @@ class OnlineAdaptation:
         self._future = self._pool.submit(refit_models, window, dict(self.adapter.params),
                                          self._cfg.rate_hz, self.adapter.settings,
                                          dict(self.adapter.anchor), dict(self.adapter.pending),
-                                         list(self.adapter.lags_s),
-                                         dict(self.adapter.in_use_since_ns))
+                                         list(self.adapter.lags_s))
 
     # -- diagnostics, service, shutdown ------------------------------------------------------
     def warnings(self, now_ns: int) -> list[str]:
@@ -156,7 +155,6 @@ class OnlineAdaptation:
             since = self.adapter.last_accept_ns[model]
             out[f"adapt_{model}_accepted"] = str(self.adapter.accepted[model])
             out[f"adapt_{model}_rejected"] = str(self.adapter.rejected[model])
-            out[f"adapt_{model}_reverted"] = str(self.adapter.reverted[model])
             out[f"adapt_{model}_since_accept_s"] = "never" if since is None \
                 else f"{(now_ns - since) / NS:.1f}"
             if last is not None:

@@ -17,13 +17,7 @@ A new set is accepted only if it does no harm:
   standard errors above zero (a paired test: a 0.1–1 % lower cost on a noisy window is not an
   improvement; on the Warthog drives accepting those made the values random-walk);
 * it is well conditioned (every fitted parameter excited, finite uncertainty; a parameter the
-  window does not determine keeps its current value) and lies inside its fit range;
-* it keeps paying (``recheck``): every period after it was accepted, the set in use and the
-  calibrated set are compared on the reference that came since (data neither its fit nor its
-  confirmation saw), and where the calibrated set costs less there the node goes back to it
-  (:func:`recheck`). An update was judged on seconds of data; an outage lasts minutes, and on
-  a vehicle whose effective tread drifts within a drive an update that won its seconds can lose
-  the next minutes (marmotte, README "Long drives").
+  window does not determine keeps its current value) and lies inside its fit range.
 
 Else the old set stays and the rejection is counted with its reason. The reference never moves the
 odometry: accepted sets switch in at a step boundary and the pose carries on (fusing is
@@ -96,10 +90,6 @@ class AdaptSettings:
     #: counts as better: the harmful walks on long drives were 0.1-5 % steps, a changed
     #: terrain is a 50-90 % drop (set from those, not tuned on a drive; README, long drives)
     min_improvement: float = 0.1
-    #: go back to the calibrated set where it costs less than the set in use on the reference
-    #: since that set was accepted (:func:`recheck`; False: an accepted set stays until the
-    #: next accepted one, as before)
-    recheck: bool = True
 
     @classmethod
     def from_node(cls, cfg: NodeSettings) -> "AdaptSettings":
@@ -136,12 +126,6 @@ class Outcome:
     confirmation: Optional["Outcome"] = None
     #: no fit this period: the last candidate still waits for later reference
     waiting: bool = False
-    #: the end of the window on which this outcome was decided (the set in use since then)
-    decided_ns: int = 0
-    #: a :func:`recheck` that went back to the calibrated set (``params``)
-    reverted: bool = False
-    #: this period's :func:`recheck` of the set in use, when it went back to the calibrated set
-    recheck: Optional["Outcome"] = None
 
 
 #: consistent reference poses in a row, each a jump from the window's reference, after which
@@ -500,61 +484,19 @@ def confirm(window: BagData, pending: Outcome, current: Parameters, anchor: Para
     return out
 
 
-def recheck(window: BagData, current: Parameters, anchor: Parameters, since_ns: int,
-            model: str, rate_hz: float, settings: AdaptSettings) -> Optional[Outcome]:
-    """Does the set in use (``current``, accepted on the window that ended at ``since_ns``)
-    still pay? On the reference since then — which neither its fit nor its confirmation saw
-    — it is compared with the calibrated set (``anchor``); an Outcome that goes back to the
-    anchor (``reverted``) where the anchor's cost there is lower, else None (also while there
-    is less than ``confirm_s`` of such reference).
-
-    No significance is asked of the anchor: the update had to show its gain at 2 standard
-    errors and 10 %, and one that cannot even stay level with the calibration on the data
-    after it has not shown it. The asymmetry is the no-harm rule's: going back never makes the
-    adaptive model worse than the fixed one, and a real change (a new terrain, 50-90 % lower
-    cost) is not undone by it."""
-    if current == anchor:
-        return None
-    kind = "dynamics" if model == "dynamics" else "kinematic"
-    try:
-        run = prepare(window, rate_hz, settings.settle_s)
-    except BagError:
-        return None
-    since_s = (since_ns - run.t_start_ns) / NS
-    later = run.t_s > since_s
-    if (int(window.end_ns) - since_ns) / NS < settings.confirm_s or later.sum() < 5:
-        return None
-    part = _part(run, later)
-    cost_cur, cost_anchor, _ = _improvement(current, anchor, part, rate_hz, kind, settings)
-    if not (math.isfinite(cost_anchor) and cost_anchor < cost_cur):
-        return None
-    span = run.t_s[-1] - max(since_s, run.t_s[0])
-    gain = 100.0 * (1.0 - cost_anchor / cost_cur) if cost_cur > 0 else 0.0
-    return Outcome(model, True, f"reverted to the calibrated set: {gain:.1f} % lower cost on "
-                   f"the {span:.1f} s of reference since the set in use was accepted", anchor,
-                   cost_cur, cost_anchor, values={n: _value(anchor, n) for n in
-                                                  _fit_names(model, anchor, settings)},
-                   reverted=True)
-
-
 def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
                  settings: AdaptSettings, anchors: Optional[dict[str, Parameters]] = None,
                  pending: Optional[dict[str, Optional[Outcome]]] = None,
-                 lags_s: Sequence[float] = (),
-                 in_use_since: Optional[dict[str, Optional[int]]] = None
-                 ) -> dict[str, Outcome]:
+                 lags_s: Sequence[float] = ()) -> dict[str, Outcome]:
     """One period of the adaptation on ``window`` (a module-level function: the node runs it
     in a worker process, so that it never blocks the stepping timer).
 
     For each model: the reference's lag is estimated and removed (``remove_lag``; the median
-    of ``lags_s``, the recent windows' estimates, and this one's); the set in use, accepted on
-    the window that ended at ``in_use_since[model]``, is rechecked against the calibrated set
-    (:func:`recheck`, the Outcome's ``recheck``; a reverted model drops its candidate); a
-    ``pending`` candidate is decided on the reference after its window (:func:`confirm`, the
-    Outcome's ``confirmation``); then :func:`refit`, from the set now in use.
+    of ``lags_s``, the recent windows' estimates, and this one's); a ``pending`` candidate is
+    decided on the reference after its window (:func:`confirm`, the Outcome's
+    ``confirmation``); then :func:`refit`, from the confirmed set if there is one.
     ``anchors``: each model's calibrated set (default: the sets in use).
     """
-    end_ns = int(window.end_ns)
     lag: Optional[float] = None
     removed = 0.0
     if settings.remove_lag and settings.reference == "pose" and params:
@@ -567,29 +509,20 @@ def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
     out = {}
     for m, p in params.items():
         anchor = (anchors or {}).get(m) or p
-        conf = chk = None
+        conf = None
         cand = (pending or {}).get(m)
-        since = (in_use_since or {}).get(m)
-        if settings.recheck and since is not None:
-            chk = recheck(window, p, anchor, since, m, rate_hz, settings)
-            if chk is not None:
-                p, cand = chk.params, None
-                chk.decided_ns = end_ns
         if cand is not None:
             conf = confirm(window, cand, p, anchor, rate_hz, settings)
-            if conf is not None:
-                conf.decided_ns = end_ns
-                if conf.accepted:
-                    p = conf.params
+            if conf is not None and conf.accepted:
+                p = conf.params
         if cand is not None and conf is None:
             # still waiting for later reference: no new fit until this one is decided
             res = Outcome(m, False, "waiting for later reference to confirm the last fit", p,
                           waiting=True)
         else:
             res = refit(window, p, m, rate_hz, settings, anchor)
-            res.fitted_to_ns = res.decided_ns = end_ns
+            res.fitted_to_ns = int(window.end_ns)
             res.confirmation = conf
-        res.recheck = chk
         res.lag_s, res.lag_removed_s = lag, removed
         out[m] = res
     return out
@@ -610,11 +543,6 @@ class Adapter:
         self.rejected = {m: 0 for m in models}
         self.last: dict[str, Optional[Outcome]] = {m: None for m in models}
         self.last_accept_ns: dict[str, Optional[int]] = {m: None for m in models}
-        #: went back to the calibrated set (:func:`recheck`)
-        self.reverted = {m: 0 for m in models}
-        #: the end of the window on which the set in use was accepted (None: the calibrated
-        #: set); what :func:`recheck` compares on is the reference after it
-        self.in_use_since_ns: dict[str, Optional[int]] = {m: None for m in models}
         self.next_fit_ns: Optional[int] = None
         #: candidates that passed their window, waiting for later reference
         self.pending: dict[str, Optional[Outcome]] = {m: None for m in models}
@@ -640,7 +568,7 @@ class Adapter:
         if window is None:
             return {}
         outcomes = refit_models(window, self.params, self.rate_hz, self.settings, self.anchor,
-                                self.pending, list(self.lags_s), dict(self.in_use_since_ns))
+                                self.pending, list(self.lags_s))
         self.apply(outcomes, now_ns)
         return outcomes
 
@@ -661,26 +589,20 @@ class Adapter:
         return dyn.replace({f"kinematic.{k}": v for k, v in vars(kin.kinematic).items()})
 
     def apply(self, outcomes: dict[str, Outcome], now_ns: int) -> None:
-        """Take one period's outcomes (:func:`refit_models`): a recheck's calibrated set and
-        confirmed candidates switch in, new candidates wait, rejections are counted."""
+        """Take one period's outcomes (:func:`refit_models`): confirmed candidates switch in,
+        new candidates wait, rejections are counted."""
         lag = next((o.lag_s for o in outcomes.values() if o.lag_s is not None), None)
         if lag is not None:
             self.lags_s.append(lag)
         for m, out in outcomes.items():
-            for o in (out.recheck, out.confirmation, out):
+            for o in (out.confirmation, out):
                 if o is None or o.waiting:
                     continue
                 self.last[m] = o
-                if o.reverted:
-                    self.params[m] = o.params
-                    self.reverted[m] += 1
-                    self.in_use_since_ns[m] = None
-                    self.pending[m] = None
-                elif o.accepted:
+                if o.accepted:
                     self.params[m] = o.params
                     self.accepted[m] += 1
                     self.last_accept_ns[m] = now_ns
-                    self.in_use_since_ns[m] = o.decided_ns
                     self.pending[m] = None
                 elif o.pending:
                     self.pending[m] = o
@@ -808,15 +730,13 @@ def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
                 t_fit += period_ns * ((now - t_fit) // period_ns + 1)
                 outcomes = {}
             for m, res in outcomes.items():
-                for stage, out in (("recheck", res.recheck), ("confirm", res.confirmation),
-                                   ("fit", res)):
+                for stage, out in (("confirm", res.confirmation), ("fit", res)):
                     if out is None or out.waiting:
                         continue
                     if out.accepted:
                         models[m].set_parameters(out.params)
                     log.append({"t_s": round((now - first) / NS, 2), "model": m,
-                                "stage": stage, "accepted": out.accepted and not out.reverted,
-                                "reverted": out.reverted,
+                                "stage": stage, "accepted": out.accepted,
                                 "pending": out.pending, "reason": out.reason,
                                 "cost_before": _num(out.cost_before),
                                 "cost_after": _num(out.cost_after),
@@ -919,11 +839,9 @@ def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: A
         out["adaptation"] = {
             m: {"accepted": sum(1 for e in log if e["model"] == m and e["accepted"]),
                 "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]
-                                and not e["pending"] and not e["reverted"]),
-                "reverted": sum(1 for e in log if e["model"] == m and e["reverted"]),
+                                and not e["pending"]),
                 "values": next((e["values"] for e in reversed(log)
-                                if e["model"] == m and (e["accepted"] or e["reverted"])),
-                               {})}
+                                if e["model"] == m and e["accepted"]), {})}
             for m in ("dynamics", "kinematic", "dynamics_imu")
             if m != "dynamics_imu" or "dynamics_imu_adaptive" in replayed["rows"]}
         out["adaptation"]["log"] = log
