@@ -122,7 +122,7 @@ def long_drive_row(name: str, data: BagData, params: Parameters, lag_s: float,
         row[k] = {"fixed_m": fixed, "adaptive_m": adaptive,
                   "ratio": adaptive / fixed if fixed > 0 else float("nan"),
                   "accepted": adapt[k]["accepted"], "fits": adapt[k]["accepted"]
-                  + adapt[k]["rejected"], "reverted": adapt[k].get("reverted", 0)}
+                  + adapt[k]["rejected"]}
     return row
 
 
@@ -131,13 +131,13 @@ def format_row(row: dict[str, Any]) -> str:
     for k in ("dynamics", "kinematic"):
         r = row[k]
         cells.append(f"{r['fixed_m']:7.3f} {r['adaptive_m']:7.3f} {r['ratio']:5.2f}x "
-                     f"{r['accepted']:>2}/{r['fits']:<3} {r['reverted']:>2}")
+                     f"{r['accepted']:>2}/{r['fits']:<3}")
     return " | ".join(cells)
 
 
 HEADER = (f"{'drive':<16} | {'length':>8} | {'lag':>6} | "
-          f"{'dynamics: fixed  adapt  ratio  acc/fits rev':<38} | kinematic: fixed  adapt  "
-          "ratio  acc/fits rev")
+          f"{'dynamics: fixed  adapt  ratio  acc/fits':<35} | kinematic: fixed  adapt  ratio  "
+          "acc/fits")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -159,8 +159,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"long_drives: {args.data}: no bag {missing[0]}", file=sys.stderr)
         return 2
     print("outage error (mean position error over the outage, the drive's second half) [m];"
-          " ratio = adaptive / fixed; acc/fits = updates accepted / decided; rev = went back to"
-          " the calibrated set", flush=True)
+          " ratio = adaptive / fixed; acc/fits = updates accepted / decided", flush=True)
     print(HEADER, flush=True)
     for name in names:
         drive = LONG_DRIVES[name]
