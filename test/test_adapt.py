@@ -375,8 +375,8 @@ def test_a_candidate_is_switched_in_only_if_later_reference_confirms_it(switch_b
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     "warthog_0729",
-    # the README's known limit (issue 22, blocked there): one confirmed kinematic update, 1.07x as read
-    # and 1.15x with the lag; about 45 minutes on 2 cores
+    # the README's known limit (issue 22, blocked there): one confirmed kinematic update,
+    # 1.07x as read and 1.15x with the lag; about 10 minutes on 2 cores
     pytest.param("marmotte_run3", marks=pytest.mark.xfail(
         strict=True, reason="kinematic adaptation harms on marmotte_run3 (README)")),
 ])
