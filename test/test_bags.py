@@ -201,12 +201,13 @@ def _mcap_odometry(bag: Path, topic: str) -> np.ndarray:
 
 # 3x bag time: the deterministic kernels (issue 22 item 4) step at half the old rate, and at
 # 5-6x a loaded 2-core CI machine let the node fall behind the player (braked_turn failed)
-# general and braked_turn take 49 s and 94 s here (2 cores): `heavy` (CI runs them),
-# so that the default run stays under 25 minutes; circle replays a bag through the node there
+# general and braked_turn take 49 s and 94 s here (2 cores, 2-3x that on the CI machine):
+# `slow`, so that the default run stays under 25 minutes and CI under its 90; circle replays a
+# bag through the node in both
 @pytest.mark.parametrize("name, rate", [("circle", 3.0),
-                                        pytest.param("general", 3.0, marks=pytest.mark.heavy),
+                                        pytest.param("general", 3.0, marks=pytest.mark.slow),
                                         pytest.param("braked_turn", 3.0,
-                                                     marks=pytest.mark.heavy)])
+                                                     marks=pytest.mark.slow)])
 def test_node_replayed_from_bag_agrees_with_offline_replay(cli_cmd, bags, tmp_path, sand,
                                                            name, rate, context):
     out = tmp_path / f"{name}_recorded"
