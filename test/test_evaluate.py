@@ -445,7 +445,7 @@ def _uncalibrated_dynamics_pct(params_file, bags, delay_s):
 ], ids=["train_0718_test_0729", "train_0729_test_0718"])
 def test_evaluate_real_warthog_drives(cli_cmd, tmp_path, train, test, expected):
     """Train on one day, test on the other, no flags (no gyro in these bags: no truth delay
-    is estimated, 0 used): the README's figures, within 10 % of each."""
+    is estimated, 0 used): the README's figures, to their printed digits."""
     rep, _ = _evaluate(cli_cmd, tmp_path, "warthog", "warthog.yaml", train, test)
     s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
     for m, value in expected.items():

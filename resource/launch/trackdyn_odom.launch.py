@@ -11,7 +11,7 @@ paper's vehicle) may be keyed ``/**:`` or ``/**/trackdyn_odom:`` to apply in any
 params file keyed with the node's full name, after every other file; when it is not given the
 node takes it from what comes before: a parent launch file's ``SetParameter(name=
 'use_sim_time', ...)``, the params file, else rcl's default (false). (A default of ``false``
-here would be passed last and override a parent's sim time, as it did up to 0.1.0.) The
+here would be passed last and override a parent's sim time, as it did before.) The
 inputs are remapped: the two sprocket-speed topics, or ``joint_states_topic`` with ``input:
 joint_states`` in the params file.
 
