@@ -125,22 +125,18 @@ MARMOTTE = Path(__file__).resolve().parent / "data" / "marmotte_boreal"
 def test_the_nodes_stepping_with_the_gyro_is_the_offline_twin():
     """heading_source imu through FixedRateStepper (what the node and replay run) gives the
     same trajectories as the offline rows of evaluate, to rounding, on a real tracked drive."""
+    from gyrotwin import gyro_twin
+
     from trackdyn_odom.tools.metrics.replay import replay
     from trackdyn_odom.tools.io.paramfile import load
 
     params, _ = load(Path(__file__).resolve().parents[1] / "config" / "marmotte.yaml")
     data = read_bag(MARMOTTE / "marmotte_boreal_run2_part1")
-    cfg = NodeSettings(heading_source="imu", imu_yaw_scale=1.02)
-    run = prepare(data, 100.0, 0.0, cfg, stale_samples=True)
-    t_ns, w, _ = corrected_gyro(data, cfg, 1.02)
-    w_rows = gyro_per_row(run, t_ns, w, 100.0)
-    res = replay(data, params, 100.0, 0.5, 30.0, cfg)
-    k = (res.t_ns - run.t_start_ns) // (NS // 100) - 1
-    ok = (k >= 0) & (k < run.ul.size)
-    assert ok.sum() > 300
-    for kernel, live in (("kinematic", res.kinematic), ("dynamics", res.dynamics)):
-        rows = imu_rows(params, run, w_rows, kernel, 100.0, cfg.imu_observer_time_s)
-        assert np.abs(rows[k[ok], :3] - live[ok, :3]).max() < 1e-9, kernel
+    twin = gyro_twin(data, params, NodeSettings(heading_source="imu", imu_yaw_scale=1.02), 1.02)
+    for kernel, rows in twin.offline.items():
+        assert np.abs(rows[twin.at[twin.ok], :3] - twin.node[kernel][:, :3]).max() < 1e-9, \
+            kernel
+    ok, res = twin.ok, twin.live
     plain = replay(data, params, 100.0, 0.5, 30.0, NodeSettings())
     assert np.abs(plain.kinematic[ok, 2] - res.kinematic[ok, 2]).max() > 0.1   # it matters
 

@@ -92,23 +92,13 @@ def test_offline_gyro_rows_are_the_nodes_on_a_bad_gyro(tmp_path, marmotte_params
     too), held a gyro that stopped to the end of the bag and back-filled the time before its
     first reading; the node (and replay, its stepper) refuses, times out and falls back to the
     model's yaw rate. Now both are one computation: the same rows to rounding."""
-    from trackdyn_odom.tools.fitting.calibration import prepare
-    from trackdyn_odom.tools.fitting.gyroaid import corrected_gyro, gyro_per_row, imu_rows
-    from trackdyn_odom.tools.metrics.replay import replay
+    from gyrotwin import gyro_twin
 
     data = read_bag(rewrite_gyro(RUN2, tmp_path / case, GYRO_CASES[case]))
-    cfg = NodeSettings(heading_source="imu")
-    run = prepare(data, 100.0, 0.0, cfg, stale_samples=True)
-    t_ns, w, _ = corrected_gyro(data, cfg)
-    w_rows = gyro_per_row(run, t_ns, w, 100.0, cfg.imu_timeout_s)
-    live = replay(data, marmotte_params, 100.0, 0.5, 30.0, cfg)
-    k = (live.t_ns - run.t_start_ns) // (NS // 100) - 1
-    ok = (k >= 0) & (k < run.ul.size)
-    assert ok.sum() > 300
-    for kernel, rows_live in (("kinematic", live.kinematic), ("dynamics", live.dynamics)):
-        rows = imu_rows(marmotte_params, run, w_rows, kernel, 100.0, cfg.imu_observer_time_s)
+    twin = gyro_twin(data, marmotte_params, NodeSettings(heading_source="imu"))
+    for kernel, rows in twin.offline.items():
         assert np.all(np.isfinite(rows)), kernel
-        assert np.abs(rows[k[ok]] - rows_live[ok]).max() < 1e-9, (case, kernel)
+        assert np.abs(rows[twin.at[twin.ok]] - twin.node[kernel]).max() < 1e-9, (case, kernel)
 
 
 def test_evaluate_gyro_rows_shrug_off_one_absurd_reading(tmp_path, marmotte_params):
