@@ -59,14 +59,14 @@ from ..io.progress import Progress
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
                           _windows, default_fit, held_out_errors, model_at_truth, model_of,
                           models_report, prepare,
-                          run_model, scale_error_sd, scale_errors, twist_noise,
+                          scale_error_sd, scale_errors, twist_noise,
                           twist_variance, SCALE_CONSTANT_S)
-from ..metrics.replay import TruthTrack, trajectory_metrics, window_pose_errors
+from ..metrics.replay import window_pose_errors
 
 __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calibrate_bags",
            "calibration_report", "choose", "cross_validate", "cv_report", "fold_pieces",
            "folds_note", "noise_parameters",
-           "held_out_error_pct", "prepare_folds", "split_in_time", "window_errors",
+           "prepare_folds", "split_in_time", "window_errors",
            "fold_windows", "window_score_pct", "paired_t", "LEAD_IN_S", "SCORE_WINDOW_S",
            "REFUSE_T", "IN_SAMPLE_WARNING", "CALIBRATED", "KEPT_START", "UNCALIBRATED"]
 
@@ -221,21 +221,6 @@ class CVChoice:
 def _shrunk(start: Parameters, fit: FitResult, s: float) -> Parameters:
     return start.replace({n: float(x0 + s * (x - x0))
                           for n, x0, x in zip(fit.names, fit.initial, fit.values)})
-
-
-def held_out_error_pct(params: Parameters, runs: Sequence[Run], kernel: str,
-                       rate_hz: float) -> float:
-    """Mean over ``runs`` (prepared with every truth sample) of the mean position error [% of
-    distance], each aligned at its first truth sample; runs whose truth does not move count
-    as nothing."""
-    errs = []
-    for run in runs:
-        truth = TruthTrack.of(run.x, run.y, run.yaw, run.omega)
-        rows = run_model(params, run, rate_hz, kernel)[run.idx]
-        pct = trajectory_metrics(truth, rows)["mean_position_error_pct"]
-        if pct is not None:
-            errs.append(pct)
-    return float(np.mean(errs)) if errs else math.nan
 
 
 def window_errors(params: Parameters, run: Run, kernel: str, rate_hz: float,
