@@ -63,12 +63,32 @@ def colcon_install(tmp_path_factory) -> Path:
     return colcon_build([REPO], tmp_path_factory.mktemp("colcon_ws"), timeout_s=600.0)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _ros_domain():
-    """Each test session gets its own ROS_DOMAIN_ID so that stray nodes never talk to it."""
-    if "ROS_DOMAIN_ID" not in os.environ:
-        os.environ["ROS_DOMAIN_ID"] = str(100 + os.getpid() % 100)
-    yield
+#: the session's first ROS domain, kept for the xdist workers (each takes base + its index)
+_DOMAIN_BASE = "TRACKDYN_ODOM_TEST_DOMAIN_BASE"
+
+#: session fixtures that cost minutes (a colcon build, the demo): every test that uses one runs
+#: in the same xdist worker, so that it is made once per run, not once per worker
+_SHARED_FIXTURE_GROUPS = {"demo_run": "demo", "colcon_install": "ros_build",
+                          "launch_stack": "ros_build"}
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Each test session gets its own ROS_DOMAIN_ID so that stray nodes never talk to it, and
+    each pytest-xdist worker a domain of its own (base + worker index): nodes of two workers
+    publish the same topic names and must never hear each other. Set here, before any test
+    module is imported, so that subprocesses and contexts all see the worker's domain."""
+    base = os.environ.setdefault(_DOMAIN_BASE,
+                                 os.environ.get("ROS_DOMAIN_ID", str(100 + os.getpid() % 100)))
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")    # gw0, gw1, ...; none: one process
+    os.environ["ROS_DOMAIN_ID"] = str(int(base) + int(worker[2:]))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        groups = {_SHARED_FIXTURE_GROUPS[f] for f in getattr(item, "fixturenames", ())
+                  if f in _SHARED_FIXTURE_GROUPS}
+        if groups:
+            item.add_marker(pytest.mark.xdist_group(sorted(groups)[0]))
 
 
 @pytest.fixture(scope="module")
