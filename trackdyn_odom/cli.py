@@ -907,6 +907,36 @@ def build_parser() -> argparse.ArgumentParser:
 EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
+def cmd_params(args: argparse.Namespace) -> int:
+    """Print (or write) a document generated from the parameter spec."""
+    from .tools.io import paramdoc
+
+    text = paramdoc.markdown() if args.markdown else paramdoc.example_yaml()
+    if args.output:
+        _write(args.output, text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _add_params_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("params", help="print the parameter reference generated from the "
+                       "parameter spec (doc/parameters.md, config/node_example.yaml)",
+                       description="Print every model and node parameter with its unit, "
+                                   "default, range and meaning, as Markdown (doc/parameters.md) "
+                                   "or as a fully commented parameter file "
+                                   "(config/node_example.yaml).")
+    kind = p.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--markdown", action="store_true", help="the Markdown reference")
+    kind.add_argument("--example-yaml", action="store_true",
+                      help="the commented example parameter file")
+    p.add_argument("--output", metavar="FILE", help="write it here instead of printing it")
+    p.set_defaults(func=cmd_params)
+
+
+EXTRA_COMMANDS.append(_add_params_command)
+
+
 #: The libraries under numpy and scipy choose their code by the CPU they load on: glibc's libm
 #: an FMA build of exp, log, sin, cos, atan2, pow (numpy's float64 loops and Python's math call
 #: it), OpenBLAS a kernel per CPU family (dot, @, lstsq, SVD, hence scipy's least_squares), and
