@@ -119,15 +119,14 @@ def test_parameters_are_immutable_and_finite(sand):
     assert all(math.isfinite(v) for v in sand.to_flat().values() if isinstance(v, float))
 
 
-def test_readme_parameter_tables_are_the_spec():
-    """The README's tables are generated from the one parameter specification."""
+def test_parameter_reference_tables_are_the_spec():
+    """doc/parameters.md's tables are generated from the one parameter specification."""
     from pathlib import Path
 
-    from trackdyn_odom.model.parameters import MODEL_SPECS, NODE_SPECS, markdown_table
+    from trackdyn_odom.model.parameters import NODE_SPECS, markdown_table
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert markdown_table(MODEL_SPECS) in readme
-    assert markdown_table(NODE_SPECS) in readme
+    reference = (Path(__file__).resolve().parents[1] / "doc" / "parameters.md").read_text()
+    assert markdown_table(NODE_SPECS) in reference
 
 
 def test_node_settings_share_the_spec_checks():

@@ -168,9 +168,9 @@ def test_shipped_files_apply_in_a_namespace(name):
         read_ros_parameters(REPO / "config" / name)
 
 
-def test_readme_maps_diff_drive_and_robot_localization_names():
-    readme = (REPO / "README.md").read_text()
-    assert other_names_table() in readme
+def test_reference_maps_diff_drive_and_robot_localization_names():
+    reference = (REPO / "doc" / "parameters.md").read_text()
+    assert other_names_table() in reference
     assert {"wheel_separation", "wheel_radius", "wheel_separation_multiplier", "odom_frame_id",
             "base_frame_id", "enable_odom_tf", "publish_rate"} <= set(OTHER_PACKAGE_NAMES)
 
