@@ -298,7 +298,7 @@
       # Gauss–Legendre points per road-wheel patch. Default: 5. Range: >= 1, <= 16.
       quadrature_points: 5
 
-      # `resultant` j (MODEL.md) or `longitudinal` j_x (paper-literal). Default:
+      # `resultant` j (doc/model.md) or `longitudinal` j_x (paper-literal). Default:
       # resultant. Range: one of resultant, longitudinal.
       shear_displacement: resultant
 

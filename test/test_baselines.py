@@ -16,7 +16,7 @@ from trackdyn_odom.tools.simulation import scenarios
 
 
 def plain_baseline(tread_m, ul, ur, dt=0.01):
-    """v = (u_l + u_r)/2, omega = (u_r - u_l)/B, exact arcs: MODEL.md 3 as written before."""
+    """v = (u_l + u_r)/2, omega = (u_r - u_l)/B, exact arcs: doc/model.md 3, the paper's."""
     x = y = th = 0.0
     rows = []
     for a, b in zip(ul, ur):

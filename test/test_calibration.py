@@ -43,7 +43,7 @@ def test_rebuilt_runs_reproduce_the_kinematic_errors(runs, sand):
 
 
 def test_table_1_alone_is_worse_than_kinematic(runs, sand):
-    """MODEL.md section 7: about 4 deg/s with Table 1 and kappa = 1."""
+    """doc/model.md section 7: about 4 deg/s with Table 1 and kappa = 1."""
     assert 3.5 < mean_yaw_rate_error_deg_s(sand, runs) < 4.5
 
 

@@ -190,7 +190,7 @@ def test_speed_is_bounded_by_the_fastest_track_so_far(params, segs):
 @SETTINGS
 @given(parameter_sets(), st.floats(0.1, 5.0), st.floats(1.05, 3.0))
 def test_resistance_beyond_the_traction_stalls_instead_of_reversing(params, u, excess):
-    """MODEL.md 10: the paper's sign (the belt's) drove the hull backwards, -16 m/s."""
+    """doc/model.md 10: the paper's sign (the belt's) drove the hull backwards, -16 m/s."""
     tan_phi = math.tan(math.radians(params.terrain.friction_angle_deg))
     f = min(0.999, excess * tan_phi)
     assume(f > 1.02 * tan_phi)

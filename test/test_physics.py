@@ -1,6 +1,6 @@
 """Physics of the dynamics model: symmetries, rest, steady turning, load transfer, tension.
 
-Each test states a property the model of MODEL.md must have; a wrong sign, a lost term or a
+Each test states a property the model of doc/model.md must have; a wrong sign, a lost term or a
 broken symmetry in the kernels makes one of them fail.
 """
 from __future__ import annotations
@@ -87,7 +87,7 @@ def test_steady_circle_converges_to_steady_yaw_rate_and_radius(sand):
     cx = last[:, 0] - radius * np.sin(heading)
     cy = last[:, 1] + radius * np.cos(heading)
     assert np.ptp(cx) < 1e-3 and np.ptp(cy) < 1e-3
-    # the tracks slip: the vehicle turns less than the kinematic model says (MODEL.md 7)
+    # the tracks slip: the vehicle turns less than the kinematic model says (doc/model.md 7)
     kin = KinematicModel(sand).run(np.full(10, 2.3), np.full(10, 2.9))
     assert 0 < omega.mean() < kin[-1, 5]
 

@@ -37,7 +37,7 @@ def test_random_inputs_stay_finite_and_bounded(segs, kappa):
     assert m.counters["forced"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="known limit (README, Choices beyond MODEL.md): with "
+@pytest.mark.xfail(strict=True, reason="known limit (doc/model.md, section 12): with "
                    "lateral_shear_ratio 0.3 and track speeds far below min_track_speed_mps "
                    "(2e-5 m/s) the model creeps at ~2 mm/s; found by the property test's "
                    "random search, not fixed yet")

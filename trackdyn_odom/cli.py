@@ -44,7 +44,7 @@ def _bounded(option: str, value: float, low: float, high: float, low_open: bool 
 def _output_file(path: str) -> str:
     """An output file checked before the work starts (a long run must not end in 'cannot
     write'): its directory writable, or a device or FIFO to write through; the file itself is
-    written atomically later (tools/files.py)."""
+    written atomically later (tools/io/files.py)."""
     from .tools.io.files import check_output_file
 
     if path == "-":

@@ -5,8 +5,8 @@ Pure computation: no ROS, no files, no bag or YAML formats (those are in
 other way round).
 
 * :mod:`.parameters` — the one specification of every parameter (model and node);
-* :mod:`.dynamics` — the steering dynamics kernels (MODEL.md 4-6) and their integrator;
-* :mod:`.kinematics` — the kinematic baseline kernel (MODEL.md 3);
+* :mod:`.dynamics` — the steering dynamics kernels (doc/model.md 4-6) and their integrator;
+* :mod:`.kinematics` — the kinematic baseline kernel (doc/model.md 3);
 * :mod:`.models` — :class:`DynamicsModel` and :class:`KinematicModel`, one stepping interface;
 * :mod:`.stepping` — :class:`FixedRateStepper`, timestamped samples to fixed steps (node and
   replay share it).

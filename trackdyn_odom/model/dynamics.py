@@ -1,4 +1,4 @@
-"""Numba kernels of the steering dynamics model (MODEL.md sections 4-6) and its integrator.
+"""Numba kernels of the steering dynamics model (doc/model.md sections 4-6) and its integrator.
 
 Pure functions over arrays, no ROS and no Python objects: :mod:`trackdyn_odom.model.models`
 packs the parameters and holds the state. Axes are REP-103 (x forward, y left, yaw
@@ -6,14 +6,14 @@ counter-clockwise); the left track is at ``y = +B/2``, the right at ``y = -B/2``
 
 Where the paper's equations land:
 
-* shear velocity and displacement, Eqs. 4, 7-9 (MODEL.md 4): :func:`_wheel_sums`
+* shear velocity and displacement, Eqs. 4, 7-9 (doc/model.md 4): :func:`_wheel_sums`
   (``a = v_sx``, ``c = v_sy``, ``e`` is the mean lateral sliding over the contact time);
 * shear stress, Eq. 1, and its direction (Eq. 5 replaced by the sliding-velocity direction),
   Eqs. 20-21 integrated per road wheel by Gauss-Legendre: :func:`_wheel_sums`;
-* load transfer and track tension, Eqs. 11-19 (rederived in MODEL.md 5): :func:`_wheel_loads`;
-* rolling resistance Eq. 22, moments Eqs. 23-24 and motion Eq. 25 (MODEL.md 6): :func:`_derivs`.
+* load transfer and track tension, Eqs. 11-19 (rederived in doc/model.md 5): :func:`_wheel_loads`;
+* rolling resistance Eq. 22, moments Eqs. 23-24 and motion Eq. 25 (doc/model.md 6): :func:`_derivs`.
 
-Rolling resistance (MODEL.md 10). Eq. 22 takes the sign of the resistance from the *belt* speed
+Rolling resistance (doc/model.md 10). Eq. 22 takes the sign of the resistance from the *belt* speed
 u_sigma, so it pushes the hull backwards whenever the sprocket turns, even with the hull stalled:
 where f*N exceeds the available traction (soft clay, f > tan phi) the paper's model drives the
 vehicle backwards under forward-turning tracks (measured: 2 m/s on both tracks gave -16 m/s).
@@ -23,19 +23,19 @@ stalled hull feels none (it now stalls: 2 m/s tracks on that clay give a creep b
 Where the tracks do not slip the two readings agree: on the Table 2 circles the model's output
 is the same (Table 1 alone 4.03 deg/s, sand_calibrated 0.0505 deg/s, as before); the fits, on a
 flat K-phi valley, move: held out 0.18 and 0.11 deg/s for the two splits (0.08 and 0.22 before,
-0.15 on average both times). README, "Choices beyond MODEL.md".
+0.15 on average both times). doc/model.md, section 10.
 
-Lifted wheels: MODEL.md 5 clips a wheel's load at 0, which loses the lifted wheel's share; here
+Lifted wheels: doc/model.md 5 clips a wheel's load at 0, which loses the lifted wheel's share; here
 the loaded wheels of that track are scaled back to its N_side (:func:`_wheel_loads`).
 
 Loads. The loads depend on the accelerations and tractive forces they cause (an algebraic
-loop). MODEL.md 5 takes those "from the previous step"; iterating that rule once per step makes
+loop). doc/model.md 5 takes those "from the previous step"; iterating that rule once per step makes
 the trajectory depend on the step size, so :func:`_consistent_derivs` solves the rule's fixed
 point at every force evaluation instead (the map loads -> forces is affine on each piece, so
 one Newton step with its exact Jacobian lands on it).
 
 Integrator. Near u = 0 the shear force is nearly a sign function of the sliding velocity and its
-slope reaches ~1e4 1/s (MODEL.md 7), so every outer step (10 ms at 100 Hz) is split into
+slope reaches ~1e4 1/s (doc/model.md 7), so every outer step (10 ms at 100 Hz) is split into
 adaptive sub-steps of ROS34PW2 (Rang & Angermann 2005), an L-stable third-order Rosenbrock-W
 method, with the analytic Jacobian of the forces in (v_x, v_y, omega) at fixed loads and its
 embedded second-order solution as error estimate (:func:`_ros34pw2_step`). Stiff sticking is
@@ -177,7 +177,7 @@ def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
     """Shear-force sums per road wheel of one track, for a unit pressure coefficient.
 
     a = v_sx = v_x - omega*y - u (the same for all elements of a track), c = v_y + omega*x
-    (v_sy), e = v_y + omega*(x + x_e)/2, so j_x = t_c*a and j_y = t_c*e (MODEL.md 4). An element
+    (v_sy), e = v_y + omega*(x + x_e)/2, so j_x = t_c*a and j_y = t_c*e (doc/model.md 4). An element
     carries dF = -tau*b*dx*(a, kappa*c)/|v_s| with tau = (c0 + p tan phi)(1 - exp(-j/K)); the
     factor (c0 + p tan phi)*b is per wheel and kappa per track, so they are applied by the caller.
 
@@ -258,7 +258,7 @@ def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
 
 @_helper(inline="always")
 def _tension(prm, xw, tl1, tln, tr1, trn, tens):
-    """Wheel-load changes [N] from track tension (Eqs. 11-17 as rederived in MODEL.md 5).
+    """Wheel-load changes [N] from track tension (Eqs. 11-17 as rederived in doc/model.md 5).
 
     tl1, tr1 [N] are the loads the pulled front runs take off the first wheels, tln, trn those
     the rear runs take off the last ones. They are put back linearly, k*x_s + d_side, so that each
@@ -281,7 +281,7 @@ def _tension(prm, xw, tl1, tln, tr1, trn, tens):
 
 @_helper(inline="always")
 def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
-    """Per-wheel pressure coefficients and per-track normal loads (MODEL.md 5).
+    """Per-wheel pressure coefficients and per-track normal loads (doc/model.md 5).
 
     ax, ay [m/s^2] are the body accelerations F/m and fxl, fxr [N] the tracks' shear tractive
     forces that the loads are computed from. Writes pc[side, s] = (c0 + p_s tan phi)*b with
@@ -289,7 +289,7 @@ def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
     CB where a wheel is unloaded (the test for it in _load_jacobian). nload[side] = N_side [N]
     (Eq. 18); side 0 = left, 1 = right; tens[2, n + 2] is work space.
 
-    Lifted wheels (beyond MODEL.md, section 10 of its limits): MODEL.md's max(0, .) drops the
+    Lifted wheels (doc/model.md sections 5 and 10): the plain max(0, .) drops the
     negative share of a wheel the transfer lifts, so that track then carries more than N_side
     (measured: 8 % more with a steep track run; traction rises with the load, and the vehicle
     crept faster than any balance of forces allows, or ran away where the feedback exceeds
@@ -541,7 +541,7 @@ def _load_jacobian(prm, xw, sums, trl, trr, lw, pc, tens, amat, nu):
 @_helper(inline="always")
 def _rolling_signs(prm, vx, om):
     """Smoothed signs tanh(g/v_eps) of the rolling resistance of the left and right track, g the
-    hull's ground speed at the track, v_x - omega*y (MODEL.md 10; not the belt speed of Eq. 22).
+    hull's ground speed at the track, v_x - omega*y (doc/model.md 10; not the belt speed of Eq. 22).
     Mirror-exact: the left track's g of a mirrored state is the right track's g bit for bit."""
     half_b = 0.5 * prm[I_B]
     return (dm.tanh((vx - om * half_b) / prm[I_VEPS]),
@@ -553,7 +553,7 @@ def _consistent_derivs(prm, xw, sums, pc, nload, vx, vy, om, jac, f, jm, fxt, dw
                        reuse, lw, amat, tens):
     """:func:`_derivs` with loads consistent with the forces they produce.
 
-    The paper's loads depend on the accelerations they cause (an algebraic loop). MODEL.md 5
+    The paper's loads depend on the accelerations they cause (an algebraic loop). doc/model.md 5
     breaks it by taking a_x, a_y, F_x from the previous step; we solve that rule's fixed point
     instead, so that the trajectory does not depend on the step size. At a fixed state the map
     loads -> forces is affine on each piece (wheel lift-off, tension side), so one Newton step

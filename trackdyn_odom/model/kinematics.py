@@ -1,4 +1,4 @@
-"""Kinematic baseline kernel (MODEL.md section 3): differential drive with multipliers, or ICR.
+"""Kinematic baseline kernel (doc/model.md section 3): differential drive with multipliers, or ICR.
 
 Body twist from the track speeds, linear in them (see
 :class:`trackdyn_odom.model.parameters.KinematicOptions`), integrated exactly along the arc of

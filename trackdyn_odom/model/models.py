@@ -151,7 +151,7 @@ class _FixedRateModel:
 
 
 class DynamicsModel(_FixedRateModel):
-    """The steering dynamics model of MODEL.md, stepped at a fixed rate.
+    """The steering dynamics model of doc/model.md, stepped at a fixed rate.
 
     Parameters
     ----------
@@ -230,7 +230,7 @@ class DynamicsModel(_FixedRateModel):
 
 
 class KinematicModel(_FixedRateModel):
-    """The kinematic baseline (MODEL.md section 3, configured by the ``kinematic.*``
+    """The kinematic baseline (doc/model.md section 3, configured by the ``kinematic.*``
     parameters: differential drive with multipliers or ICR) with the same interface."""
 
     def __init__(self, params: Parameters, rate_hz: float = 100.0) -> None:

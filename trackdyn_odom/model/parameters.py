@@ -8,7 +8,7 @@ tables (:func:`markdown_table`; a test compares them).
 
 * Model parameters have dotted names ``section.field``: ``vehicle``, ``terrain`` and ``model``
   (:class:`Vehicle`, :class:`Terrain`, :class:`ModelOptions`), gathered in :class:`Parameters`.
-  The defaults are the paper's Table 1 (terrain "sand") plus the stated defaults of MODEL.md
+  The defaults are the paper's Table 1 (terrain "sand") plus the stated defaults of doc/model.md
   section 2, so ``Parameters()`` is the paper's vehicle.
 * Node parameters (:class:`NodeSettings`) have plain names (``rate_hz``); they say how the node
   and the offline replay step and publish, not what the vehicle is.
@@ -311,7 +311,7 @@ class _Checked:
 
 @dataclass(frozen=True)
 class Vehicle(_Checked):
-    """Vehicle geometry and inertia (paper Table 1, MODEL.md section 2)."""
+    """Vehicle geometry and inertia (paper Table 1, doc/model.md section 2)."""
 
     _prefix = "vehicle."
     # Bounds: what tracked vehicles are (a 1 kg toy to a 1000 t excavator), so that no value
@@ -339,7 +339,7 @@ class Vehicle(_Checked):
 
 @dataclass(frozen=True)
 class Terrain(_Checked):
-    """Soil shear and rolling parameters (paper Eq. 1 and Eq. 22, MODEL.md section 6)."""
+    """Soil shear and rolling parameters (paper Eq. 1 and Eq. 22, doc/model.md section 6)."""
 
     _prefix = "terrain."
     # Bounds: soils (saturated clay phi ~ 0 to dense gravel ~ 50 deg; K of sands and clays
@@ -354,7 +354,7 @@ class Terrain(_Checked):
 
 @dataclass(frozen=True)
 class ModelOptions(_Checked):
-    """Numerical choices of the model (MODEL.md section 2) and of its integrator."""
+    """Numerical choices of the model (doc/model.md section 2) and of its integrator."""
 
     _prefix = "model."
     # Bounds keep the stiffness and the sub-step count finite (contact time <= L/u_min).
@@ -363,8 +363,9 @@ class ModelOptions(_Checked):
     rolling_sign_eps_mps: float = _p(0.05, "m/s", "smoothing v_ε of the sign of the hull's "
                                      "ground speed in rolling resistance", ge=0.001, le=1)
     quadrature_points: int = _p(5, "–", "Gauss–Legendre points per road-wheel patch", ge=1, le=16)
-    shear_displacement: str = _p("resultant", "–", "`resultant` j (MODEL.md) or `longitudinal` "
-                                 "j_x (paper-literal)", choices=("resultant", "longitudinal"))
+    shear_displacement: str = _p("resultant", "–", "`resultant` j (doc/model.md) or "
+                                 "`longitudinal` j_x (paper-literal)",
+                                 choices=("resultant", "longitudinal"))
     abs_tolerance_mps: float = _p(2e-5, "m/s", "integrator absolute error per sub-step (v_x, "
                                   "v_y; ω uses it over B/2)", ge=1e-9, le=0.1)
     rel_tolerance: float = _p(1e-4, "–", "integrator relative error per sub-step", ge=1e-9,
@@ -375,7 +376,7 @@ class ModelOptions(_Checked):
 
 @dataclass(frozen=True)
 class KinematicOptions(_Checked):
-    """The kinematic baseline published on ``odom_kinematic`` (MODEL.md 3), with the parameters
+    """The kinematic baseline published on ``odom_kinematic`` (doc/model.md 3), with the parameters
     users of other odometry packages already tune.
 
     ``differential`` is diff_drive_controller's odometry: track speeds scaled by the left/right
@@ -714,7 +715,7 @@ def validity_margins(p: Parameters) -> dict[str, float]:
 
 
 def _check_validity(p: Parameters) -> None:
-    """Refuse parameter combinations the model cannot represent (MODEL.md section 10), each
+    """Refuse parameter combinations the model cannot represent (doc/model.md section 10), each
     with one message naming the parameters involved. The model has no pitch or roll motion:
     a vehicle the soil's traction could tip over an end of its tracks or roll over a track is
     outside it (wheels that lift are represented, see dynamics._wheel_loads; found by testing:

@@ -132,7 +132,7 @@ TABLE_2 = ((2.3, 12.28, 2.036, 0.278), (2.6, 11.24, 2.44, 0.866), (2.6, 16.35, 1
 def write_circle_run_bag(output: str | Path, v_th_mps: float, radius_m: float,
                          kinematic_error_deg_s: float, tread_m: float = 1.64,
                          duration_s: float = 40.0, storage: str = "mcap") -> None:
-    """A Table 2 run rebuilt as MODEL.md section 7 describes: the truth is a left circle of
+    """A Table 2 run rebuilt as doc/model.md section 7 describes: the truth is a left circle of
     radius R at the centroid speed v_th (omega_t = v_th/R); the track speeds are those of the
     kinematic model with the run's kinematic yaw-rate error, u = v_th -+ B omega_k/2 with
     omega_k = omega_t + error (the kinematic model over-predicts turning). Speeds at 50 Hz,
