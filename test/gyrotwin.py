@@ -1,5 +1,5 @@
 """The offline gyro rows (``evaluate``'s dynamics_imu / kinematic_imu) beside the node's
-stepper (``replay``), step for step: what test_gyro and test_hostile3 compare."""
+stepper (``replay``), step for step: what test_gyro and test_safeguards compare."""
 from __future__ import annotations
 
 from dataclasses import dataclass

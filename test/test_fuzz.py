@@ -24,7 +24,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from test_hostile import digest, leftovers, run_cli, text, write_bag
+from test_input_validation import digest, leftovers, run_cli, text, write_bag
 
 LARGE = os.environ.get("TRACKDYN_ODOM_FUZZ", "").lower() == "large"
 REPO = Path(__file__).resolve().parents[1]

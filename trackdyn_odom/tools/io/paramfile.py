@@ -101,7 +101,7 @@ class _StrictLoader(yaml.SafeLoader):
 # YAML 1.1 wants a dot in a float ('1e4' was a string here, 10000.0 for the node) and allows
 # '13_000' as an int (a string for the node). So parameter files and --set values are typed
 # here by rcl's rules (behaviour re-implemented from its documentation and observed output,
-# and checked against the real parser in test_hostile.py); quoted or !!str scalars are
+# and checked against the real parser in test_input_validation.py); quoted or !!str scalars are
 # strings, mapping keys are names.
 
 _RCL_TRUE = frozenset("Y y yes Yes YES true True TRUE on On ON".split())

@@ -141,7 +141,7 @@ def warm_cache(cli_cmd, tmp_path_factory) -> Path:
     import os
     import shutil
 
-    from test_hostile import run_cli
+    from test_input_validation import run_cli
 
     from trackdyn_odom.model._numba_cache import cache_dir
 
@@ -179,7 +179,7 @@ def test_a_corrupt_numba_cache_is_recompiled_with_one_line(cli_cmd, warm_cache, 
     """Before: a truncated (power loss, full disk) or zeroed .nbi/.nbc file made warmup and
     replay exit 1 with _pickle.UnpicklingError. Now the bad entries are recompiled, one line
     says so, and the next run loads them silently."""
-    from test_hostile import run_cli, text
+    from test_input_validation import run_cli, text
 
     cache = _broken_copy(warm_cache, tmp_path, how)
     res, _ = run_cli(cli_cmd, "warmup", timeout_s=900.0, env=_env(cache))
@@ -243,7 +243,7 @@ def test_an_unwritable_numba_cache_directory_is_refused_by_warmup(cli_cmd, tmp_p
     import sys
 
     import trackdyn_odom
-    from test_hostile import assert_one_line_error, read_only_dir, run_cli
+    from test_input_validation import assert_one_line_error, read_only_dir, run_cli
 
     package = Path(trackdyn_odom.__file__).parent
     before = _cache_files_in(package)
@@ -265,7 +265,7 @@ def test_an_unwritable_numba_cache_directory_is_refused_by_warmup(cli_cmd, tmp_p
 # -- item 5: calibrate on bags that do not move ----------------------------------------------
 
 def _still_bag(path: Path) -> Path:
-    from test_hostile import write_bag
+    from test_input_validation import write_bag
 
     def zero(*_):
         return 0.0
@@ -278,7 +278,7 @@ def test_calibrate_refuses_bags_that_do_not_move(cli_cmd, tmp_path):
     """Before: a valid standstill-only bag gave exit 0, 'inf % of distance' and a file with
     twist_covariance_diagonal v_x = 1e-08 and twist_error_correlation_s 0.001: near-perfect
     twist claimed by a calibration that saw no motion. Now: one line, exit 2, no file."""
-    from test_hostile import assert_one_line_error, run_cli
+    from test_input_validation import assert_one_line_error, run_cli
 
     bag = _still_bag(tmp_path / "still")
     out = tmp_path / "still.yaml"
@@ -345,7 +345,7 @@ def test_evaluate_refuses_a_test_bag_that_is_a_train_bag(cli_cmd, tmp_path, how)
     """Before: ``evaluate --train A --test A`` (or a link to A, or a copy of it) printed the
     in-sample figures as the held-out comparison, without a word. Now: one line, exit 2, before
     any bag is read (decision: refuse, not warn; see cli._check_held_out)."""
-    from test_hostile import assert_one_line_error, run_cli
+    from test_input_validation import assert_one_line_error, run_cli
 
     test_bag = _as_test_bag(how, tmp_path)
     out = tmp_path / "eval.json"
@@ -374,7 +374,7 @@ def test_same_inputs_tells_a_copy_from_another_bag(tmp_path):
 
 def test_demo_refuses_a_test_bag_that_is_its_train_bag(cli_cmd, tmp_path):
     """The demo's table is a held-out comparison too: the same rule, before any work."""
-    from test_hostile import assert_one_line_error, run_cli
+    from test_input_validation import assert_one_line_error, run_cli
 
     link = _as_test_bag("symlink", tmp_path)
     res, _ = run_cli(cli_cmd, "demo", "--train", RUN2, "--test", link, "--output",
@@ -525,7 +525,7 @@ def test_evaluate_labels_name_the_values_each_model_ran_with(cli_cmd, tmp_path):
     ran with: calibrated, the start kept (fit refused) or uncalibrated."""
     import json
 
-    from test_hostile import run_cli
+    from test_input_validation import run_cli
 
     out, plots = tmp_path / "eval.json", tmp_path / "plots"
     res, _ = run_cli(cli_cmd, "evaluate", "--train", PEER / "general", "--test",
@@ -615,7 +615,7 @@ def test_a_refused_fit_is_labelled_as_the_start_values(tmp_path):
 
 def test_replay_plots_name_the_parameter_file(cli_cmd, tmp_path):
     """replay runs the models with the given file's values: its legends and table say so."""
-    from test_hostile import run_cli
+    from test_input_validation import run_cli
 
     plots = tmp_path / "plots"
     res, _ = run_cli(cli_cmd, "replay", RUN2, "--params", REPO / "config" / "marmotte.yaml",
