@@ -150,7 +150,7 @@ def test_evaluate_outage_reports_fixed_and_adaptive_models(cli_cmd, tmp_path):
 
 
 def test_an_update_must_be_significant_and_stay_near_the_calibrated_set(sand):
-    """The acceptance rules of the gyro issue: a paired test on the held-out residuals, a
+    """The acceptance rules: a paired test on the held-out residuals, a
     bounded step and a bounded drift from the calibrated values."""
     from trackdyn_odom.tools.adaptation.adapt import _bounded, significance
 
@@ -252,7 +252,7 @@ def test_splice_makes_one_continuous_drive():
         splice([a, b], gap_s=-1.0)
 
 
-# -- issue 23 item 8: a reference that jumps and stays ----------------------------------------
+# -- a reference that jumps and stays -------------------------------------------------------
 
 def test_a_reference_that_jumps_and_stays_is_a_new_frame_garbage_is_not():
     from trackdyn_odom.tools.adaptation.adapt import NEW_FRAME_REFERENCES, WindowBuffer
@@ -289,7 +289,7 @@ def test_a_reference_that_jumps_and_stays_is_a_new_frame_garbage_is_not():
     assert buf.add_reference(t + NS // 10, 5001.0, 0.0, 0.0)
 
 
-# -- issue 22: no harm on long drives and lagged truth; issue 23 item 8: a jumped reference ----
+# -- no harm on long drives and lagged truth; a jumped reference ------------------------------
 
 def _lagged(data, lag_s):
     from trackdyn_odom.tools.fitting.latency import shift_truth
@@ -375,13 +375,13 @@ def test_a_candidate_is_switched_in_only_if_later_reference_confirms_it(switch_b
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     "warthog_0729",
-    # the README's known limit (issue 22, blocked there): one confirmed kinematic update,
+    # the known limit of doc/adaptation.md: one confirmed kinematic update,
     # 1.07x as read and 1.15x with the lag; about 10 minutes on 2 cores
     pytest.param("marmotte_run3", marks=pytest.mark.xfail(
-        strict=True, reason="kinematic adaptation harms on marmotte_run3 (README)")),
+        strict=True, reason="kinematic adaptation harms on marmotte_run3 (doc/adaptation.md)")),
 ])
 def test_default_adaptation_does_no_harm_on_a_long_spliced_drive(name):
-    """Issue 22 item 3: a drive of 3.5-7 minutes spliced from one day's bags, calibrated by
+    """A drive of 3.5-7 minutes spliced from one day's bags, calibrated by
     ``calibrate``'s code on other bags of the vehicle, replayed as ``replay --adapt --outage
     <half>`` with the node's default adaptation: the adaptive outage error is at most 1.05x the
     fixed model's, for both models, with the truth as logged and 0.2 s later still."""

@@ -199,7 +199,7 @@ def _mcap_odometry(bag: Path, topic: str) -> np.ndarray:
     return np.array(sorted(rows))
 
 
-# 3x bag time: the deterministic kernels (issue 22 item 4) step at half the old rate, and at
+# 3x bag time: the deterministic kernels step at about half the fastmath ones' rate, and at
 # 5-6x a loaded 2-core CI machine let the node fall behind the player (braked_turn failed)
 # general and braked_turn take 49 s and 94 s here (2 cores, 2-3x that on the CI machine):
 # `slow`, so that the default run stays under 25 minutes and CI under its 90; circle replays a
@@ -241,7 +241,7 @@ def test_demo_runs_the_node_and_reports(demo_run):
     assert Path(rep["train"]).name == "general" and Path(rep["test"]).name == "turn_v1.5_R4"
     m = rep["models"]
     d, k, u = m["dynamics"], m["kinematic"], m["kinematic_uncalibrated"]
-    # both fits kept by the cross-validation (issue 22: refused only where the start is better
+    # both fits kept by the cross-validation (refused only where the start is better
     # by the paired test); the node's recording differs from the offline replay by the
     # stepping's timing on a loaded machine, hence the tolerances
     assert "fit refused" not in res.stdout and "chosen by cross-validation" in res.stdout

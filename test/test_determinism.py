@@ -1,6 +1,6 @@
 """Same inputs, same bits, whatever the CPU: the kernels compiled for the host and for a generic
 x86-64 (no AVX, no FMA, in numba and in the C library) give bit-identical trajectories and
-covariances (issue 22, item 4).
+covariances.
 
 Two real processes, each with its own empty numba cache, one as on this host and one as on an
 old x86-64: ``NUMBA_CPU_NAME=generic`` (SSE2 code, 2-lane vectors, no FMA) and glibc's FMA and

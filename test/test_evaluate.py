@@ -55,9 +55,9 @@ WARTHOG_FIGURES = {
 
 
 def _printed(value):
-    """A figure as the README prints it (two decimals). The tests compare to the printed digit:
-    the kernels' arithmetic and the command line's maths do not depend on the CPU (issue 22
-    item 4, test_determinism.py), so any difference is a change of the code, not noise."""
+    """A figure as the tables print it (two decimals). The tests compare to the printed digit:
+    the kernels' arithmetic and the command line's maths do not depend on the CPU
+    (test_determinism.py), so any difference is a change of the code, not noise."""
     return round(float(value), 2)
 
 
@@ -378,7 +378,7 @@ def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
 
 @pytest.mark.heavy
 def test_evaluate_tracked_simulator_from_a_sand_like_start(cli_cmd, tmp_path):
-    """Issue 22: a user's start for the simulator, not its own ground model: the stated
+    """A user's start for the simulator, not its own ground model: the stated
     geometry with config/sand.yaml's terrain (config/tracked_sand_start.yaml). Train on
     `general`, test on every other bundled run. Before, the cross-validation refused every
     dynamics fit (its pieces replayed from rest) and the model stayed at 3.49 %. Targets:
@@ -417,7 +417,7 @@ def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
     cover = {m: rep["summary"][m]["position_coverage_95"] for m in MARMOTTE_COVERAGE}
     assert {m: _printed(c) for m, c in cover.items()} == MARMOTTE_COVERAGE, cover
     assert all(0.8 <= c <= 0.99 for c in cover.values()), cover
-    # with the gyro's heading (scale fitted on the train bags): the gyro issue's rows
+    # with the gyro's heading (scale fitted on the train bags): the gyro rows
     assert rep["gyro"]["imu_yaw_scale"] == pytest.approx(1.022, abs=0.003)
     imu = {m: rep["summary"][m]["mean_position_error_pct"] for m in MARMOTTE_IMU}
     assert {m: _printed(v) for m, v in imu.items()} == MARMOTTE_IMU, imu

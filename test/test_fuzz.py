@@ -1,6 +1,6 @@
 """Fuzzing every subcommand in real subprocesses on random and hostile inputs (hypothesis).
 
-Each case asserts what issue 10 promises of every entry point: exit status 0 or 2, never a
+Each case asserts what every entry point promises: exit status 0 or 2, never a
 traceback on stderr, an error is one line, no output file changed when the command fails, a
 bounded run time, and on success a valid output (JSON without NaN tokens, a CSV with the
 header, a readable bag). The inputs are generated files: CSVs and parameter YAMLs from
@@ -151,7 +151,7 @@ class BagSpec:
 
 
 SIDES = ["ok", "ok", "nan", "inf", "huge", "garbage", "missing"]
-#: issue 17's hostile truth: quaternions scaled or zero, an absurd yaw rate, a teleport, one
+#: hostile truth: quaternions scaled or zero, an absurd yaw rate, a teleport, one
 #: sample, epoch header stamps in a bag on bag time
 TRUTH_17 = ["scaled_q", "zero_q", "wild_rate", "jump", "one", "epoch"]
 bag_specs = st.builds(BagSpec, seconds=st.sampled_from([0.2, 1.0, 6.0, 12.0]),

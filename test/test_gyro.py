@@ -175,7 +175,7 @@ def test_a_bad_or_silent_gyro_falls_back_to_the_models_heading_continuously():
     assert model_only.add_gyro(dt, 0.3) == "unused"
 
 
-# -- issue 23 round 3: the bias only from a measured standstill, glitches never a baseline ------
+# -- the bias only from a measured standstill, glitches never a baseline ------------------------
 
 def test_no_bias_is_learnt_before_the_tracks_report_or_from_a_steady_turn():
     """Before: speeds that were never received counted as standstill, so 3 s of a steady

@@ -1,4 +1,4 @@
-"""Issue 10's hostile inputs, one test per case: bounded work, one clear line, nothing
+"""Hostile inputs, one test per case: bounded work, one clear line, nothing
 half-written. Real subprocesses, real bags, real files; the helpers are shared with
 test_fuzz.py."""
 from __future__ import annotations
@@ -521,7 +521,7 @@ def test_a_killed_writer_leaves_the_previous_file(cli_cmd, tmp_path):
     assert out.read_text() == "previous\n"
 
 
-# -- issue 17: the second independent pass -----------------------------------------------------
+# -- outputs, parameter files and options ------------------------------------------------------
 
 def test_a_truth_that_does_not_move_prints_its_table(cli_cmd, tmp_path):
     """Before: replay --output crashed in the table (TypeError: unsupported format string
@@ -679,7 +679,7 @@ def test_an_output_that_would_overwrite_an_input_is_refused_first(cli_cmd, tmp_p
     assert {p: digest(p) for p in before} == before
 
 
-# -- issue 17: bad truth, handled where the truth is read (tools/bagio.py) ----------------------
+# -- bad truth, handled where the truth is read (tools/io/bagio.py) ------------------------------
 
 @pytest.fixture(scope="module")
 def circle_bag(tmp_path_factory) -> Path:
@@ -785,7 +785,7 @@ def test_an_absurd_truth_yaw_rate_is_refused(cli_cmd, tmp_path, command, rate, e
                     else 0.02)
     out = tmp_path / "out.yaml"
     # evaluate's test bag: another, sane drive (the same bag as train and test is refused
-    # before it is read, issue 23 item 9)
+    # before it is read)
     sane = write_bag(tmp_path / "sane", yaw_rate=lambda k, s: 0.03) \
         if command == "evaluate" else None
     args = {"replay": ["replay", bag], "calibrate": ["calibrate", bag, "--output", out],
@@ -846,7 +846,7 @@ def test_a_parameter_file_the_loader_refuses_is_never_written(tmp_path, extra):
     assert load(out, None, {"rate_hz"})[1] == {"rate_hz": 50.0}
 
 
-# -- issue 17: numbers read by one rule, rcl's, in the CLI and the node -------------------------
+# -- numbers read by one rule, rcl's, in the CLI and the node ------------------------------------
 
 #: plain scalars whose typing rcl and YAML 1.1 disagree on, and the usual ones
 RCL_SCALARS = ["1e4", "1.3e4", "1e9", "13_000", "1_000", "017", "08", "0x1F", "0x1p3", ".5",

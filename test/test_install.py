@@ -1,4 +1,4 @@
-"""Installing on a robot (issue 18.4, 18.7): no second rclpy from pip on a ROS machine, rosdep
+"""Installing on a robot: no second rclpy from pip on a ROS machine, rosdep
 keys from rosdistro, one line without rclpy, and a warm-up step that makes a first start warm.
 """
 from __future__ import annotations

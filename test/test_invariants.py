@@ -204,8 +204,8 @@ def test_resistance_beyond_the_traction_stalls_instead_of_reversing(params, u, e
     assert out[:, 3].max() <= 1.05 * creep + veps + 1e-3, (out[:, 3].max(), creep, params)
 
 
-def test_the_issue_cases_stall_or_are_refused():
-    """The cases of issue 10: soft clay and f > tan(phi) stall; the others are refused."""
+def test_soft_clay_and_high_rolling_resistance_stall_or_are_refused():
+    """Soft clay and f > tan(phi) stall; the others are refused."""
     base = Parameters()
     clay = base.replace({"terrain.friction_angle_deg": 0.0, "terrain.cohesion_pa": 5000.0})
     sticky = base.replace({"terrain.rolling_resistance": 0.62})

@@ -1,4 +1,4 @@
-"""The card's two commands with the real Jazzy launch stack (issue 24.1): ``ros2 run
+"""The card's two commands with the real Jazzy launch stack: ``ros2 run
 trackdyn_odom node --ros-args ...`` and ``ros2 launch trackdyn_odom trackdyn_odom.launch.py
 ...`` on this package's colcon install, and a ``launch.LaunchService`` whose parent launch
 description includes the installed file the way a robot's bringup does (PushROSNamespace,
@@ -245,8 +245,8 @@ def test_included_from_a_parent_launch_file(context, launch_stack, colcon_instal
                                             with_bringup):
     """Included with PushROSNamespace, SetParameter(use_sim_time=True) and no use_sim_time
     argument, with or without SetParametersFromFile of a bringup file for other nodes: the
-    node runs in /ugv1 on /clock and skips the bringup file with one INFO line (issue 24.2;
-    before, it ran on the system clock, and exited 2 with the bringup file)."""
+    node runs in /ugv1 on /clock and skips the bringup file with one INFO line (it
+    used to run on the system clock, and exited 2 with the bringup file)."""
     bringup = tmp_path / "bringup.yaml"
     bringup.write_text(BRINGUP)
     script = tmp_path / "parent_launch.py"

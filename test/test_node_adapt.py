@@ -135,7 +135,7 @@ def _status(drive: Drive, cond, timeout_s: float = 20.0):
 
 
 def test_a_reference_that_jumps_and_stays_becomes_a_new_frame(context, sand):
-    """Issue 23 item 8: after a +5 km jump the old rule refused every reference for
+    """After a +5 km jump the old rule refused every reference for
     5000 m / 30 m/s = 167 s (the adaptation frozen, at level OK). Now the new place is taken
     as a new frame after NEW_FRAME_REFERENCES consistent poses, and said so in the log; the
     adaptation resumes there; a frozen adaptation is a WARN with its reason."""

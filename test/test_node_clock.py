@@ -141,7 +141,7 @@ def test_no_clock_or_a_stopped_clock_is_diagnosed_and_the_queue_bounded(harness)
 @pytest.mark.parametrize("reset, timeout_s, jump_s", [(True, 0.5, 60.0), (False, 0.5, 60.0),
                                                       (True, 3600.0, 7200.0)])
 def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset, timeout_s, jump_s):
-    """Issue 17.4: one sample stamped between the last timer call and the jump hid it (no
+    """One sample stamped between the last timer call and the jump hid it (no
     warning, no reset, and the pose drove on for input_timeout_s into the gap: +0.53 m; with
     input_timeout_s 3600 and a 2 h jump, 360 000 steps in one timer call, a 3.3 s stall)."""
     h = harness(interpolate_sim_time=True, reset_on_time_jump=reset, input_timeout_s=timeout_s)

@@ -120,7 +120,7 @@ def test_gyro_adaptation_needs_the_gyro_subscription():
         NodeSettings(adapt=True, adapt_reference="gyro")
 
 
-# -- issue 23 round 3 ---------------------------------------------------------------------------
+# -- no bias before the speeds are known, glitches never a baseline ------------------------------
 
 def test_a_turn_before_the_speed_driver_is_up_is_no_bias(gyro_node):
     """Before: with no track speed received yet the speeds counted as standstill, so 3 s of a

@@ -1,4 +1,4 @@
-"""The live node reads parameter files the way ROS users bring it up (issue 18.1-2, 17.3):
+"""The live node reads parameter files the way ROS users bring it up:
 ``/**`` files, namespaces and other names, shared bringup files, QoS overrides, no file."""
 from __future__ import annotations
 
@@ -118,7 +118,7 @@ def _alias_bomb(tmp_path, parameters):
 
 
 def test_an_alias_bomb_is_refused_before_rcl_sees_it(cli_cmd, tmp_path):
-    """Issue 17.3: before, a 540-byte bomb ran past 120 s at ~1 GB in rcl, deaf to SIGINT."""
+    """A 540-byte bomb used to run past 120 s at ~1 GB in rcl, deaf to SIGINT."""
     path = _alias_bomb(tmp_path, "    vehicle.mass_kg: 1.0\n")
     t0 = time.monotonic()
     res = run_node(cli_cmd, "--ros-args", "--params-file", str(path), timeout=60)
@@ -188,7 +188,7 @@ def test_diff_drive_names_get_a_did_you_mean(cli_cmd):
 
 
 def test_the_node_and_the_tools_read_a_file_alike(context, tmp_path):
-    """Issue 17.6: with a ``/**:`` and a ``trackdyn_odom:`` block the node applied both and
+    """With a ``/**:`` and a ``trackdyn_odom:`` block the node applied both and
     simulate/replay only the latter (the endpoint moved from (36.5, 22.1) to (91.9, 68.0))."""
     from trackdyn_odom.tools.io.paramfile import load
 

@@ -2,7 +2,7 @@
 
 Signals land at random moments: while the node starts (imports, numba cache, rcl init) and
 while it runs with inputs at 50 Hz (timer callbacks publishing). The default run makes a few
-runs per executor and signal; ``pytest -m slow`` makes the 100 of the issue.
+runs per executor and signal; ``pytest -m slow`` makes 100.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""One verdict per parameter case, in the node and the offline tools alike (issue 24.3).
+"""One verdict per parameter case, in the node and the offline tools alike.
 
 Each case is given to the real node (``trackdyn-odom node --ros-args ...``, real rclpy, in its
 own process) and to the offline tools' reader (what ``replay``, ``calibrate`` and ``evaluate``

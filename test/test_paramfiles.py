@@ -89,7 +89,7 @@ def test_nested_namespaces_as_rcl_reads_them(context, tmp_path, text, namespace)
 
 
 def test_tools_read_a_wildcard_and_a_node_block_as_the_node_does(tmp_path):
-    """Issue 17.6: simulate/replay took the trackdyn_odom block and ignored /** (endpoint
+    """simulate/replay took the trackdyn_odom block and ignored /** (endpoint
     (91.9, 68.0) instead of the node's (36.5, 22.1))."""
     path = tmp_path / "both.yaml"
     path.write_text("/**:\n  ros__parameters:\n    terrain.lateral_shear_ratio: 0.4\n"
@@ -143,7 +143,7 @@ def test_shared_keys_may_carry_other_nodes_parameters(tmp_path):
 
 
 def test_aliases_are_refused_before_anything_is_expanded(tmp_path):
-    """Issue 17.3: rcl refuses aliases after expanding them (71 s and 926 MB for 358 bytes)."""
+    """rcl refuses aliases after expanding them (71 s and 926 MB for 358 bytes)."""
     path = tmp_path / "alias.yaml"
     path.write_text("/**:\n  ros__parameters:\n    vehicle.mass_kg: &m 9000.0\n"
                     "    vehicle.yaw_inertia_kgm2: *m\n")

@@ -21,7 +21,7 @@ def run(params, ul, ur, rate_hz=100.0):
 def test_straight_driving_gives_no_yaw_at_all(sand):
     _, u, _ = scenarios.start_stop()
     out = run(sand, u, u)
-    assert np.abs(out[:, 2]).max() == 0.0          # heading, exactly (issue: < 1e-9 rad)
+    assert np.abs(out[:, 2]).max() == 0.0          # heading, exactly (not merely < 1e-9 rad)
     assert np.abs(out[:, [1, 4, 5]]).max() == 0.0  # y, v_y, omega
     assert out[:, 0].max() > 50.0                  # and it did drive
 

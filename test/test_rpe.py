@@ -1,4 +1,4 @@
-"""The relative pose error over 1, 5 and 20 s windows (issue 22 item 6): its definition on
+"""The relative pose error over 1, 5 and 20 s windows: its definition on
 trajectories with known answers, and that `replay` and `evaluate` report it for every model."""
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
-"""Issue 23's hostile inputs ("round 3"), one test per case, each failing on the code before
-it: the offline gyro rows, the numba cache, standstill bags, the truth delay, train = test,
-progress and labels. Real bags (the project's writer), real subprocesses, real files."""
+"""What the commands refuse, recover from and report, one test per case, each failing on the
+code before it: the offline gyro rows on a bad gyro, a corrupt or unwritable numba cache,
+standstill bags, the truth delay, a test bag that is a train bag, progress and labels. Real
+bags (the project's writer), real subprocesses, real files."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Does online adaptation harm on long drives? The table of issue 22 item 3.
+"""Does online adaptation harm on long drives? The long-drive table of doc/adaptation.md.
 
 Each long drive is the bags of one vehicle and day spliced into one 2-7 minute drive
 (:func:`..io.splice.splice`). Its fixed sets come from ``calibrate``'s own code
@@ -35,7 +35,7 @@ from ..io.splice import splice
 
 __all__ = ["LONG_DRIVES", "LongDrive", "calibrated", "drive_data", "long_drive_row", "main"]
 
-#: the lags added to the truth [s]: as logged, and 0.2 s later (issue 22 item 3)
+#: the lags added to the truth [s]: as logged, and 0.2 s later
 LAGS_S = (0.0, 0.2)
 
 

@@ -11,7 +11,7 @@ did not see, among the train bags themselves:
   the :data:`LEAD_IN_S` of inputs before it (its truth only from its own start): replayed
   from rest while the vehicle drives, a dynamics model with little grip needs seconds to
   reach the truth's speed, an error of the replay that the start values do not share (it
-  refused every fit from a sand-like start on the simulator, issue 22).
+  refused every fit from a sand-like start on the simulator).
 * **Candidates.** For each fold and each objective of :data:`OBJECTIVES` the model is fitted
   on the other folds; each fit is scored at the shrinkages of :data:`SHRINKS`
   (start + s (fit - start), s = 1 the fit itself) and so is the start (s = 0) on the
@@ -71,8 +71,8 @@ __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calib
            "REFUSE_T", "IN_SAMPLE_WARNING", "CALIBRATED", "KEPT_START", "UNCALIBRATED"]
 
 MAX_FOLDS = 3
-#: the labels of the values a model ran with (issue 23 item 11: a plot called a model
-#: 'calibrated' whose fit had been refused): its calibrated values, the start values kept
+#: the labels of the values a model ran with (a plot must not call a model
+#: 'calibrated' whose fit was refused): its calibrated values, the start values kept
 #: because the cross-validation refused the fit, or the start values with no fit tried
 CALIBRATED = "calibrated"
 KEPT_START = "start: fit refused"

@@ -137,8 +137,8 @@ class TruthTrack:
         return cls(tx, ty, tth, omega_radps, path_length(tx, ty))
 
 
-#: the relative pose error's windows [s] (issue 22): a second, a few seconds of a manoeuvre,
-#: and a long stretch; the README's table shows the 5 s one
+#: the relative pose error's windows [s]: a second, a few seconds of a manoeuvre,
+#: and a long stretch; the accuracy tables show the 5 s one
 RPE_WINDOWS_S = (1.0, 5.0, 20.0)
 #: a window counts in the translation figure [% of its distance] only where the truth moved at
 #: least this mean speed over it [m/s]: a percentage of a standstill's path means nothing

@@ -69,7 +69,7 @@ def random_steps(duration_s: float = 30.0, rate_hz: float = 100.0, seed: int = 0
     return t, ul, ur
 
 
-#: The regimes the integrator must handle (issue: starts, stops, one track braked, pivot turns,
+#: The regimes the integrator must handle (starts, stops, one track braked, pivot turns,
 #: reversing, random steps up to +-5 m/s), 30 s each.
 ACCURACY_SCENARIOS: dict[str, Callable[..., Inputs]] = {
     "start_stop": start_stop,
