@@ -128,7 +128,7 @@ def guard_cache_loads() -> None:
 #: a kernel load still running after this long is said to be compiling (a warm load takes
 #: ~0.1-0.3 s, 1.2 s was seen on a loaded CI machine; a compile 12-40 s)
 COMPILE_NOTICE_S = 4.0
-#: what a first start costs here (README, "First start"), said when it compiles
+#: what a first start costs here (doc/node.md, "First start"), said when it compiles
 COLD_START_TEXT = ("compiling the model kernels into the numba cache {dir} (empty or stale): "
                    "12-40 s on a first start, once; `trackdyn-odom warmup` (colcon: `ros2 run "
                    "trackdyn_odom warmup`) builds the cache ahead, as the user that runs the node")

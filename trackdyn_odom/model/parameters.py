@@ -3,7 +3,7 @@
 Each parameter is a field of a frozen dataclass whose metadata is its :class:`Spec` (name,
 type, unit, default, bounds or choices, meaning). Everything else derives from these specs:
 validation (:meth:`Spec.coerce`), the YAML loader and ``--set`` (:mod:`trackdyn_odom.tools`),
-the node's ROS parameter declarations (:mod:`trackdyn_odom.ros`) and the README's parameter
+the node's ROS parameter declarations (:mod:`trackdyn_odom.ros`) and the parameter reference's
 tables (:func:`markdown_table`; a test compares them).
 
 * Model parameters have dotted names ``section.field``: ``vehicle``, ``terrain`` and ``model``
@@ -121,7 +121,7 @@ def topic_name_problem(name: str) -> Optional[str]:
 
 #: Names users of diff_drive_controller and robot_localization (Jazzy) look for:
 #: ``{their name: (their package, what this package has instead)}``. The did-you-mean of an
-#: unknown name and the README's mapping table both come from here.
+#: unknown name and doc/parameters.md's mapping table both come from here.
 OTHER_PACKAGE_NAMES: dict[str, tuple[str, str]] = {
     "wheel_separation": ("diff_drive_controller", "`vehicle.tread_m`"),
     "wheel_radius": ("diff_drive_controller", "`vehicle.sprocket_radius_m` (with "
@@ -784,7 +784,7 @@ def _check_layout(p: Parameters) -> None:
 
 
 def markdown_table(specs: tuple[Spec, ...]) -> str:
-    """The README's table of ``specs``: name, unit, default, range, meaning (generated,
+    """The Markdown table of ``specs``: name, unit, default, range, meaning (generated,
     tested). The range is the spec's bounds (choices are named in the meaning)."""
     rows = ["| name | unit | default | range | meaning |", "|---|---|---|---|---|"]
     for s in specs:
@@ -839,7 +839,7 @@ def did_you_mean(name: str) -> str:
 
 
 def other_names_table() -> str:
-    """The README's table of diff_drive_controller's and robot_localization's names."""
+    """The Markdown table of diff_drive_controller's and robot_localization's names."""
     rows = ["| their name | package | here |", "|---|---|---|"]
     rows += [f"| `{name}` | {pkg} | {ours} |"
              for name, (pkg, ours) in OTHER_PACKAGE_NAMES.items()]

@@ -50,7 +50,7 @@ refused. `trackdyn-odom warmup` once after installing makes the first start warm
 node parameters (name = default [unit]):
 {node_params}
 
-model parameters: vehicle.*, terrain.*, model.*, kinematic.* (see the README or
+model parameters: vehicle.*, terrain.*, model.*, kinematic.* (see doc/parameters.md or
 `ros2 param describe`); {n_model} in all.
 """
 

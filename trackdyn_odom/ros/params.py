@@ -2,7 +2,7 @@
 
 Every model and node parameter is declared read-only, with its real type (lists as
 DOUBLE_ARRAY, also when their default is "computed"), its description and its range, so
-``ros2 param describe`` shows what the README's tables show. Values are then checked by the
+``ros2 param describe`` shows what doc/parameters.md shows. Values are then checked by the
 same :meth:`Spec.coerce` the YAML loader uses: one rule, one message.
 
 Names that no spec defines are refused (:func:`refuse_unknown`), from ``-p`` and from params

@@ -88,7 +88,7 @@ class AdaptSettings:
     lag_history: int = 12
     #: the least relative cost drop, on the held-out part and on the later reference, that
     #: counts as better: the harmful walks on long drives were 0.1-5 % steps, a changed
-    #: terrain is a 50-90 % drop (set from those, not tuned on a drive; README, long drives)
+    #: terrain is a 50-90 % drop (set from those, not tuned on a drive; doc/adaptation.md)
     min_improvement: float = 0.1
 
     @classmethod
