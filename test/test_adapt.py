@@ -180,7 +180,7 @@ def test_an_update_must_be_significant_and_stay_near_the_calibrated_set(sand):
     ("warthog.yaml", ["warthog_drive/grass_2024_7_29*"], ["warthog_drive/grass_2024_7_18*"]),
 ], ids=["marmotte", "warthog_0718_0729", "warthog_0729_0718"])
 def test_adaptation_does_no_harm_in_the_outage_protocol(cli_cmd, tmp_path, params, train, test):
-    """The README's outage table: the adaptive dynamics model at most 1.05x the fixed one."""
+    """doc/adaptation.md's outage table: the adaptive dynamics model at most 1.05x the fixed."""
     data = REPO / "test" / "data"
 
     def bags(patterns):

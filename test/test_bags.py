@@ -237,7 +237,7 @@ def test_demo_runs_the_node_and_reports(demo_run):
     assert res.returncode == 0, res.stdout + res.stderr
     assert "kinematic" in res.stdout and "dynamics" in res.stdout
     rep = json.loads((out / "report.json").read_text())
-    # calibrated on one bundled simulator bag, run on another (held out): the README's figures
+    # calibrated on one bundled simulator bag, run on another (held out): the demo's figures
     assert Path(rep["train"]).name == "general" and Path(rep["test"]).name == "turn_v1.5_R4"
     m = rep["models"]
     d, k, u = m["dynamics"], m["kinematic"], m["kinematic_uncalibrated"]

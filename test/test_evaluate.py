@@ -2,7 +2,7 @@
 
 The bundled bags (test/data/README.md) are real tracked drives (marmotte on snow) and real
 Warthog drives (both DRIVE, BSD-3-Clause), and runs of an independent tracked-vehicle
-simulator. The figures asserted here are the README's, all with the default workflow
+simulator. The figures asserted here are doc/evaluation.md's, all with the default workflow
 (``evaluate --params FILE``, no other flag).
 """
 from __future__ import annotations
@@ -35,12 +35,12 @@ KEYS = ("mean_position_error_m", "mean_position_error_pct", "mean_yaw_rate_error
         "final_position_error_m")
 
 
-#: mean held-out position error [% of distance] of the default workflow (README's table)
+#: mean held-out position error [% of distance] of the default workflow (the accuracy table)
 MARMOTTE_FIGURES = {"dynamics": 9.59, "dynamics_uncalibrated": 9.58,
                     "kinematic_uncalibrated": 9.87, "kinematic": 8.67, "icr": 8.99}
 #: with the gyro's heading (the bags' /imu/data)
 MARMOTTE_IMU = {"dynamics_imu": 1.49, "kinematic_imu": 1.73}
-#: the 95 % ellipse's coverage of the held-out run 3 (README: within the 0.8-0.99 wanted)
+#: the 95 % ellipse's coverage of the held-out run 3 (doc/evaluation.md: within the 0.8-0.99 wanted)
 MARMOTTE_COVERAGE = {"dynamics": 0.88, "kinematic": 0.90, "icr": 0.90}
 SIM_FIGURES = {"dynamics": 0.32, "dynamics_uncalibrated": 0.85, "kinematic_uncalibrated": 8.24,
                "kinematic": 4.77, "icr": 10.03}
@@ -351,7 +351,7 @@ def _evaluate(cli_cmd, tmp_path, name, params, train, test, *extra):
 def _no_worse_than_uncalibrated(s, icr=True):
     """The requirement of the default workflow: calibration never makes a model worse on
     drives the fit did not see (1 % slack for the rounding of the report). ``icr=False``
-    where the README states the exception: on the simulator the ICR fit to `general` (no
+    where doc/evaluation.md states the exception: on the simulator the ICR fit to `general` (no
     pivot in it) is better on the turns and much worse on `pivot`, and the cross-validation,
     whose held-out pieces are of `general` too, cannot see that."""
     assert s["dynamics"] <= 1.01 * s["dynamics_uncalibrated"], s
@@ -359,11 +359,11 @@ def _no_worse_than_uncalibrated(s, icr=True):
     if icr:
         assert s["icr"] <= 1.01 * s["kinematic_uncalibrated"], s
     else:
-        assert s["icr"] > s["kinematic_uncalibrated"], "the README's exception no longer holds"
+        assert s["icr"] > s["kinematic_uncalibrated"], "the documented exception no longer holds"
 
 
 def test_evaluate_tracked_simulator(cli_cmd, tmp_path):
-    """Train on `general`, test on the turns and the pivot: the README's figures."""
+    """Train on `general`, test on the turns and the pivot: the accuracy table's figures."""
     test = [PEER / "turn_v0.5_R2", PEER / "turn_v1.5_R4", PEER / "pivot"]
     rep, table = _evaluate(cli_cmd, tmp_path, "peer", "peer_tracked.yaml", [PEER / "general"],
                            test)
@@ -383,7 +383,7 @@ def test_evaluate_tracked_simulator_from_a_sand_like_start(cli_cmd, tmp_path):
     `general`, test on every other bundled run. Before, the cross-validation refused every
     dynamics fit (its pieces replayed from rest) and the model stayed at 3.49 %. Targets:
     calibrated dynamics at most a third of the best calibrated kinematic model and at most
-    1 % of distance; the README's row."""
+    1 % of distance; the accuracy table's row."""
     test = [PEER / n for n in ("pivot", "stop_and_go", "turn_v0.5_R2", "turn_v1.5_R4")]
     rep, table = _evaluate(cli_cmd, tmp_path, "sand", "tracked_sand_start.yaml",
                            [PEER / "general"], test)
@@ -399,7 +399,7 @@ def test_evaluate_tracked_simulator_from_a_sand_like_start(cli_cmd, tmp_path):
 @pytest.mark.heavy
 def test_evaluate_real_tracked_marmotte(cli_cmd, tmp_path):
     """The vehicle class the project is for: train on runs 1-2, test on run 3, nothing but
-    --params. The README's first row; the truth delay comes from the gyro."""
+    --params. The accuracy table's first row; the truth delay comes from the gyro."""
     rep, table = _evaluate(cli_cmd, tmp_path, "marmotte", "marmotte.yaml", MARMOTTE_TRAIN,
                            MARMOTTE_TEST)
     s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
@@ -445,7 +445,7 @@ def _uncalibrated_dynamics_pct(params_file, bags, delay_s):
 ], ids=["train_0718_test_0729", "train_0729_test_0718"])
 def test_evaluate_real_warthog_drives(cli_cmd, tmp_path, train, test, expected):
     """Train on one day, test on the other, no flags (no gyro in these bags: no truth delay
-    is estimated, 0 used): the README's figures, to their printed digits."""
+    is estimated, 0 used): the accuracy table's figures, to their printed digits."""
     rep, _ = _evaluate(cli_cmd, tmp_path, "warthog", "warthog.yaml", train, test)
     s = {m: rep["summary"][m]["mean_position_error_pct"] for m in MODELS}
     for m, value in expected.items():

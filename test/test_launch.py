@@ -36,7 +36,7 @@ from trackdyn_odom.tools.io.paramfile import load
 
 REPO = Path(__file__).resolve().parents[1]
 LAUNCH = REPO / "resource" / "launch" / "trackdyn_odom.launch.py"
-#: the README's example vehicle file, as installed (share/trackdyn_odom/config)
+#: the example vehicle file, as installed (share/trackdyn_odom/config)
 SAND_MASS_KG = 13000.0
 
 
@@ -267,7 +267,7 @@ def test_included_from_a_parent_launch_file(context, launch_stack, colcon_instal
 
 def test_a_pip_install_can_be_launched(context, launch_stack, tmp_path):
     """``pip install`` puts launchers into <prefix>/lib/trackdyn_odom (resource/wheel/): with
-    the prefix on AMENT_PREFIX_PATH, as the README says, ``ros2 launch`` runs the node (before:
+    the prefix on AMENT_PREFIX_PATH, as doc/node.md says, ``ros2 launch`` runs the node (before:
     "libexec directory '<prefix>/lib/trackdyn_odom' does not exist")."""
     import trackdyn_odom
 
