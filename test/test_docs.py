@@ -1,6 +1,6 @@
 """Every reference in the documentation resolves: the relative links of README.md and doc/
-(with their #anchors), and every repository file name that README.md, doc/ and the package's
-docstrings cite. A renamed or removed file, a page not written, or a heading retitled makes
+(with their #anchors), and every repository file name that README.md, CHANGELOG.rst, doc/ and
+the package's docstrings cite. A renamed or removed file, a page not written, or a heading retitled makes
 this fail with the citing file and the name."""
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PAGES = [REPO / "README.md", *sorted((REPO / "doc").glob("*.md"))]
+PAGES = [REPO / "README.md", REPO / "CHANGELOG.rst",
+         *sorted((REPO / "doc").glob("*.md"))]
 SOURCES = sorted((REPO / "trackdyn_odom").rglob("*.py"))
 #: the top-level entries of the repository a cited path may start with, and the package's
 #: subpackages (``tools/io/files.py`` is ``trackdyn_odom/tools/io/files.py``)
