@@ -1,7 +1,7 @@
 """Every reference in the documentation resolves: the relative links of README.md and doc/
 (with their #anchors), and every repository file name that README.md, CHANGELOG.rst, doc/ and
-the package's docstrings cite. A renamed or removed file, a page not written, or a heading retitled makes
-this fail with the citing file and the name."""
+the package's docstrings cite. A renamed or removed file, a page not written, or a heading
+retitled makes this fail with the citing file and the name."""
 from __future__ import annotations
 
 import ast
