@@ -89,7 +89,7 @@ def test_nested_namespaces_as_rcl_reads_them(context, tmp_path, text, namespace)
 
 
 def test_tools_read_a_wildcard_and_a_node_block_as_the_node_does(tmp_path):
-    """Issue 17.6: simulate/replay took the trackdyn_odom block and ignored /** (endpoint
+    """simulate/replay took the trackdyn_odom block and ignored /** (endpoint
     (91.9, 68.0) instead of the node's (36.5, 22.1))."""
     path = tmp_path / "both.yaml"
     path.write_text("/**:\n  ros__parameters:\n    terrain.lateral_shear_ratio: 0.4\n"
@@ -143,7 +143,7 @@ def test_shared_keys_may_carry_other_nodes_parameters(tmp_path):
 
 
 def test_aliases_are_refused_before_anything_is_expanded(tmp_path):
-    """Issue 17.3: rcl refuses aliases after expanding them (71 s and 926 MB for 358 bytes)."""
+    """rcl refuses aliases after expanding them (71 s and 926 MB for 358 bytes)."""
     path = tmp_path / "alias.yaml"
     path.write_text("/**:\n  ros__parameters:\n    vehicle.mass_kg: &m 9000.0\n"
                     "    vehicle.yaw_inertia_kgm2: *m\n")
@@ -168,9 +168,9 @@ def test_shipped_files_apply_in_a_namespace(name):
         read_ros_parameters(REPO / "config" / name)
 
 
-def test_readme_maps_diff_drive_and_robot_localization_names():
-    readme = (REPO / "README.md").read_text()
-    assert other_names_table() in readme
+def test_reference_maps_diff_drive_and_robot_localization_names():
+    reference = (REPO / "doc" / "parameters.md").read_text()
+    assert other_names_table() in reference
     assert {"wheel_separation", "wheel_radius", "wheel_separation_multiplier", "odom_frame_id",
             "base_frame_id", "enable_odom_tf", "publish_rate"} <= set(OTHER_PACKAGE_NAMES)
 

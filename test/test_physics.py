@@ -1,6 +1,6 @@
 """Physics of the dynamics model: symmetries, rest, steady turning, load transfer, tension.
 
-Each test states a property the model of MODEL.md must have; a wrong sign, a lost term or a
+Each test states a property the model of doc/model.md must have; a wrong sign, a lost term or a
 broken symmetry in the kernels makes one of them fail.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ def run(params, ul, ur, rate_hz=100.0):
 def test_straight_driving_gives_no_yaw_at_all(sand):
     _, u, _ = scenarios.start_stop()
     out = run(sand, u, u)
-    assert np.abs(out[:, 2]).max() == 0.0          # heading, exactly (issue: < 1e-9 rad)
+    assert np.abs(out[:, 2]).max() == 0.0          # heading, exactly (not merely < 1e-9 rad)
     assert np.abs(out[:, [1, 4, 5]]).max() == 0.0  # y, v_y, omega
     assert out[:, 0].max() > 50.0                  # and it did drive
 
@@ -87,7 +87,7 @@ def test_steady_circle_converges_to_steady_yaw_rate_and_radius(sand):
     cx = last[:, 0] - radius * np.sin(heading)
     cy = last[:, 1] + radius * np.cos(heading)
     assert np.ptp(cx) < 1e-3 and np.ptp(cy) < 1e-3
-    # the tracks slip: the vehicle turns less than the kinematic model says (MODEL.md 7)
+    # the tracks slip: the vehicle turns less than the kinematic model says (doc/model.md 7)
     kin = KinematicModel(sand).run(np.full(10, 2.3), np.full(10, 2.9))
     assert 0 < omega.mean() < kin[-1, 5]
 

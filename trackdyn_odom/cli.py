@@ -44,7 +44,7 @@ def _bounded(option: str, value: float, low: float, high: float, low_open: bool 
 def _output_file(path: str) -> str:
     """An output file checked before the work starts (a long run must not end in 'cannot
     write'): its directory writable, or a device or FIFO to write through; the file itself is
-    written atomically later (tools/files.py)."""
+    written atomically later (tools/io/files.py)."""
     from .tools.io.files import check_output_file
 
     if path == "-":
@@ -905,6 +905,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Functions adding more subcommands (node, bag replay, ...), registered by later modules.
 EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    """Print (or write) a document generated from the parameter spec."""
+    from .tools.io import paramdoc
+
+    text = paramdoc.markdown() if args.markdown else paramdoc.example_yaml()
+    if args.output:
+        _write(args.output, text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def _add_params_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("params", help="print the parameter reference generated from the "
+                       "parameter spec (doc/parameters.md, config/node_example.yaml)",
+                       description="Print every model and node parameter with its unit, "
+                                   "default, range and meaning, as Markdown (doc/parameters.md) "
+                                   "or as a fully commented parameter file "
+                                   "(config/node_example.yaml).")
+    kind = p.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--markdown", action="store_true", help="the Markdown reference")
+    kind.add_argument("--example-yaml", action="store_true",
+                      help="the commented example parameter file")
+    p.add_argument("--output", metavar="FILE", help="write it here instead of printing it")
+    p.set_defaults(func=cmd_params)
+
+
+EXTRA_COMMANDS.append(_add_params_command)
 
 
 #: The libraries under numpy and scipy choose their code by the CPU they load on: glibc's libm
