@@ -18,13 +18,17 @@ did not see, among the train bags themselves:
   held-out fold by the relative pose error over consecutive :data:`SCORE_WINDOW_S` windows
   (:func:`window_errors`; the score: their sum in % of the windows' distance). A mean
   position error over a whole piece, aligned at its first sample, is decided by whichever
-  heading error comes first; the windows count each part of the drive once.
+  heading error comes first; the windows count each part of the drive once. A held-out
+  piece shorter than a window is one window over all of it (at least
+  :data:`MIN_SCORE_WINDOW_S`): short bags are scored by what they hold.
 * **Choice.** The fit candidate with the lowest score wins and is refitted on all train bags
   and shrunk as chosen. It is **refused** (one line says so, with both figures and the test)
   and the start values kept only where the start is better by a stated test: the paired
   difference (fit − start) over the held-out windows has a mean more than :data:`REFUSE_T`
   standard errors above zero (:func:`paired_t`). A start that scores lower by less is no
-  evidence against a fit that lowered the train bags' residuals.
+  evidence against a fit that lowered the train bags' residuals. Where the held-out folds
+  measure nothing (no window, or under :data:`MIN_SCORED_DISTANCE_M` of truth path in all
+  of them) the fit is kept, and its line says that it is not cross-validated.
 * **Override.** ``accept_shrink`` (``--accept-fit [S]``): no folds, the fit on all train bags
   shrunk by S, its noise sized on them (in-sample, and the report says so).
 * **Noise.** The twist variances are the chosen fit's residuals on all train bags. The
@@ -68,7 +72,8 @@ __all__ = ["MAX_FOLDS", "OBJECTIVES", "SHRINKS", "CVChoice", "ModelSpec", "calib
            "folds_note", "noise_parameters",
            "prepare_folds", "split_in_time", "window_errors",
            "fold_windows", "window_score_pct", "paired_t", "LEAD_IN_S", "SCORE_WINDOW_S",
-           "REFUSE_T", "IN_SAMPLE_WARNING", "CALIBRATED", "KEPT_START", "UNCALIBRATED"]
+           "REFUSE_T", "IN_SAMPLE_WARNING", "CALIBRATED", "KEPT_START", "UNCALIBRATED",
+           "MIN_SCORE_WINDOW_S", "MIN_SCORED_DISTANCE_M", "score_windows"]
 
 MAX_FOLDS = 3
 #: the labels of the values a model ran with (issue 23 item 11: a plot called a model
@@ -86,6 +91,12 @@ LEAD_IN_S = 10.0
 #: truth's; long enough that a yaw-rate error shows in the position, short enough that a
 #: 2-minute drive gives a dozen windows for the paired test
 SCORE_WINDOW_S = 10.0
+#: a held-out run whose truth spans less than a window is one window over all of it if it spans
+#: at least this [s] (shorter, its displacement is little more than the truth's own noise)
+MIN_SCORE_WINDOW_S = 2.0
+#: held-out windows whose truth path adds up to less than this [m] measure nothing: their
+#: errors in % of distance are noise over nothing (a pivot in place, a standstill)
+MIN_SCORED_DISTANCE_M = 1.0
 #: the fit is refused where the start values are better than the best fit on the held-out
 #: windows by more than this many standard errors of the paired difference (one-sided, about
 #: 2.3 % false refusals for independent windows), the rule of the online adaptation
@@ -167,7 +178,11 @@ class CVChoice:
     #: candidate label -> paired t of (candidate − start) over the held-out windows
     t_stats: dict[str, float] = field(default_factory=dict)
     windows: int = 0                  # held-out windows scored
+    #: of them, windows that are a whole held-out run shorter than SCORE_WINDOW_S
+    short_windows: int = 0
     in_sample: bool = False           # accepted without cross-validation (--accept-fit)
+    #: why the held-out folds could not score the fit ('' where they did): it is kept
+    unmeasured: str = ""
 
     @property
     def noise(self) -> dict[str, object]:
@@ -197,6 +212,10 @@ class CVChoice:
                     "without cross-validation (--accept-fit): nothing was refused, and its "
                     "noise and residual figures are in-sample (measured on the bags it was "
                     "fitted to)")
+        if self.unmeasured:
+            return (f"{model}: objective {self.objective}, shrinkage {self.shrink:g}, not "
+                    f"cross-validated: {self.unmeasured}; the fit is kept, nothing could "
+                    "refuse it")
         if not self.scores:
             return (f"{model}: objective {self.objective}, not cross-validated (the bag is too "
                     "short to cut into pieces that can be fitted and scored): nothing could be "
@@ -206,8 +225,15 @@ class CVChoice:
         best_label = min(fits, key=lambda k: (fits[k], k)) if fits else "start"
         best = self.scores[best_label]
         t = self.t_stats.get(best_label, math.nan)
-        test = (f"paired t {t:+.2f} over {self.windows} held-out {SCORE_WINDOW_S:g} s windows"
-                if math.isfinite(t) else f"{self.windows} held-out windows: too few to test")
+        if self.short_windows == 0:
+            what = f"{SCORE_WINDOW_S:g} s windows"
+        elif self.short_windows == self.windows:
+            what = f"windows (each a whole held-out piece shorter than {SCORE_WINDOW_S:g} s)"
+        else:
+            what = (f"windows ({SCORE_WINDOW_S:g} s; {self.short_windows} of them a whole "
+                    "held-out piece shorter than that)")
+        test = (f"paired t {t:+.2f} over {self.windows} held-out {what}" if math.isfinite(t)
+                else f"{self.windows} held-out {what}: too few to test")
         if self.refused:
             return (f"{model}: fit refused: on held-out folds the start values are better "
                     f"than the best fit ({start:.2f} against {best:.2f} % of distance, "
@@ -223,15 +249,30 @@ def _shrunk(start: Parameters, fit: FitResult, s: float) -> Parameters:
                           for n, x0, x in zip(fit.names, fit.initial, fit.values)})
 
 
+def score_windows(run: Run, window_s: float = SCORE_WINDOW_S) -> np.ndarray:
+    """The scoring windows (i, j) of a run's truth samples, shape (n, 2): consecutive windows of
+    ``window_s``, none spanning an input outage; a run whose truth spans less than that (but
+    at least :data:`MIN_SCORE_WINDOW_S`) is one window from its first sample to its last."""
+    span_s = float(run.t_s[-1] - run.t_s[0]) if run.t_s.size else 0.0
+    if span_s < MIN_SCORE_WINDOW_S:
+        pairs: list[tuple[int, int]] = []
+    elif span_s < window_s:
+        # the last sample's time less 1 ns: float rounding of t0 + span must not miss it
+        pairs = _windows(run.t_s, span_s - 1e-9, run)
+    else:
+        pairs = _windows(run.t_s, window_s, run)
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
 def window_errors(params: Parameters, run: Run, kernel: str, rate_hz: float,
                   window_s: float = SCORE_WINDOW_S) -> tuple[np.ndarray, np.ndarray]:
-    """The model's relative pose error over consecutive windows of ``window_s`` of the run's
-    truth (none spanning an input outage): per window the distance [m] between the model's
-    displacement, in the frame of its own heading at the window's start, and the truth's in
-    the truth's (a heading error made before the window does not count in it), and the
-    truth's path length over the window [m]. Shapes (n,), (n,)."""
+    """The model's relative pose error over the run's :func:`score_windows` of ``window_s``:
+    per window the distance [m] between the model's displacement, in the frame of its own
+    heading at the window's start, and the truth's in the truth's (a heading error made
+    before the window does not count in it), and the truth's path length over the window
+    [m]. Shapes (n,), (n,)."""
     m = model_at_truth(params, run, rate_hz, kernel)
-    pairs = np.asarray(_windows(run.t_s, window_s, run), dtype=np.int64).reshape(-1, 2)
+    pairs = score_windows(run, window_s)
     i, j = pairs[:, 0], pairs[:, 1]
     err, _ = window_pose_errors((m[:, 0], m[:, 1], m[:, 2]), (run.x, run.y, run.yaw), i, j)
     s_m = np.r_[0.0, np.cumsum(np.hypot(np.diff(run.x), np.diff(run.y)))]
@@ -325,6 +366,9 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     choices: dict[str, CVChoice] = {}
     final_jobs = []
     meter.start("scoring the held-out folds", len(models) * k_folds)
+    # held-out windows that are a whole run shorter than a window (the same for every model)
+    short = sum(len(score_windows(r)) for fold in eval_folds for r in fold
+                if r.t_s[-1] - r.t_s[0] < SCORE_WINDOW_S)
     for name, spec in models.items():
         errs: dict[str, list[np.ndarray]] = {"start": []}
         dists = []
@@ -339,13 +383,22 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
                         fold_windows(p, eval_folds[k], spec.kernel, rate_hz)[0])
             meter.advance()
         dist = np.concatenate(dists)
+        unmeasured = _unmeasured(dist)
+        if unmeasured:
+            # nothing to compare the candidates on: no evidence against the fit, which is
+            # kept as fitted (never a claim that the start is better)
+            choices[name] = CVChoice(spec.kernel, objectives[0], 1.0, {}, False, None,
+                                     spec.start, windows=int(dist.size), unmeasured=unmeasured)
+            final_jobs.append((name, (list(fit_all), spec, objectives[0], rate_hz)))
+            continue
         pooled = {label: np.concatenate(v) for label, v in errs.items()}
         scores = {label: window_score_pct(e, dist) for label, e in pooled.items()}
         t_stats = {label: paired_t(e, pooled["start"]) for label, e in pooled.items()
                    if label != "start"}
         chosen, shrink = choose(scores, t_stats)
         choices[name] = CVChoice(spec.kernel, chosen, shrink, scores, chosen is None, None,
-                                 spec.start, t_stats=t_stats, windows=int(dist.size))
+                                 spec.start, t_stats=t_stats, windows=int(dist.size),
+                                 short_windows=short)
         if chosen is not None:
             final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz)))
     meter.start("fits on all train bags", len(final_jobs))
@@ -369,6 +422,19 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
             c.params, fold_params, fit_folds, eval_folds, fit_all, spec.kernel, rate_hz)
         meter.advance()
     return choices
+
+
+def _unmeasured(dist_m: np.ndarray) -> str:
+    """Why held-out windows with truth path lengths ``dist_m`` [m] measure nothing, or ''."""
+    if dist_m.size == 0:
+        return (f"no held-out piece holds a window to score it on (each needs "
+                f"{MIN_SCORE_WINDOW_S:g} s of truth without an input outage)")
+    total = float(np.sum(dist_m))
+    if not total >= MIN_SCORED_DISTANCE_M:
+        return (f"the truth moves {total:.2f} m over the {dist_m.size} held-out windows "
+                f"(under {MIN_SCORED_DISTANCE_M:g} m), too little to score a fit in % of "
+                "distance")
+    return ""
 
 
 def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
@@ -537,8 +603,9 @@ def cv_report(datas: Sequence[BagData], choices: dict[str, CVChoice]) -> list[st
     for kernel, c in choices.items():
         lines.append(f"  {c.line(kernel)}")
         if c.scores:
-            lines.append(f"    held-out relative pose error over {SCORE_WINDOW_S:g} s windows "
-                         "[% of distance]: " + ", ".join(
+            shorter = " (or a whole shorter piece)" if c.short_windows else ""
+            lines.append(f"    held-out relative pose error over {SCORE_WINDOW_S:g} s windows"
+                         f"{shorter} [% of distance]: " + ", ".join(
                              f"{k} {v:.2f}" for k, v in c.scores.items()))
         sd = [math.sqrt(v) for v in c.variance]
         sized = ("chosen so that the twist noise alone holds 95 % of the held-out folds' "
