@@ -15,7 +15,7 @@ import pytest
 
 from trackdyn_odom.model.parameters import Parameters
 from trackdyn_odom.tools.fitting.calibration import KINEMATIC_FIT
-from trackdyn_odom.tools.io.bagio import BagWriter, iter_raw, typestore
+from trackdyn_odom.tools.io.bagio import NS, BagWriter, iter_raw, typestore
 from trackdyn_odom.tools.simulation.scenario_bags import write_scenario_bag
 from trackdyn_odom.tools.simulation.scenarios import DRIVES
 
@@ -56,19 +56,20 @@ def run(cli_cmd: list[str], *args, timeout_s: float = 600.0) -> subprocess.Compl
 
 
 def model_lines(stdout: str) -> dict[str, str]:
-    """Each model's cross-validation line of a calibrate report."""
-    return {m: next(line.strip() for line in stdout.splitlines()
-                    if line.strip().startswith(f"{m}: "))
-            for m in ("dynamics", "kinematic")}
+    """Each fitted model's cross-validation line of a calibrate report."""
+    return {m: line.strip() for line in stdout.splitlines() for m in ("dynamics", "kinematic")
+            if line.startswith(f"  {m}: ")}
 
 
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory) -> dict[str, Path]:
-    """Short train drives: two of 8 s, one of 30 s (three 10 s pieces), two of 1.5 s."""
+    """Short train drives: two of 8 s, one of 30 s (three 10 s pieces), two of 1.5 s; and one
+    of 60 s."""
     d = tmp_path_factory.mktemp("short")
     return {"8a": drive_bag(d / "g8a", 20.0, 28.0), "8b": drive_bag(d / "g8b", 50.0, 58.0),
             "30": drive_bag(d / "g30", 10.0, 40.0),
-            "1.5a": drive_bag(d / "g1a", 20.0, 21.5), "1.5b": drive_bag(d / "g1b", 50.0, 51.5)}
+            "1.5a": drive_bag(d / "g1a", 20.0, 21.5), "1.5b": drive_bag(d / "g1b", 50.0, 51.5),
+            "60": drive_bag(d / "g60", 0.0, 60.0)}
 
 
 # -- cross-validation on pieces shorter than a scoring window ---------------------------------
@@ -146,3 +147,60 @@ def test_evaluate_scores_short_train_bags_too(cli_cmd, bags, tmp_path):
         assert cal["refused"] is False and cal["held_out_windows"] == 2, (model, cal["note"])
         assert all(np.isfinite(v) for v in cal["held_out_pct"].values()), (model, cal)
     assert rep["values"]["kinematic"] == "calibrated"
+
+
+# -- truth that covers part of a bag --------------------------------------------------------
+
+def truth_until(src: Path, dst: Path, end_s: float) -> Path:
+    """A copy of ``src`` whose truth stops ``end_s`` after its first message."""
+    first = next(t for _, _, t, _ in iter_raw(src))
+    return copy_bag(src, dst, lambda k, t, msg: t - first <= end_s * NS)
+
+
+@pytest.mark.parametrize("end_s, note", [
+    (12.0, "1 train bag, not cross-validated: cut into 3 pieces in time, pieces 2, 3 of 3 hold "
+           "no ground truth; its ground truth covers 0.0 to 12.0 s of its 60.0 s"),
+    (35.0, "1 train bag: cross-validated over 2 pieces of it in time (piece 3 of 3 holds no "
+           "ground truth: left out; its ground truth covers 0.0 to 35.0 s of its 60.0 s)")],
+    ids=["truth_for_12s", "truth_for_35s"])
+def test_pieces_without_truth_are_left_out(cli_cmd, bags, tmp_path, end_s, note):
+    """A 60 s train bag whose truth stops early. Before: the pieces after the truth had none,
+    and prepare() indexed an empty array: an IndexError traceback through the process pool,
+    exit 1. Now they are left out and the report says so; with one piece left the bag is
+    fitted without cross-validation."""
+    bag = truth_until(bags["60"], tmp_path / "partial", end_s)
+    res = run(cli_cmd, "calibrate", bag, "--output", tmp_path / "fitted.yaml", "--fit",
+              "kinematic.tread_multiplier")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    assert f"cross-validation: {note}" in res.stdout, res.stdout
+    line = model_lines(res.stdout)["kinematic"]
+    assert ("not cross-validated" in line) is (end_s < 20.0), line
+    assert "fit refused" not in line
+
+
+def test_evaluate_leaves_out_train_pieces_without_truth(cli_cmd, bags, tmp_path):
+    """The same for ``evaluate --train``: exit 0 and the folds note in the JSON, where it was
+    an IndexError traceback."""
+    bag = truth_until(bags["60"], tmp_path / "partial", 12.0)
+    out = tmp_path / "eval.json"
+    res = run(cli_cmd, "evaluate", "--train", bag, "--test", bags["8a"], "--output", out)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    rep = json.loads(out.read_text())
+    assert "pieces 2, 3 of 3 hold no ground truth" in rep["folds"], rep["folds"]
+    assert all(c["refused"] is False for c in rep["calibration"].values())
+
+
+def test_evaluate_refuses_a_train_bag_whose_truth_leaves_nothing_with_one_line(cli_cmd, bags,
+                                                                               tmp_path):
+    """Truth for the first 0.3 s of a 60 s train bag (6 samples): nothing to fit on. Before:
+    an IndexError traceback, exit 1. Now one line, exit 2."""
+    bag = truth_until(bags["60"], tmp_path / "partial", 0.3)
+    res = run(cli_cmd, "evaluate", "--train", bag, "--test", bags["8a"])
+    err = res.stderr.strip()
+    assert res.returncode == 2, err[-2000:]
+    *stages, last = err.splitlines()           # evaluate's stage lines, then the error
+    assert "Traceback" not in err and all(s.startswith("evaluate: ") for s in stages), err
+    assert last.startswith("trackdyn-odom evaluate: error: ") and len(last) < 400, last
+    assert "fewer than 10 usable ground-truth samples" in last

@@ -125,7 +125,7 @@ def prepare(data: BagData, rate_hz: float = 100.0, settle_s: float = 5.0,
     without usable truth, without a usable sample of a side, or with too few samples.
     """
     cfg = settings if settings is not None else NodeSettings()
-    if data.truth is None:
+    if data.truth is None or data.truth.t_ns.size == 0:     # none, or none in this piece
         raise BagError(f"{data.path}: no ground truth (nav_msgs/Odometry or "
                        "geometry_msgs/PoseStamped): it cannot be used for calibration")
     t, side, u, _ = data.usable_samples(cfg.max_track_speed_mps)

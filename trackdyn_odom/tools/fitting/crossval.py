@@ -7,7 +7,9 @@ did not see, among the train bags themselves:
 
 * **Folds.** Each train bag is one fold (leave one bag out), at most :data:`MAX_FOLDS` folds
   (bags dealt round-robin into them). A single train bag is cut into MAX_FOLDS pieces in
-  time, each piece one fold: the fit of the others is scored on it. A piece is replayed with
+  time, each piece one fold: the fit of the others is scored on it; a piece without ground
+  truth (truth that covers part of the bag) is left out, and the report says so (with fewer
+  than two pieces left, the bag is fitted without cross-validation). A piece is replayed with
   the :data:`LEAD_IN_S` of inputs before it (its truth only from its own start): replayed
   from rest while the vehicle drives, a dynamics model with little grip needs seconds to
   reach the truth's speed, an error of the replay that the start values do not share (it
@@ -141,11 +143,15 @@ def split_in_time(data: BagData, parts: int, lead_in_s: float = LEAD_IN_S) -> li
     return out
 
 
+def _has_truth(data: BagData) -> bool:
+    return data.truth is not None and data.truth.t_ns.size > 0
+
+
 def fold_pieces(datas: Sequence[BagData]) -> list[list[BagData]]:
     """The folds of a set of train bags: one bag a fold (at most MAX_FOLDS, round-robin), or
-    a single bag cut into MAX_FOLDS pieces in time."""
+    a single bag cut into MAX_FOLDS pieces in time, those without ground truth left out."""
     if len(datas) == 1:
-        return [[piece] for piece in split_in_time(datas[0], MAX_FOLDS)]
+        return [[piece] for piece in split_in_time(datas[0], MAX_FOLDS) if _has_truth(piece)]
     n = min(MAX_FOLDS, len(datas))
     return [list(datas[k::n]) for k in range(n)]
 
@@ -217,8 +223,9 @@ class CVChoice:
                     f"cross-validated: {self.unmeasured}; the fit is kept, nothing could "
                     "refuse it")
         if not self.scores:
-            return (f"{model}: objective {self.objective}, not cross-validated (the bag is too "
-                    "short to cut into pieces that can be fitted and scored): nothing could be "
+            return (f"{model}: objective {self.objective}, not cross-validated (the bag cannot "
+                    "be cut into two or more pieces that can each be fitted and scored: it is "
+                    "too short, or too little of it has ground truth): nothing could be "
                     "refused")
         start = self.scores["start"]
         fits = {k: v for k, v in self.scores.items() if k != "start"}
@@ -496,9 +503,29 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
 
 
 def folds_note(datas: Sequence[BagData]) -> str:
-    """How the folds were made, for reports."""
+    """How the folds were made, for reports (with the pieces of a single bag that were left
+    out for want of ground truth)."""
     if len(datas) == 1:
-        return f"1 train bag: cross-validated over {MAX_FOLDS} pieces of it in time"
+        pieces = split_in_time(datas[0], MAX_FOLDS)
+        empty = [k + 1 for k, p in enumerate(pieces) if not _has_truth(p)]
+        if not empty:
+            return f"1 train bag: cross-validated over {MAX_FOLDS} pieces of it in time"
+        d = datas[0]
+        first = min(int(d.left.t_ns[0]), int(d.right.t_ns[0]))
+        last = max(int(d.left.t_ns[-1]), int(d.right.t_ns[-1]))
+        covers = ""
+        if d.truth is not None and d.truth.t_ns.size:
+            covers = (f"; its ground truth covers {(int(d.truth.t_ns[0]) - first) / NS:.1f} to "
+                      f"{(int(d.truth.t_ns[-1]) - first) / NS:.1f} s of its "
+                      f"{(last - first) / NS:.1f} s")
+        which = (f"piece {empty[0]} of {MAX_FOLDS} holds" if len(empty) == 1 else
+                 f"pieces {', '.join(map(str, empty))} of {MAX_FOLDS} hold")
+        left = MAX_FOLDS - len(empty)
+        if left >= 2:
+            return (f"1 train bag: cross-validated over {left} pieces of it in time ({which} "
+                    f"no ground truth: left out{covers})")
+        return (f"1 train bag, not cross-validated: cut into {MAX_FOLDS} pieces in time, "
+                f"{which} no ground truth{covers}: no other piece to score a fit on")
     n = min(MAX_FOLDS, len(datas))
     return f"{len(datas)} train bags in {n} folds (leave one fold out)"
 
@@ -522,11 +549,14 @@ def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
                   ) -> tuple[list[list[Run]], list[list[Run]], list[Run]]:
     """The train bags as folds (:func:`fold_pieces`): runs for fitting and for scoring per
     fold, and all train bags' fitting runs (whole bags, for the final fit). A single bag whose
-    pieces are too short to fit or score (fewer than 10 truth samples after settling) gives no
-    folds: it is fitted without cross-validation (:func:`cross_validate` says so)."""
+    pieces are too short to fit or score (fewer than 10 truth samples after settling), or of
+    whose pieces fewer than two hold ground truth, gives no folds: it is fitted without
+    cross-validation (:func:`cross_validate` and :func:`folds_note` say so)."""
     folds = fold_pieces(datas)
     pieces = [d for fold in folds for d in fold]
     single = len(datas) == 1
+    if single and len(folds) < 2:         # too few of its pieces hold ground truth
+        return [], [], [prepare(datas[0], rate_hz, settle_s, settings)]
     meter = meter if meter is not None else Progress("", enabled=False)
     meter.start("preparing the folds' pieces", len(pieces))
     prepared = list(meter.count(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings, single)
