@@ -204,3 +204,51 @@ def test_evaluate_refuses_a_train_bag_whose_truth_leaves_nothing_with_one_line(c
     assert "Traceback" not in err and all(s.startswith("evaluate: ") for s in stages), err
     assert last.startswith("trackdyn-odom evaluate: error: ") and len(last) < 400, last
     assert "fewer than 10 usable ground-truth samples" in last
+
+
+# -- truth header stamps that run backwards ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def stamps_backwards(bags, tmp_path_factory) -> Path:
+    """The 30 s drive with its truth's header stamps in reverse order (the last pose stamped
+    first) while the log time runs forwards: 599 of its 600 stamps run backwards."""
+    logged = [t for topic, _, t, _ in iter_raw(bags["30"], [TRUTH_TOPIC])]
+    first, last = logged[0], logged[-1]
+
+    def reverse(k: int, t: int, msg) -> bool:
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(first + last - t, NS)
+        return True
+
+    return copy_bag(bags["30"], tmp_path_factory.mktemp("backwards") / "reversed", reverse)
+
+
+BACKWARDS = "599 ground-truth header stamps run backwards"
+
+
+def test_replay_warns_of_truth_stamps_that_run_backwards(cli_cmd, bags, stamps_backwards,
+                                                         tmp_path):
+    """Before: the stamps were sorted silently and the reversed track scored (tens of % of
+    distance, no warning). Now a warning names the count and suggests --truth-stamp log, which
+    reads the log times and has nothing to warn of; the intact bag warns of nothing."""
+    res = run(cli_cmd, "replay", stamps_backwards, "--output", tmp_path / "r.json")
+    assert res.returncode == 0, res.stderr[-2000:]
+    warning = [line for line in res.stderr.splitlines() if "run backwards" in line]
+    assert len(warning) == 1 and BACKWARDS in warning[0], res.stderr
+    assert "try --truth-stamp log" in warning[0]
+    for args in ((stamps_backwards, "--truth-stamp", "log"), (bags["30"],)):
+        res = run(cli_cmd, "replay", *args, "--output", tmp_path / "r.json")
+        assert res.returncode == 0 and "run backwards" not in res.stderr, res.stderr
+
+
+def test_calibrate_and_evaluate_warn_of_truth_stamps_that_run_backwards(cli_cmd, bags,
+                                                                        stamps_backwards,
+                                                                        tmp_path):
+    """The same warning where calibrate reads a train bag and evaluate a train or test bag."""
+    res = run(cli_cmd, "calibrate", stamps_backwards, "--output", tmp_path / "fitted.yaml",
+              "--fit", "kinematic.tread_multiplier")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"calibrate: warning: {stamps_backwards}: {BACKWARDS}" in res.stderr, res.stderr
+    res = run(cli_cmd, "evaluate", "--train", bags["8a"], "--test", stamps_backwards,
+              "--accept-fit")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"evaluate: warning: {stamps_backwards}: {BACKWARDS}" in res.stderr, res.stderr

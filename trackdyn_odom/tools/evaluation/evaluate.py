@@ -34,7 +34,8 @@ from ..io.progress import Progress
 from ..fitting.calibration import DEFAULT_FIT, KINEMATIC_FIT, prepare, run_model
 from ..fitting.crossval import (OBJECTIVES, UNCALIBRATED, CVChoice, ModelSpec, cross_validate,
                                 folds_note, prepare_folds)
-from ..metrics.replay import RPE_KEYS, RPE_WINDOWS_S, TruthTrack, rpe_key, trajectory_metrics
+from ..metrics.replay import (RPE_KEYS, RPE_WINDOWS_S, TruthTrack, input_warnings, rpe_key,
+                              trajectory_metrics)
 from ..fitting.gyroaid import IMU_MODELS, checked_gyro, gyro_per_row, gyro_scale_of, imu_rows
 from ..fitting.latency import DelaySetting, resolve_truth_delay
 
@@ -114,6 +115,8 @@ def _test(path: str, params: dict[str, Parameters], opts: EvalOptions,
         extra["gyro_refused"] = {k: v for k, v in gyro_in.refused.items() if v}
         extra["gyro_steps_without_reading"] = int(np.isnan(w_rows).sum())
     out = {"bag": path, "distance_m": round(truth.distance_m, 2), **extra,
+           "_warnings": input_warnings(data, None, (opts.settings or NodeSettings())
+                                       .max_track_speed_mps),
            "duration_s": round(float(run.t_s[-1] - run.t_s[0]), 2), **delay,
            "models": metrics,
            "_rows": {m: r.tolist() for m, r in rows.items()},
@@ -195,6 +198,10 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
         progress(f"reading {len(train)} train bag(s)")
         meter.start("train bags read", len(train))
         loaded = list(meter.count(run_all(_load, train, [opts] * len(train))))
+        max_speed = (opts.settings or NodeSettings()).max_track_speed_mps
+        for bag, (data, _) in zip(train, loaded):
+            for line in input_warnings(data, None, max_speed):
+                progress(f"warning: {bag}: {line}")
         if opts.accept_shrink is None:
             fit_folds, eval_folds, fit_all = prepare_folds(
                 [d for d, _ in loaded], opts.rate_hz, opts.settle_s, opts.settings, run_all,
@@ -224,6 +231,9 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
         meter.start("test bags replayed", len(test))
         tests = list(meter.count(run_all(_test, test, [params] * len(test), [opts] * len(test),
                                          [choices] * len(test), [gyro_scale] * len(test))))
+        for t in tests:
+            for line in t["_warnings"]:
+                progress(f"warning: {t['bag']}: {line}")
     finally:
         meter.close()
         if pool:

@@ -192,6 +192,10 @@ class Truth:
     #: poses dropped by :func:`drop_jumps` (teleports), and the first one's (t_ns, x_m, y_m)
     dropped_jumps: int = 0
     first_jump: Optional[tuple[int, float, float]] = None
+    #: truth times (header stamps) earlier than the one logged before them, while the log
+    #: time ran forwards: the track was sorted by them (a stamp on another or a wrong clock
+    #: makes it another trajectory); 0 with log times
+    stamps_backwards: int = 0
 
     def yaw_rate_radps(self) -> np.ndarray:
         """The recorded yaw rate, or the derivative of the unwrapped heading without one."""
@@ -490,8 +494,10 @@ def _truth(path: Path, topic: str, truth_t: list[int], truth_rows: list[tuple],
     calibrate, evaluate and demo): refuses non-finite or absurd poses and yaw rates and zero
     quaternions (never filled in), normalises quaternions, drops samples whose time repeats
     the previous one (their rates would divide by zero) and poses that jump (teleports,
-    :func:`drop_jumps`), and needs two distinct times."""
+    :func:`drop_jumps`), and needs two distinct times. Times that run backwards in log order
+    are counted (:attr:`Truth.stamps_backwards`) and sorted."""
     tt_ns = np.array(truth_t, dtype=np.int64)
+    backwards = int(np.count_nonzero(np.diff(tt_ns) < 0))
     order = np.argsort(tt_ns, kind="stable")      # header stamps need not be in log order
     a = np.array(truth_rows, dtype=float)[order]  # x, y, qx, qy, qz, qw, omega
     tt_ns = tt_ns[order]
@@ -529,7 +535,7 @@ def _truth(path: Path, topic: str, truth_t: list[int], truth_rows: list[tuple],
         jump = (int(tt_ns[i]), float(a[i, 0]), float(a[i, 1]))
         a, tt_ns, yaw = a[keep], tt_ns[keep], yaw[keep]
     omega = a[:, 6] if np.all(np.isfinite(a[:, 6])) else None
-    return Truth(tt_ns, a[:, 0], a[:, 1], yaw, omega, dropped, jump)
+    return Truth(tt_ns, a[:, 0], a[:, 1], yaw, omega, dropped, jump, backwards)
 
 
 def _check_overlap(path: Path, topic: str, truth: Truth, left: Samples, right: Samples,

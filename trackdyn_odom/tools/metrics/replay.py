@@ -355,8 +355,8 @@ def report(data: BagData, result: ReplayResult, params_path: Optional[str] = Non
 def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_speed_mps: float,
                    input_timeout_s: float = 0.5, rate_hz: float = 100.0) -> list[str]:
     """One line per input problem worked around (the node does the same): undecodable
-    messages skipped, samples dropped, and (with a replay ``result``) more time without fresh
-    inputs than the start-up before both sides arrived."""
+    messages skipped, samples dropped, truth stamps that run backwards, and (with a replay
+    ``result``) more time without fresh inputs than the start-up before both sides arrived."""
     out = []
     if data.skipped_messages:
         out.append(f"{data.skipped_messages} messages could not be decoded and were skipped")
@@ -373,6 +373,11 @@ def input_warnings(data: BagData, result: Optional[ReplayResult], max_track_spee
                    f"{max_track_speed_mps:g} m/s (max_track_speed_mps) allows and were dropped, "
                    f"as adaptation drops them (first at {(t_ns - start) / NS:.3f} s: "
                    f"x={x:.6g} m, y={y:.6g} m)")
+    if tr is not None and tr.stamps_backwards:
+        out.append(f"{tr.stamps_backwards} ground-truth header stamps run backwards "
+                   "(earlier than the stamp logged before them) while the log time runs "
+                   "forwards; the truth was sorted by its stamps, which makes another "
+                   "trajectory if they are wrong: try --truth-stamp log")
     if result is not None and result.stale_steps / rate_hz > input_timeout_s:
         out.append(f"{result.stale_steps / rate_hz:.6g} s without fresh inputs (pose held, "
                    "twist zero)")
