@@ -252,3 +252,36 @@ def test_calibrate_and_evaluate_warn_of_truth_stamps_that_run_backwards(cli_cmd,
               "--accept-fit")
     assert res.returncode == 0, res.stderr[-2000:]
     assert f"evaluate: warning: {stamps_backwards}: {BACKWARDS}" in res.stderr, res.stderr
+
+
+# -- a drive that only turns --------------------------------------------------------------------
+
+def test_a_pivot_only_drive_is_calibrated(cli_cmd, tmp_path):
+    """Pivot turns in place (13 rad of turning after settling, no translation). Before:
+    refused as 'the ground truth moves 0.00 m ... nothing to calibrate on'. Now turning counts
+    as motion: the tread is fitted (the truth model's slip: well away from 1) and a warning
+    says that the drives do not drive along."""
+    bag = drive_bag(tmp_path / "pivot", 0.0, 40.0, "pivot")
+    out = tmp_path / "fitted.yaml"
+    res = run(cli_cmd, "calibrate", bag, "--output", out, "--fit", "kinematic.tread_multiplier")
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "moves 0.00 m in all and only turns" in res.stderr, res.stderr
+    assert "fit refused" not in res.stdout and "inf" not in res.stdout, res.stdout
+    from trackdyn_odom.model.parameters import NODE_KEYS
+    from trackdyn_odom.tools.io.paramfile import load
+
+    fitted, _ = load(out, extra_keys=NODE_KEYS)
+    assert fitted.kinematic.tread_multiplier > 1.5, fitted.kinematic.tread_multiplier
+
+
+def test_a_drive_that_neither_moves_nor_turns_is_still_refused(cli_cmd, tmp_path):
+    """The refusal still holds for standstill: one line naming both, exit 2, no file."""
+    t = np.arange(0.0, 20.0, 0.02)
+    bag = tmp_path / "still"
+    write_scenario_bag("still", bag, Parameters(), drive=(t, 0.0 * t, 0.0 * t))
+    out = tmp_path / "fitted.yaml"
+    res = run(cli_cmd, "calibrate", bag, "--output", out)
+    err = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    assert "moves 0.00 m and turns 0.00 rad in all" in err[-1] and "do not move" in err[-1]
+    assert not out.exists()

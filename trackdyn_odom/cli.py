@@ -626,7 +626,8 @@ def warmup_main() -> int:
     return main(["warmup", *sys.argv[1:]])
 
 
-#: least ground-truth path [m] the calibration bags must cover together (see cmd_calibrate)
+#: least ground-truth motion [m] the calibration bags must hold together (see cmd_calibrate):
+#: the path, plus half the tread times the turning (what a track travels in a pivot)
 MIN_CALIBRATION_PATH_M = 1.0
 
 
@@ -668,7 +669,7 @@ def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional
     from .tools.metrics.replay import input_warnings
     from .tools.io.paramfile import write_parameter_file
 
-    datas, delays, paths_m = [], [], []
+    datas, delays, paths_m, turns_rad = [], [], [], []
     meter.start("bags read", len(args.bags))
     for bag in args.bags:
         data, delay = _read_bag(args, bag, params, node_cfg)
@@ -680,21 +681,31 @@ def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional
             raise CliError(str(exc)) from None
         datas.append(data)
         paths_m.append(float(np.hypot(np.diff(run.x), np.diff(run.y)).sum()))
+        turns_rad.append(float(np.abs(np.diff(run.yaw)).sum()))      # yaw is unwrapped
         meter.line(delays[-1], sys.stdout)
         for line in input_warnings(data, None, node_cfg.max_track_speed_mps):
             meter.line(f"{PROG} calibrate: warning: {bag}: {line}")
         meter.advance()
-    if sum(paths_m) < MIN_CALIBRATION_PATH_M:
+    # turning in place is motion (a pivot is the best drive for the tread): counted as the
+    # distance each track travels in it, half the tread times the heading change
+    half_tread_m = 0.5 * params.vehicle.tread_m
+    if sum(paths_m) + half_tread_m * sum(turns_rad) < MIN_CALIBRATION_PATH_M:
         # standing still, every model is exact: the fit, its errors in % of distance (inf)
         # and a twist noise of ~0 (a file that claims near-perfect twist) would say nothing
-        raise CliError(f"the bags' ground truth moves {sum(paths_m):.2f} m in all (under "
-                       f"{MIN_CALIBRATION_PATH_M:g} m): they do not move, nothing to calibrate "
-                       "on; record a drive")
-    for bag, path_m in zip(args.bags, paths_m):
-        if path_m < MIN_CALIBRATION_PATH_M:
+        raise CliError(f"the bags' ground truth moves {sum(paths_m):.2f} m and turns "
+                       f"{sum(turns_rad):.2f} rad in all (under {MIN_CALIBRATION_PATH_M:g} m "
+                       "of track travel): they do not move, nothing to calibrate on; record a "
+                       "drive")
+    for bag, path_m, turn_rad in zip(args.bags, paths_m, turns_rad):
+        if path_m + half_tread_m * turn_rad < MIN_CALIBRATION_PATH_M:
             meter.line(f"{PROG} calibrate: warning: {bag}: its ground truth moves "
-                       f"{path_m:.2f} m: it does not move (it counts, as standstill, in the "
-                       "fit and the noise)")
+                       f"{path_m:.2f} m and turns {turn_rad:.2f} rad: it does not move (it "
+                       "counts, as standstill, in the fit and the noise)")
+    if sum(paths_m) < MIN_CALIBRATION_PATH_M:
+        meter.line(f"{PROG} calibrate: warning: the bags' ground truth moves "
+                   f"{sum(paths_m):.2f} m in all and only turns ({sum(turns_rad):.2f} rad): "
+                   "the fit and the twist noise know nothing of driving along (the speed's "
+                   "noise is sized on turning in place)")
     from concurrent.futures import ProcessPoolExecutor
 
     from .tools.fitting.crossval import calibrate_bags
