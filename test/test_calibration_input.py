@@ -139,7 +139,7 @@ def test_evaluate_scores_short_train_bags_too(cli_cmd, bags, tmp_path):
     train bags hold scores, no refusal and no infinity."""
     out = tmp_path / "eval.json"
     res = run(cli_cmd, "evaluate", "--train", bags["8a"], bags["8b"], "--test", bags["30"],
-              "--output", out)
+              "--output", out, "--fit", "terrain.rolling_resistance")
     assert res.returncode == 0, res.stderr[-2000:]
     assert "fit refused" not in res.stderr and "inf against" not in res.stderr
     rep = json.loads(out.read_text())
@@ -184,7 +184,8 @@ def test_evaluate_leaves_out_train_pieces_without_truth(cli_cmd, bags, tmp_path)
     an IndexError traceback."""
     bag = truth_until(bags["60"], tmp_path / "partial", 12.0)
     out = tmp_path / "eval.json"
-    res = run(cli_cmd, "evaluate", "--train", bag, "--test", bags["8a"], "--output", out)
+    res = run(cli_cmd, "evaluate", "--train", bag, "--test", bags["8a"], "--output", out,
+              "--fit", "terrain.rolling_resistance")
     assert res.returncode == 0, res.stderr[-2000:]
     assert "Traceback" not in res.stderr
     rep = json.loads(out.read_text())
