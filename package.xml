@@ -10,6 +10,12 @@
   </description>
   <maintainer email="maintainers@trackdyn-odom.invalid">trackdyn_odom maintainers</maintainer>
   <license>Apache-2.0</license>
+  <!-- on the maintainer address's domain: .invalid is reserved (RFC 2606) and resolves
+       nowhere, so no entry points at a site that is not the project's; publishing the package
+       means replacing that one domain here (setup.py reads these entries) -->
+  <url type="website">https://trackdyn-odom.invalid/trackdyn_odom</url>
+  <url type="repository">https://trackdyn-odom.invalid/trackdyn_odom.git</url>
+  <url type="bugtracker">https://trackdyn-odom.invalid/trackdyn_odom/issues</url>
 
   <!-- ROS: the node (rclpy) and the messages it uses -->
   <exec_depend>rclpy</exec_depend>

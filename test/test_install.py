@@ -91,3 +91,40 @@ def test_warmup_makes_the_first_start_warm(cli_cmd, tmp_path):
     text = "".join(lines) + rest
     assert proc.returncode == 0, text
     assert "stepping both models" in text and "compil" not in text, text
+
+
+def test_one_version_in_package_xml_setup_and_the_install():
+    """package.xml holds the version: setup.py reads it, and the installed distribution,
+    ``trackdyn_odom.__version__`` and the installed package.xml say the same."""
+    import trackdyn_odom
+    from trackdyn_odom.tools.io.resources import config_path
+
+    xml_version = ET.parse(REPO / "package.xml").getroot().findtext("version")
+    assert xml_version and xml_version.count(".") == 2, xml_version
+    res = subprocess.run([sys.executable, "setup.py", "--version"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().splitlines()[-1] == xml_version, res.stdout
+    assert importlib.metadata.version("trackdyn_odom") == xml_version
+    assert trackdyn_odom.__version__ == xml_version
+    installed_xml = config_path("sand.yaml").parents[1] / "package.xml"
+    assert ET.parse(installed_xml).getroot().findtext("version") == xml_version
+    assert "__version__ =" not in (REPO / "trackdyn_odom" / "__init__.py").read_text()
+    assert "version=\"" not in (REPO / "setup.py").read_text()
+
+
+def test_package_xml_urls_are_the_maintainers_and_reach_the_distribution():
+    """The three URL types ROS tooling links (website, repository, bugtracker), each on the
+    maintainer address's domain, and the distribution's project URLs are the same ones."""
+    root = ET.parse(REPO / "package.xml").getroot()
+    urls = {u.get("type"): u.text for u in root.findall("url")}
+    assert set(urls) == {"website", "repository", "bugtracker"}, urls
+    domain = root.find("maintainer").get("email").split("@", 1)[1]
+    for url in urls.values():
+        assert url.startswith(f"https://{domain}/"), url
+    meta = importlib.metadata.metadata("trackdyn_odom")
+    project = {v.split(", ", 1)[0].lower(): v.split(", ", 1)[1]
+               for v in meta.get_all("Project-URL") or []}
+    assert project == urls
+    assert meta["Maintainer-email"].endswith(f"@{domain}>") or \
+        meta["Maintainer-email"].endswith(f"@{domain}")
