@@ -583,7 +583,7 @@ def test_a_refused_fit_is_labelled_as_the_start_values(tmp_path):
     labels say the model ran with the start values, and so do the demo's legends."""
     import dataclasses
 
-    from trackdyn_odom.ros.demo import values_of as demo_values
+    from trackdyn_odom.ros.tools.demo import values_of as demo_values
     from trackdyn_odom.tools.evaluation.evaluate import MODELS, values_of
     from trackdyn_odom.tools.fitting.crossval import calibrate_bags, split_in_time
     from trackdyn_odom.tools.io.paramfile import load

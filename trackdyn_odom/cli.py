@@ -168,7 +168,7 @@ class _Discard(io.StringIO):
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .ros.bench import imu_subscriber_floor, node_load
+    from .ros.tools.bench import imu_subscriber_floor, node_load
     from .tools.evaluation.bench import MAX_HOURS, MAX_NODE_SECONDS, run_benchmarks
     from .tools.io.files import json_text
 
@@ -550,7 +550,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     stop = _ros_init()
     import rclpy
 
-    from .ros.player import play
+    from .ros.tools.player import play
 
     try:
         info = play(args.bag, args.rate, args.clock_hz, args.topics or None, args.wait_for,
@@ -579,7 +579,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     stop = _ros_init()
     import rclpy
 
-    from .ros.player import record
+    from .ros.tools.player import record
 
     try:
         n = record(args.bag, topics, args.duration, args.storage, not args.wall_clock,
@@ -591,7 +591,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .ros.demo import DEFAULT_TEST, DEFAULT_TRAIN, run_demo
+    from .ros.tools.demo import DEFAULT_TEST, DEFAULT_TRAIN, run_demo
     from .tools.io.resources import bag_path
 
     _bounded("--rate", args.rate, 0.0, 100.0, low_open=True)

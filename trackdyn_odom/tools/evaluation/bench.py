@@ -239,7 +239,7 @@ def scale_error_cost(seconds: float = 120.0, repeats: int = 3) -> dict[str, Any]
 def run_benchmarks(hours: float = 1.0, accuracy_runs: bool = True,
                    against: Path | None = None) -> dict[str, Any]:
     """All offline figures as one JSON-ready dict (the node's CPU and latency are measured by
-    :func:`trackdyn_odom.ros.bench.node_load`, which needs rclpy)."""
+    :func:`trackdyn_odom.ros.tools.bench.node_load`, which needs rclpy)."""
     import numba
 
     report: dict[str, Any] = {

@@ -1,6 +1,6 @@
 """rosbag2 I/O with rosbags (Jazzy typestore): scenario bags out, sprocket speeds and truth in.
 
-No ROS runtime is needed here; :mod:`trackdyn_odom.ros.player` publishes bags with rclpy.
+No ROS runtime is needed here; :mod:`trackdyn_odom.ros.tools.player` publishes bags with rclpy.
 """
 from __future__ import annotations
 

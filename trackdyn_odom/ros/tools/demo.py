@@ -31,17 +31,17 @@ from typing import Optional
 
 import numpy as np
 
-from ..tools.io.bagio import NS, BagError, iter_raw, read_bag, typestore
-from ..tools.fitting.crossval import (UNCALIBRATED, calibrate_bags, calibration_report,
+from ...tools.io.bagio import NS, BagError, iter_raw, read_bag, typestore
+from ...tools.fitting.crossval import (UNCALIBRATED, calibrate_bags, calibration_report,
                                       noise_parameters)
-from ..tools.metrics.replay import (ReplayResult, TruthTrack, replay, trajectory_metrics,
+from ...tools.metrics.replay import (ReplayResult, TruthTrack, replay, trajectory_metrics,
                                 write_plots)
-from ..tools.evaluation.evaluate import model_parameters
-from ..tools.io.files import json_text, replace_dir, write_text_atomic
-from ..model._numba_cache import compile_notice
-from ..model.stepping import warm_up_kernels
-from ..tools.io.paramfile import load, write_parameter_file
-from ..tools.io.resources import bag_path, config_path
+from ...tools.evaluation.evaluate import model_parameters
+from ...tools.io.files import json_text, replace_dir, write_text_atomic
+from ...model._numba_cache import compile_notice
+from ...model.stepping import warm_up_kernels
+from ...tools.io.paramfile import load, write_parameter_file
+from ...tools.io.resources import bag_path, config_path
 
 DEFAULT_TRAIN = "peer_tracked/general"
 DEFAULT_TEST = "peer_tracked/turn_v1.5_R4"

@@ -32,7 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from ..tools.io.bagio import NS, BagError, BagWriter, _norm, _open_reader, messages, typestore
+from ...tools.io.bagio import NS, BagError, BagWriter, _norm, _open_reader, messages, typestore
 
 #: fastest playback speed (x real time)
 MAX_RATE = 1000.0
