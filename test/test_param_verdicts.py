@@ -22,9 +22,9 @@ from std_srvs.srv import Trigger
 from test_node_paramfiles import Started
 from test_node_startup import one_error_line, run_node
 from trackdyn_odom.cli import load_params
-from trackdyn_odom.model.parameters import NODE_KEYS, ParameterError, close_name, \
-    topic_name_problem
+from trackdyn_odom.model.parameters import NODE_KEYS, ParameterError, close_name
 from trackdyn_odom.tools.io.paramfile import load
+from trackdyn_odom.tools.io.rosnames import ROS_KEYS, topic_name_problem
 
 REPO = Path(__file__).resolve().parents[1]
 WARTHOG = REPO / "config" / "warthog.yaml"
@@ -186,6 +186,29 @@ def test_topic_names_are_judged_as_rclpy_judges_them(name):
     assert (topic_name_problem(name) is None) == rclpy_ok, topic_name_problem(name)
 
 
+def test_the_loader_attaches_the_topic_rules_to_the_specs():
+    """In a fresh process, importing the parameter-file loader is enough for the model's
+    topic specs to refuse what rcl refuses (the rules are attached from tools/io/rosnames.py):
+    NodeSettings and the loader give the same line, and a valid name passes."""
+    import sys
+
+    code = ("from trackdyn_odom.tools.io import paramfile\n"
+            "from trackdyn_odom.model.parameters import NodeSettings, ParameterError\n"
+            "assert NodeSettings.from_values({'imu_topic': '/ugv1/imu'}).imu_topic == '/ugv1/imu'\n"
+            "for values in ({'imu_topic': 'imu//data'}, {'reference_topic': '1ref'}):\n"
+            "    try:\n"
+            "        NodeSettings.from_values(values)\n"
+            "    except ParameterError as exc:\n"
+            "        print(exc)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines() == [
+        "imu_topic = 'imu//data': not a ROS topic name ('//' (an empty name token))",
+        "reference_topic = '1ref': not a ROS topic name (the name token '1ref' starts with a "
+        "digit)"], res.stdout
+
+
 def test_other_nodes_names_are_not_typos_of_ours():
     """A shared bringup file's names of nav2, diff_drive_controller and robot_localization are
     further than 2 edits from every name of ours: they stay another node's (ignored)."""
@@ -193,7 +216,8 @@ def test_other_nodes_names_are_not_typos_of_ours():
                  "controller_frequency", "publish_rate", "wheel_separation", "frequency",
                  "two_d_mode", "odom0", "imu0", "sensor_timeout", "robot_base_frame",
                  "transform_tolerance", "use_sim_time"):
-        assert close_name(name) in (None, name), (name, close_name(name))
+        close = close_name(name, also=ROS_KEYS)     # as the loader asks
+        assert close in (None, name), (name, close)
 
 
 def test_save_parameters_keeps_use_sim_time_and_qos_overrides(context, tmp_path):

@@ -141,6 +141,28 @@ def test_node_settings_share_the_spec_checks():
             NodeSettings.from_values(values)
 
 
+def test_the_model_holds_no_ros_naming_rules():
+    """The names ROS defines for every node, QoS policy names and topic-name validity are
+    tools/io/rosnames.py's: model/parameters.py defines none of them, and names no ROS key."""
+    import ast
+    from pathlib import Path
+
+    from trackdyn_odom.tools.io import rosnames
+
+    source = (Path(__file__).resolve().parents[1] / "trackdyn_odom" / "model"
+              / "parameters.py").read_text()
+    tree = ast.parse(source)
+    defined = {n.name for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    defined |= {t.id for n in ast.walk(tree) if isinstance(n, (ast.Assign, ast.AnnAssign))
+                for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+                if isinstance(t, ast.Name)}
+    assert not defined & set(rosnames.__all__), defined & set(rosnames.__all__)
+    strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant)
+               and isinstance(n.value, str)}
+    for word in (*rosnames.ROS_KEYS, *rosnames.ROS_PREFIXES, "best_effort", "keep_last"):
+        assert not [s for s in strings if word in s], word
+
+
 def test_imports_go_one_way():
     """model imports nothing of tools/ros/cli; tools never imports ros or rclpy; inside tools
     each subpackage imports only those before it (tools/__init__.py's order)."""

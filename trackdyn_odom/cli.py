@@ -112,10 +112,11 @@ def load_params(args: argparse.Namespace):
     from .model.parameters import NODE_KEYS, NodeSettings
     from .tools.io.paramfile import load, parse_assignments
     from .tools.io.resources import config_path
+    from .tools.io.rosnames import without_ros_names
 
     path = args.params if args.params else config_path("sand.yaml")
     params, extras = load(path, parse_assignments(args.set), NODE_KEYS)
-    return params, NodeSettings.from_values(extras)
+    return params, NodeSettings.from_values(without_ros_names(extras))
 
 
 def _rate_hz(option: str, value: float) -> float:

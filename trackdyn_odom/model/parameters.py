@@ -13,7 +13,11 @@ tables (:func:`markdown_table`; a test compares them).
 * Node parameters (:class:`NodeSettings`) have plain names (``rate_hz``); they say how the node
   and the offline replay step and publish, not what the vehicle is.
 
-No files are read here: this module is pure data and checks.
+No files are read here: this module is pure data and checks. Nor ROS's naming rules (the
+names ROS defines for every node, QoS policy names, what a topic name may be): those are
+:mod:`trackdyn_odom.tools.io.rosnames`'s. A spec only says that its value names a topic
+(``Spec.topic``); the check of such values is attached from there
+(:func:`attach_topic_check`), so the model imports nothing of the tools.
 """
 from __future__ import annotations
 
@@ -21,103 +25,21 @@ import dataclasses
 import difflib
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping, Optional
+from typing import Any, Callable, Iterable, Iterator, Mapping, Optional
 
 NODE_NAME = "trackdyn_odom"
-#: Keys a ROS parameter file may carry that the package itself does not define.
-ROS_KEYS = frozenset({"use_sim_time", "start_type_description_service"})
-#: ROS-defined parameters of every node beside :data:`ROS_KEYS`: rclpy's QoS overrides
-#: (``qos_overrides./topic.publisher.reliability``), accepted under any key
-ROS_PREFIXES = ("qos_overrides.",)
+#: the check of a ``topic`` spec's value: what makes it no ROS topic name, or None. ROS's
+#: rules are not the model's: :mod:`trackdyn_odom.tools.io.rosnames` attaches them here when
+#: imported (:func:`attach_topic_check`), so that the dependency points from the tools to the
+#: model; until then a topic is checked as any non-empty string
+_TOPIC_CHECK: list[Callable[[str], Optional[str]]] = []
 
 
-def is_ros_name(name: str) -> bool:
-    """A name ROS defines for every node (``use_sim_time``, ``qos_overrides.*``, ...)."""
-    return name in ROS_KEYS or name.startswith(ROS_PREFIXES)
+def attach_topic_check(check: Callable[[str], Optional[str]]) -> None:
+    """Make ``check`` (a name -> the reason it is no topic name, or None) the check of every
+    spec with ``topic`` set, in place of the one attached before."""
+    _TOPIC_CHECK[:] = [check]
 
-
-#: the values rclpy takes for the QoS policies this node lets be overridden
-#: (QoSOverridingOptions.with_default_policies(): history, depth, reliability), by rclpy's
-#: enums (rclpy/qos.py, Jazzy), lower case; "unknown" is a member there but no policy
-QOS_OVERRIDE_CHOICES = {"history": ("keep_last", "keep_all", "system_default"),
-                        "reliability": ("reliable", "best_effort", "best_available",
-                                        "system_default")}
-#: the depth a QoS override may give: as input_queue_size, a queue that fits in memory
-QOS_DEPTH_MAX = 10000
-
-
-def check_ros_value(name: str, value: Any) -> None:
-    """Raise ParameterError (one line) for a value of a ROS-defined parameter that rclpy would
-    not honour: ``use_sim_time`` and ``start_type_description_service`` must be bools (rclpy
-    logs an error for ``"true"`` or ``1`` and runs on the system clock), a QoS override's
-    ``history``/``reliability`` one of rclpy's policy names, its ``depth`` a whole number in
-    [0, QOS_DEPTH_MAX] (rclpy raises a traceback for the rest). Overrides of other policies
-    are not declared by the node and only warned about."""
-    if name in ROS_KEYS:
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} = {value!r}: expected true or false (unquoted)")
-        return
-    if not name.startswith("qos_overrides."):
-        return
-    policy = name.rsplit(".", 1)[-1]
-    if policy in QOS_OVERRIDE_CHOICES:
-        choices = QOS_OVERRIDE_CHOICES[policy]
-        if not isinstance(value, str) or value.lower() not in choices:
-            raise ParameterError(f"{name} = {value!r}: must be one of {', '.join(choices)}")
-    elif policy == "depth":
-        if isinstance(value, bool) or not isinstance(value, int) \
-                or not 0 <= value <= QOS_DEPTH_MAX:
-            raise ParameterError(f"{name} = {value!r}: expected a whole number in "
-                                 f"[0, {QOS_DEPTH_MAX}]")
-
-
-#: the substitutions rcl expands in a topic name (rcl_expand_topic_name) that are valid in
-#: every namespace: ``{ns}``/``{namespace}`` make a '//' after a '/' and a trailing '/' in the
-#: root namespace, and at the start they say what a relative name says
-_TOPIC_SUBSTITUTIONS = frozenset({"node"})
-
-
-def topic_name_problem(name: str) -> Optional[str]:
-    """What makes ``name`` no ROS topic name, or None: rcl's rules for a topic name
-    (rcl_validate_topic_name: ASCII letters, digits, ``_``, ``/``, a leading ``~`` followed by
-    ``/``, the ``{node}`` substitution, no token starting with a digit, no trailing ``/``) and
-    for the expanded one (rmw_validate_full_topic_name: no ``//``), in any namespace: a name
-    accepted here is valid wherever the node runs. Re-implemented from rcl 9.2 (Jazzy) and
-    checked against rclpy in test_param_verdicts.py."""
-    if not name:
-        return "empty"
-    if name.endswith("/"):
-        return "ends with '/'"
-    if "//" in name:
-        return "'//' (an empty name token)"
-    depth, start = 0, 0
-    for i, c in enumerate(name):
-        if c.isascii() and (c.isalnum() or c == "_"):
-            continue
-        if c == "/" and not depth:
-            continue
-        if c == "~" and i == 0:
-            continue
-        if c == "{" and not depth:
-            depth, start = 1, i
-            continue
-        if c == "}" and depth:
-            depth = 0
-            if name[start + 1:i] in ("ns", "namespace"):
-                return (f"{name[start:i + 1]} is not valid in every namespace; a relative "
-                        "name is in the node's namespace already")
-            if name[start + 1:i] not in _TOPIC_SUBSTITUTIONS:
-                return f"unknown substitution {name[start:i + 1]!r}"
-            continue
-        return f"{c!r} at {i}" + (" (inside a substitution)" if depth else "")
-    if depth:
-        return f"unmatched '{{' at {start}"
-    if name.startswith("~") and len(name) > 1 and name[1] != "/":
-        return "'~' not followed by '/'"
-    for token in name.lstrip("~").split("/"):
-        if token[:1].isdigit():
-            return f"the name token {token!r} starts with a digit"
-    return None
 
 #: Names users of diff_drive_controller and robot_localization (Jazzy) look for:
 #: ``{their name: (their package, what this package has instead)}``. The did-you-mean of an
@@ -177,7 +99,7 @@ class Spec:
     length: Optional[int] = None
     not_all_zero: bool = False
     default_text: Optional[str] = None
-    topic: bool = False          # a ROS topic name: checked by rcl's rules (topic_name_problem)
+    topic: bool = False          # a ROS topic name: checked by rcl's rules (attach_topic_check)
 
     @property
     def lower(self) -> Optional[float]:
@@ -231,7 +153,7 @@ class Spec:
             if self.choices and value not in self.choices:
                 raise ParameterError(f"{name} = {value!r}: must be one of "
                                      f"{', '.join(self.choices)}")
-            problem = topic_name_problem(value) if self.topic else None
+            problem = _TOPIC_CHECK[0](value) if self.topic and _TOPIC_CHECK else None
             if problem is not None:
                 raise ParameterError(f"{name} = {value!r}: not a ROS topic name ({problem})")
             return value
@@ -584,14 +506,13 @@ class NodeSettings(_Checked):
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> "NodeSettings":
         """Settings from ``{name: value}`` (missing names keep their defaults); raises
-        ParameterError for an unknown name or a bad value."""
-        for name, value in values.items():
-            if is_ros_name(name):        # ROS's own (use_sim_time, qos_overrides.*): rclpy's
-                check_ros_value(name, value)      # verdict, not ours to store
-            elif name not in NODE_SPEC_BY_NAME:
+        ParameterError for an unknown name or a bad value. The names ROS defines for every
+        node are not settings: the readers of parameter files check and
+        drop them first (:func:`trackdyn_odom.tools.io.rosnames.without_ros_names`)."""
+        for name in values:
+            if name not in NODE_SPEC_BY_NAME:
                 raise ParameterError(f"unknown node parameter '{name}'")
-        return cls(**{name: NODE_SPEC_BY_NAME[name].coerce(v) for name, v in values.items()
-                      if name in NODE_SPEC_BY_NAME})
+        return cls(**{name: NODE_SPEC_BY_NAME[name].coerce(v) for name, v in values.items()})
 
     def as_dict(self) -> dict[str, Any]:
         return {s.name: getattr(self, s.name) for s in NODE_SPECS}
@@ -815,12 +736,12 @@ def edit_distance(a: str, b: str, limit: int = 2) -> int:
     return prev[-1]
 
 
-def close_name(name: str, limit: int = 2) -> Optional[str]:
-    """The name of ours (or ROS's) within ``limit`` edits of ``name`` (``heading_sourse``),
-    the closest, or None: under a shared key (``/**``) such a name is a typo, not another
-    node's parameter."""
+def close_name(name: str, limit: int = 2, also: Iterable[str] = ()) -> Optional[str]:
+    """The name of ours (or of ``also``: the loader adds ROS's) within ``limit`` edits of
+    ``name`` (``heading_sourse``), the closest, or None: under a shared key (``/**``) such a
+    name is a typo, not another node's parameter."""
     best: Optional[tuple[int, str]] = None
-    for ours in sorted(s.name for s in MODEL_SPECS + NODE_SPECS) + sorted(ROS_KEYS):
+    for ours in sorted(s.name for s in MODEL_SPECS + NODE_SPECS) + sorted(also):
         d = edit_distance(name, ours, limit)
         if 0 < d <= limit and (best is None or d < best[0]):
             best = (d, ours)

@@ -20,9 +20,9 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec,
-                                check_ros_value, did_you_mean, is_ros_name)
+from ..model.parameters import MODEL_SPECS, NODE_SPECS, ParameterError, Spec, did_you_mean
 from ..tools.io.paramfile import parameter_sections
+from ..tools.io.rosnames import ROS_KEYS, check_ros_value, is_ros_name
 
 __all__ = ["StartupError", "check_params_files", "declare_all", "descriptor", "params_files",
            "refuse_unknown", "ros_parameters"]

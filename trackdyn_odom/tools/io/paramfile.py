@@ -36,9 +36,10 @@ import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
 from .files import write_text_atomic
+from .rosnames import ROS_KEYS, check_ros_value, is_ros_name, without_ros_names
 from ...model.parameters import (MODEL_SPEC_BY_NAME, NODE_KEYS, NODE_NAME, NODE_SPEC_BY_NAME,
-                                ROS_KEYS, ParameterError, Parameters, check_ros_value,
-                                close_name, did_you_mean, is_ros_name, model_keys)
+                                ParameterError, Parameters, close_name, did_you_mean,
+                                model_keys)
 
 __all__ = ["read_ros_parameters", "load", "parse_assignments", "write_parameter_file",
            "safe_yaml", "read_yaml_file", "YamlRefused", "parameter_sections", "resolve",
@@ -490,7 +491,7 @@ def foreign_names(shared_only: Iterable[str], known: Iterable[str]) -> frozenset
     for name in sorted(foreign):
         # within 2 edits of a name of ours it is a typo (heading_sourse), not another node's:
         # under /** (the key of every shipped and written file) it would run on the default
-        close = close_name(name)
+        close = close_name(name, also=ROS_KEYS)
         if close is not None:
             raise ParameterError(f"'{name}' under a shared key (/**): unknown name (did you "
                                  f"mean '{close}'?), it would be ignored")
@@ -653,7 +654,7 @@ def _check_loads(text: str, path: str | Path) -> None:
             f.write(text)
         try:
             _, extras = load(name, None, NODE_KEYS)
-            NodeSettings.from_values(extras)
+            NodeSettings.from_values(without_ros_names(extras))
         except ParameterError as exc:
             reason = str(exc).replace(f"{name}: ", "").replace(f" in {name}", "")
             raise ParameterError(f"{path}: not written, the project's loader would refuse it "
