@@ -133,3 +133,110 @@ def test_no_console_script_named_node():
     names = {ep.name for ep in dist.entry_points if ep.group == "console_scripts"}
     assert "trackdyn-odom" in names and "node" not in names
     assert not (Path(sys.prefix) / "bin" / "node").exists()
+
+
+# -- the command's layout: one module per subcommand -----------------------------------------
+
+#: every subcommand, in the order of --help's list: none may go missing
+COMMANDS = ("simulate", "bench", "scenario", "replay", "calibrate", "evaluate", "play", "record",
+            "demo", "warmup", "node", "params")
+
+
+def _squeezed(text: str) -> str:
+    """``text`` without whitespace: argparse re-wraps help (also at hyphens)."""
+    return "".join(text.split())
+
+
+def _subparsers(parser):
+    import argparse
+
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+
+def _options(parser) -> list[tuple]:
+    return [(a.dest, tuple(a.option_strings), a.nargs, a.default, a.required, a.help)
+            for a in parser._actions]
+
+
+def test_every_command_is_a_module_with_add_arguments_and_main():
+    """trackdyn_odom/cli/<command>.py for each subcommand, its parser built by its
+    add_arguments, its work done by its main; command modules import only the shared
+    module (common.py), not one another."""
+    import argparse
+    import ast
+    import importlib
+
+    from trackdyn_odom import cli
+
+    sub = _subparsers(cli.build_parser())
+    assert tuple(sub.choices) == COMMANDS == tuple(cli.COMMANDS)
+    for name, parser in sub.choices.items():
+        module = importlib.import_module(f"trackdyn_odom.cli.{name}")
+        assert cli.COMMANDS[name] is module
+        assert callable(module.add_arguments) and callable(module.main)
+        assert isinstance(module.HELP, str) and module.HELP
+        assert parser.get_default("func") is module.main
+        assert parser.description == module.DESCRIPTION
+        alone = argparse.ArgumentParser(add_help=getattr(module, "ADD_HELP", True))
+        module.add_arguments(alone)
+        assert _options(alone) == _options(parser), name
+        tree = ast.parse(Path(module.__file__).read_text())
+        local = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
+                 and n.level == 1}
+        assert local <= {"common"}, (name, local)
+    choices = {a.dest: a.help for a in sub._choices_actions}
+    assert choices == {name: cli.COMMANDS[name].HELP for name in COMMANDS}
+
+
+def test_what_imports_the_command_still_resolves():
+    """setup.py's entry points, the names tests and users import from trackdyn_odom.cli, and
+    ``python -m trackdyn_odom.cli`` (tests, the demo and bench start the node that way)."""
+    import importlib
+    import re
+
+    targets = re.findall(r"trackdyn_odom\.cli:(\w+)", (REPO / "setup.py").read_text())
+    assert sorted(set(targets)) == ["main", "warmup_main"]
+    cli = importlib.import_module("trackdyn_odom.cli")
+    for name in (*targets, "build_parser", "load_params", "pinned_math_env",
+                 "PINNED_GLIBC_TUNABLE", "CliError", "PROG"):
+        assert hasattr(cli, name), name
+    res = subprocess.run([sys.executable, "-m", "trackdyn_odom.cli", "replay", "--help"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.startswith("usage: trackdyn-odom replay ")
+
+
+def test_top_level_help_lists_every_command(cli_cmd):
+    from trackdyn_odom import cli as package
+
+    res = cli(cli_cmd, "--help")
+    assert res.returncode == 0 and res.stderr == ""
+    assert res.stdout.startswith("usage: trackdyn-odom [-h] COMMAND ...")
+    listing = _squeezed(res.stdout)
+    at = [listing.index(_squeezed(f"{name} {package.COMMANDS[name].HELP}"))
+          for name in COMMANDS]
+    assert at == sorted(at)                  # in the order of COMMANDS
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_help_of_each_command(cli_cmd, name):
+    """``trackdyn-odom <command> --help``: its usage, description and every option of its
+    module's add_arguments (node prints the node's own help, from the parameter spec)."""
+    import argparse
+
+    from trackdyn_odom import cli as package
+
+    res = cli(cli_cmd, name, "--help")
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    assert res.stdout.startswith(f"usage: trackdyn-odom {name} ")
+    if name == "node":
+        assert "--ros-args" in res.stdout and "rate_hz" in res.stdout
+        return
+    module = package.COMMANDS[name]
+    text = _squeezed(res.stdout)
+    if module.DESCRIPTION:
+        assert _squeezed(module.DESCRIPTION) in text
+    alone = argparse.ArgumentParser()
+    module.add_arguments(alone)
+    for action in alone._actions:
+        for option in action.option_strings:
+            assert f"{option}" in res.stdout, option

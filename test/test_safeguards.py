@@ -345,7 +345,7 @@ def _as_test_bag(how: str, tmp_path: Path) -> Path:
 def test_evaluate_refuses_a_test_bag_that_is_a_train_bag(cli_cmd, tmp_path, how):
     """Before: ``evaluate --train A --test A`` (or a link to A, or a copy of it) printed the
     in-sample figures as the held-out comparison, without a word. Now: one line, exit 2, before
-    any bag is read (decision: refuse, not warn; see cli._check_held_out)."""
+    any bag is read (decision: refuse, not warn; see cli.common._check_held_out)."""
     from test_input_validation import assert_one_line_error, run_cli
 
     test_bag = _as_test_bag(how, tmp_path)
