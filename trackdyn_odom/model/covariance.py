@@ -330,6 +330,15 @@ class PoseCovariance:
                   np.zeros(3), self.speed_variance, self._nodes, self._weights, total, scale)
         return noise, scale
 
+    def continue_from(self, other: "PoseCovariance") -> None:
+        """Carry on from ``other`` (the same model with other twist noise: a terrain switch):
+        its covariance so far, both parts together, is where this one's noise grows from,
+        at its pose."""
+        self._noise[:] = other.matrix
+        self._scale[:] = 0.0
+        self.matrix[:] = other.matrix
+        self._pose[:] = other._pose
+
     def hold(self, pose: Sequence[float]) -> None:
         """The model's pose was held (or moved without steps): continue from ``pose``."""
         self._pose[:] = pose

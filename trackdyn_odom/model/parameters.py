@@ -159,9 +159,10 @@ class ParameterError(ValueError):
 class Spec:
     """One parameter: what the loader, the CLI, the ROS declaration and the docs need.
 
-    ``kind`` is ``float``, ``int``, ``bool``, ``str`` or ``tuple`` (a list of floats; bounds
-    then hold for every entry). ``length`` fixes a list's length; ``default_text`` replaces the
-    default in the docs where it is computed (``None`` defaults).
+    ``kind`` is ``float``, ``int``, ``bool``, ``str``, ``tuple`` (a list of floats; bounds
+    then hold for every entry) or ``list`` (a list of non-empty strings, held as a tuple).
+    ``length`` fixes a list's length; ``default_text`` replaces the default in the docs where
+    it is computed (``None`` defaults).
     """
 
     name: str
@@ -209,6 +210,14 @@ class Spec:
         name = self.name
         if value is None and self.default is None:
             return None              # "computed default" (e.g. evenly spaced road wheels)
+        if self.kind is list:
+            if value is None:        # an unset string array (ROS declares it without value)
+                return ()
+            if not isinstance(value, (list, tuple)) or \
+                    not all(isinstance(v, str) and v for v in value):
+                raise ParameterError(f"{name} = {value!r}: expected a list of non-empty "
+                                     "strings")
+            return tuple(value)
         if self.kind is tuple:
             if not isinstance(value, (list, tuple)) or not value:
                 raise ParameterError(f"{name} = {value!r}: expected a non-empty list of numbers")
@@ -286,6 +295,8 @@ def _p(default: Any, unit: str, text: str, **spec: Any) -> Any:
 
 def _kind(f: dataclasses.Field) -> type:
     t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if "tuple[str" in t:
+        return list
     if "tuple" in t:
         return tuple
     if t.startswith("Optional["):
@@ -563,6 +574,22 @@ class NodeSettings(_Checked):
                                    "bias, and is not learnt (diagnostic WARN)",
                                    gt=0.0, le=1.0)
 
+    terrain_files: tuple[str, ...] = _p(
+        (), "–", "the terrain library: parameter files as `calibrate` writes them, one per "
+        "terrain (its `terrain.*`, `kinematic.*` and twist noise; its `vehicle.*` must be the "
+        "node's); a terrain is named by its file's stem; empty: the node's own values are the "
+        "one terrain", default_text="[]")
+    terrain: Optional[str] = _p(None, "–", "the active terrain of `terrain_files`; the one "
+                                "parameter writable at runtime (the models switch at the next "
+                                "step, the pose carries on)",
+                                default_text="the first of `terrain_files`")
+    terrain_select: str = _p("fixed", "–", "what switches the terrain: `fixed` only the "
+                             "`terrain` parameter; `topic` also the names on `terrain_topic`; "
+                             "`auto` also the node itself, from the gyro (needs "
+                             "`heading_source: imu`)", choices=("fixed", "topic", "auto"))
+    terrain_topic: str = _p("terrain", "–", "std_msgs/String topic of terrain names (e.g. a "
+                            "terrain classifier's), with `terrain_select: topic`", topic=True)
+
     def __post_init__(self) -> None:
         super().__post_init__()
         for name in ("left_sign", "right_sign"):
@@ -571,6 +598,18 @@ class NodeSettings(_Checked):
         if self.adapt_reference != "pose" and self.heading_source != "imu":
             raise ParameterError(f"adapt_reference = {self.adapt_reference}: needs "
                                  "heading_source = imu (the gyro subscription)")
+        if self.terrain is not None and self.terrain_files and \
+                self.terrain not in terrain_names(self.terrain_files):
+            raise ParameterError(f"terrain = {self.terrain!r}: not in terrain_files (the "
+                                 f"library: {', '.join(terrain_names(self.terrain_files))})")
+        if self.terrain is not None and not self.terrain_files:
+            raise ParameterError(f"terrain = {self.terrain!r}: needs terrain_files (the "
+                                 "library it names a terrain of)")
+        if self.terrain_select != "fixed" and not self.terrain_files:
+            raise ParameterError(f"terrain_select = {self.terrain_select}: needs terrain_files")
+        if self.terrain_select == "auto" and self.heading_source != "imu":
+            raise ParameterError("terrain_select = auto: needs heading_source = imu (the gyro "
+                                 "the terrains are compared with)")
         if self.publish_rate_hz is not None and self.publish_rate_hz > self.rate_hz:
             raise ParameterError(f"publish_rate_hz = {self.publish_rate_hz:g}: must be <= "
                                  f"rate_hz = {self.rate_hz:g} (nothing new to publish)")
@@ -594,6 +633,16 @@ class NodeSettings(_Checked):
 
     def as_dict(self) -> dict[str, Any]:
         return {s.name: getattr(self, s.name) for s in NODE_SPECS}
+
+
+def terrain_names(files: tuple[str, ...]) -> tuple[str, ...]:
+    """The terrain names of ``terrain_files``: each file's stem (``config/grip.yaml``:
+    ``grip``)."""
+    out = []
+    for f in files:
+        base = f.replace("\\", "/").rstrip("/").rsplit("/", 1)[-1]
+        out.append(base.rsplit(".", 1)[0] if "." in base[1:] else base)
+    return tuple(out)
 
 
 MODEL_SPECS: tuple[Spec, ...] = tuple(s for name, cls in SECTIONS.items()

@@ -37,7 +37,7 @@ import bisect
 import math
 import time
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -78,34 +78,57 @@ class FixedRateStepper:
         self.dt_ns = int(round(NS / rate_hz))
         self.input_timeout_ns = int(round(input_timeout_s * NS))
         self.reset_on_time_jump = cfg.reset_on_time_jump
-        dt_s, half = self.dt_ns / NS, 0.5 * params.vehicle.tread_m
         self.gyro: Optional[GyroInput] = None
-        dyn_twist = list(cfg.twist_covariance_diagonal)
-        kin_twist = list(cfg.kinematic_twist_covariance_diagonal)
-        dyn_scale = list(cfg.twist_scale_error)
-        kin_scale = list(cfg.kinematic_twist_scale_error)
         if cfg.heading_source == "imu":
             self.gyro = GyroInput.from_settings(cfg, cfg.imu_yaw_scale)
-            # the heading's error is the gyro's, not the model's: so is the ω variance
-            dyn_twist[5] = kin_twist[5] = cfg.imu_yaw_rate_variance
-            # the gyro's scale is calibrated (imu_yaw_scale): no tread error reaches the heading
-            dyn_scale[1] = kin_scale[1] = 0.0
-        self._gain = observer_gain(dt_s, cfg.imu_observer_time_s)
+        self._half_tread_m = 0.5 * params.vehicle.tread_m
+        self._gain = observer_gain(self.dt_ns / NS, cfg.imu_observer_time_s)
         #: the published (x, y, θ, v_x, v_y, ω) of each model with the gyro's heading
         self._fused = [np.zeros(6), np.zeros(6)]
         self.gyro_used = False             # the last step took its heading from the gyro
-        self.dynamics_cov = PoseCovariance(cfg.pose_covariance_diagonal, dyn_twist,
-                                           cfg.twist_error_correlation_s, dt_s, half, dyn_scale,
-                                           cfg.twist_scale_correlation_s)
-        self.kinematic_cov = PoseCovariance(cfg.pose_covariance_diagonal, kin_twist,
-                                            cfg.kinematic_twist_error_correlation_s, dt_s, half,
-                                            kin_scale, cfg.kinematic_twist_scale_correlation_s)
+        self.dynamics_cov, self.kinematic_cov = self._covariances(cfg)
+        #: called with (u_l, u_r, gyro rates, gyro fresh) of every run of fresh steps (the
+        #: automatic terrain choice steps its models from the same inputs); None: nobody
+        self.observer: Optional[Callable[[np.ndarray, np.ndarray, Optional[list[float]],
+                                          Optional[list[bool]]], None]] = None
         self._events: list[tuple[int, int, float]] = []   # (t_ns, side, u_mps), time order
         self._held = [0.0, 0.0]
         self._last_sample_ns: list[Optional[int]] = [None, None]
         self._t_ns: Optional[int] = None                    # time of the next step start
         self.stale = True
         self.total_steps = 0
+
+    def _covariances(self, cfg: NodeSettings) -> tuple[PoseCovariance, PoseCovariance]:
+        """Both models' pose covariances from the twist noise of ``cfg``."""
+        dyn_twist = list(cfg.twist_covariance_diagonal)
+        kin_twist = list(cfg.kinematic_twist_covariance_diagonal)
+        dyn_scale = list(cfg.twist_scale_error)
+        kin_scale = list(cfg.kinematic_twist_scale_error)
+        if self.gyro is not None:
+            # the heading's error is the gyro's, not the model's: so is the ω variance
+            dyn_twist[5] = kin_twist[5] = cfg.imu_yaw_rate_variance
+            # the gyro's scale is calibrated (imu_yaw_scale): no tread error reaches the heading
+            dyn_scale[1] = kin_scale[1] = 0.0
+        dt_s, half = self.dt_ns / NS, self._half_tread_m
+        return (PoseCovariance(cfg.pose_covariance_diagonal, dyn_twist,
+                               cfg.twist_error_correlation_s, dt_s, half, dyn_scale,
+                               cfg.twist_scale_correlation_s),
+                PoseCovariance(cfg.pose_covariance_diagonal, kin_twist,
+                               cfg.kinematic_twist_error_correlation_s, dt_s, half, kin_scale,
+                               cfg.kinematic_twist_scale_correlation_s))
+
+    def switch_terrain(self, params: Parameters, settings: NodeSettings) -> None:
+        """Both models on new terrain values (``params``: the same vehicle, other
+        ``terrain.*``/``kinematic.*``) and twist noise (``settings``), from the current step
+        boundary on. Pose, heading, twist, the gyro's bias and the covariance carry on: the
+        covariance reached so far (its twist-noise and scale-error parts together) is where
+        the new noise grows from."""
+        self.dynamics.set_parameters(params)
+        self.kinematic.set_parameters(params)
+        new = self._covariances(settings)
+        for old, cov in zip((self.dynamics_cov, self.kinematic_cov), new):
+            cov.continue_from(old)
+        self.dynamics_cov, self.kinematic_cov = new
 
     def warm_up(self) -> None:
         """Load (or compile) every numba kernel a step uses now rather than in the first
@@ -357,6 +380,8 @@ class FixedRateStepper:
                 if self.gyro is None:
                     self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
                     self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
+                    if self.observer is not None:
+                        self.observer(u_l, u_r, None, None)
                 else:
                     self._run_with_gyro(u_l, u_r, t_seg)
                 res.steps += b - a
@@ -377,6 +402,8 @@ class FixedRateStepper:
         (:func:`.gyro.fused_rows`, written out for the few steps of a timer call)."""
         assert self.gyro is not None
         w, ok = self.gyro.steps(t_seg, self.dt_ns, u_l.size)
+        if self.observer is not None:
+            self.observer(u_l, u_r, w, ok)
         gains = [self._gain if o else 0.0 for o in ok]
         rows_d = run_observed(self.dynamics, u_l, u_r, w, np.asarray(gains))
         rows_k = self.kinematic.run(u_l, u_r)
