@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, Optional
 
 NODE_NAME = "trackdyn_odom"
+#: the parameters the node takes at runtime (every other one is read-only once it runs)
+RUNTIME_WRITABLE = frozenset({"terrain"})
 #: Keys a ROS parameter file may carry that the package itself does not define.
 ROS_KEYS = frozenset({"use_sim_time", "start_type_description_service"})
 #: ROS-defined parameters of every node beside :data:`ROS_KEYS`: rclpy's QoS overrides
@@ -574,8 +576,8 @@ class NodeSettings(_Checked):
                                    "bias, and is not learnt (diagnostic WARN)",
                                    gt=0.0, le=1.0)
 
-    terrain_files: tuple[str, ...] = _p(
-        (), "–", "the terrain library: parameter files as `calibrate` writes them, one per "
+    terrain_files: Optional[tuple[str, ...]] = _p(
+        None, "–", "the terrain library: parameter files as `calibrate` writes them, one per "
         "terrain (its `terrain.*`, `kinematic.*` and twist noise; its `vehicle.*` must be the "
         "node's); a terrain is named by its file's stem; empty: the node's own values are the "
         "one terrain", default_text="[]")
@@ -607,6 +609,9 @@ class NodeSettings(_Checked):
                                  "library it names a terrain of)")
         if self.terrain_select != "fixed" and not self.terrain_files:
             raise ParameterError(f"terrain_select = {self.terrain_select}: needs terrain_files")
+        if self.adapt and self.terrain_files:
+            raise ParameterError("adapt with terrain_files: not both (an online fit would "
+                                 "replace the library's terrain values)")
         if self.terrain_select == "auto" and self.heading_source != "imu":
             raise ParameterError("terrain_select = auto: needs heading_source = imu (the gyro "
                                  "the terrains are compared with)")

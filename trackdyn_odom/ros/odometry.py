@@ -24,6 +24,7 @@ from .inputs import JUMP_SPEEDUP, ImuInput, InputClock, InputStats, JointStateIn
 from .params import StartupError, declare_all, params_files as ros_params_files, \
     refuse_unknown
 from .publishing import OdometryOutputs
+from .terrain import NodeTerrain, load_node_library
 from ..model._numba_cache import PROBLEM as CACHE_PROBLEM, compile_notice
 from ..model.covariance import STALE_TWIST_VARIANCE
 from ..model.parameters import MODEL_SPEC_BY_NAME, NODE_NAME, NodeSettings, ParameterError, \
@@ -37,6 +38,9 @@ __all__ = ["OdometryNode", "StartupError", "JUMP_SPEEDUP"]
 
 class OdometryNode(Node):
     """Publishes the dynamics-model odometry and the kinematic baseline."""
+
+    params: Parameters           # the model's values in force (the active terrain's)
+    cfg: NodeSettings            # the node's settings as given
 
     def __init__(self, params_files: Sequence[str] = (), **kwargs: Any) -> None:
         """``params_files``: the ``--params-file`` paths of the process's ROS arguments (those of
@@ -53,7 +57,17 @@ class OdometryNode(Node):
         given = self._configure(sections)
         cfg = self.cfg
         self._sim = bool(self.get_parameter("use_sim_time").value)
-        self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s, cfg)
+        try:
+            library = load_node_library(self.params, cfg)
+        except ParameterError as exc:
+            raise StartupError(f"invalid parameter {exc}") from None
+        # the node's own vehicle and settings; the active terrain's soil and twist noise
+        base_params = self.params
+        run_cfg = cfg
+        if library is not None:
+            entry = library[1].entry
+            self.params, run_cfg = entry.parameters(base_params), entry.settings(cfg)
+        self.stepper = FixedRateStepper(self.params, cfg.rate_hz, cfg.input_timeout_s, run_cfg)
         self._load_kernels()
         self.clock = InputClock(self, self._sim, cfg.interpolate_sim_time,
                                 self.stepper.input_timeout_ns)
@@ -67,7 +81,9 @@ class OdometryNode(Node):
             self.inputs.append(ImuInput(self, cfg, self.stepper, self.clock,
                                         self._adapt.on_gyro if self._adapt else None))
         self._gyro_used = False
-        self.outputs = OdometryOutputs(self, cfg)
+        self.outputs = OdometryOutputs(self, run_cfg)
+        self.terrain = NodeTerrain(self, base_params, cfg, self.stepper,
+                                   *(library if library is not None else (None, None)))
         self.cycle = CycleStats()
         self.health = Diagnostics(self, cfg, self._health_tasks())
         self._warn_unused_qos_overrides(given)
@@ -83,7 +99,9 @@ class OdometryNode(Node):
             f"{cfg.publish_hz:g} Hz; inputs: " + ", ".join(i.describe() for i in self.inputs)
             + f"; odom and odom_kinematic in {cfg.odom_frame}"
             + (f", tf {cfg.odom_frame} -> {cfg.base_frame} from the {cfg.tf_model} model"
-               if cfg.publish_tf else ""))
+               if cfg.publish_tf else "")
+            + (f"; {self.terrain.describe()}" if library is not None else ""))
+        self.terrain.accept_runtime_changes()
 
     # -- configuration -----------------------------------------------------------------------
     def _configure(self, sections: list[tuple[str, dict[str, dict[str, Any]]]]) -> dict[str, Any]:
@@ -164,6 +182,9 @@ class OdometryNode(Node):
             tasks.append(GyroTask(cfg, st))
         if self._adapt is not None:
             tasks.append(ValuesTask(self._adapt.diagnostics, self._adapt.warnings))
+        terrain = self.terrain.task()
+        if terrain is not None:
+            tasks.append(terrain)
         return tasks
 
     # -- what tests and tools read -----------------------------------------------------------
@@ -203,6 +224,9 @@ class OdometryNode(Node):
     def _on_timer(self) -> None:
         t_start = time.perf_counter()
         now = self.clock.now_ns()
+        if self.terrain.before_steps() is not None:
+            entry = self.terrain.selector.entry          # type: ignore[union-attr]
+            self.outputs.set_twist_noise(entry.settings(self.cfg))
         res = self._advance(now)
         if res.steps:
             self.cycle.stepped(res.steps, time.perf_counter() - t_start)

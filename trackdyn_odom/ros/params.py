@@ -1,6 +1,7 @@
 """ROS parameter declarations generated from the parameter spec (:mod:`..model.parameters`).
 
-Every model and node parameter is declared read-only, with its real type (lists as
+Every model and node parameter is declared read-only (but ``terrain``, see
+:mod:`.terrain`), with its real type (lists as
 DOUBLE_ARRAY, also when their default is "computed"), its description and its range, so
 ``ros2 param describe`` shows what the README's tables show. Values are then checked by the
 same :meth:`Spec.coerce` the YAML loader uses: one rule, one message.
@@ -20,8 +21,9 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, ParameterError, Spec,
-                                check_ros_value, did_you_mean, is_ros_name)
+from ..model.parameters import (MODEL_SPECS, NODE_SPECS, ROS_KEYS, RUNTIME_WRITABLE,
+                                ParameterError, Spec, check_ros_value, did_you_mean,
+                                is_ros_name)
 from ..tools.io.paramfile import parameter_sections
 
 __all__ = ["StartupError", "check_params_files", "declare_all", "descriptor", "params_files",
@@ -36,12 +38,15 @@ KNOWN_NAMES = frozenset(s.name for s in MODEL_SPECS + NODE_SPECS) | ROS_KEYS
 
 _FLOAT_MAX = sys.float_info.max
 _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
-          str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY}
+          str: Parameter.Type.STRING, tuple: Parameter.Type.DOUBLE_ARRAY,
+          list: Parameter.Type.STRING_ARRAY}
 
 
 def descriptor(spec: Spec) -> ParameterDescriptor:
-    """Read-only descriptor with the spec's type, description and range."""
-    d = ParameterDescriptor(description=spec.description(), read_only=True,
+    """Descriptor with the spec's type, description and range; read-only but for
+    :data:`RUNTIME_WRITABLE` (``terrain``)."""
+    d = ParameterDescriptor(description=spec.description(),
+                            read_only=spec.name not in RUNTIME_WRITABLE,
                             type=_TYPES[spec.kind].value)
     lo, hi = spec.lower, spec.upper
     if spec.kind is int:
@@ -66,7 +71,7 @@ def _given_value(node: Node, name: str) -> Any:
 def _declare(node: Node, spec: Spec) -> Any:
     default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
     try:
-        if default is None:   # typed, uninitialised: None unless the user gives a value
+        if default is None or default == []:   # typed, uninitialised: None unless given
             return node.declare_parameter(spec.name, _TYPES[spec.kind], descriptor(spec)).value
         return node.declare_parameter(spec.name, default, descriptor(spec)).value
     except InvalidParameterValueException:

@@ -74,6 +74,14 @@ class OdometryOutputs:
         self._msgs = tuple(self._template(cfg) for _ in range(2))
         self._pubs = tuple(node.create_publisher(Odometry, topic, 10, **publisher_options())
                            for topic in ("odom", "odom_kinematic"))
+        self._twist_state: dict[int, bool] = {}
+        self.set_twist_noise(cfg)
+        self._pose_other = [cfg.pose_covariance_diagonal[k] for k in (2, 3, 4)]
+        self._tf = TfBroadcaster(node, cfg) if cfg.publish_tf else None
+        self.last_published_ns: Optional[int] = None     # stamp of the last odometry sent
+
+    def set_twist_noise(self, cfg: NodeSettings) -> None:
+        """The twist covariances published from now on: ``cfg``'s (a terrain's twist noise)."""
         twist = [list(cfg.twist_covariance_diagonal),
                  list(cfg.kinematic_twist_covariance_diagonal)]
         if cfg.heading_source == "imu":
@@ -81,10 +89,7 @@ class OdometryOutputs:
                 t[5] = cfg.imu_yaw_rate_variance
         self._twist_cov = {False: (twist_covariance_6x6(twist[0]), twist_covariance_6x6(twist[1])),
                            True: (twist_covariance_6x6([STALE_TWIST_VARIANCE] * 6),) * 2}
-        self._pose_other = [cfg.pose_covariance_diagonal[k] for k in (2, 3, 4)]
-        self._twist_state: dict[int, bool] = {}
-        self._tf = TfBroadcaster(node, cfg) if cfg.publish_tf else None
-        self.last_published_ns: Optional[int] = None     # stamp of the last odometry sent
+        self._twist_state.clear()          # written into the messages again at the next one
 
     @staticmethod
     def _template(cfg: NodeSettings) -> Odometry:

@@ -1,0 +1,134 @@
+"""The terrain chosen by the odometry itself (``terrain_select: auto``), from the gyro.
+
+Every terrain of the library has its own dynamics model, stepped open loop from the same track
+speeds as the published ones (:attr:`~.stepping.FixedRateStepper.observer`); after each step
+its yaw rate ω_i is compared with the bias-corrected gyro's w. The evidence for terrain j
+against the active terrain a is a log-likelihood ratio, accumulated as Page's CUSUM, and the
+node switches to j when it passes a threshold. The choices, on principle rather than fitted to
+a drive:
+
+* **Likelihood.** The residual r_i = w − ω_i is Gaussian with the variance the calibration
+  measured for terrain i's yaw rate (``twist_covariance_diagonal[5]``) plus the gyro's
+  (``imu_yaw_rate_variance``), in Huber's form beyond 3 σ (a glitch or a model outside its
+  validity counts as one 3-σ miss per step, not quadratically).
+* **Correlated errors.** A model's error is correlated over ``twist_error_correlation_s`` τ
+  (the calibration measures it), so 100 steps per second are not 100 independent samples:
+  each step's log-likelihood ratio is weighted by dt / (2 τ), the share of one independent
+  sample it holds (the same 2 τ σ² the covariance uses for the error's density).
+* **The gyro's bias** is common to all terrains but shifts each ratio by (ω_a − ω_j) δ / σ²:
+  each step counts with the least favourable bias δ within ±D, so only evidence that no
+  plausible bias explains accumulates. D is ``imu_max_bias_radps`` (the largest bias the node
+  takes as plausible) until a standstill measured the bias, then ``imu_quiet_radps`` (the
+  spread a standstill's readings may have, which bounds the estimate's error).
+* **Significance.** CUSUM's false-alarm run length is at least e^h independent samples
+  (Lorden 1971): h = ln(:data:`FALSE_SWITCH_HOURS` h / (2 τ)), one false switch per 10 hours
+  of driving between terrains the models cannot tell apart (9.8 for τ = 1 s).
+* **Hysteresis and dwell.** After a switch every CUSUM restarts from 0 (the new terrain must
+  be beaten by a full h again) and no switch comes within :data:`DWELL_S` of the last one.
+* Steps without a fresh good gyro reading add nothing: without the gyro the choice holds.
+
+A switch is a request to the :class:`~.terrains.TerrainSelector`, applied at the stepper's
+next step boundary: the published pose never jumps.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from .gyro import GyroBias
+from .models import DynamicsModel
+from .parameters import NodeSettings, Parameters
+from .terrains import Switch, TerrainLibrary, TerrainSelector
+
+#: one false switch per this many hours of driving, between indistinguishable terrains
+FALSE_SWITCH_HOURS = 10.0
+#: no switch within this many seconds of the last one
+DWELL_S = 5.0
+#: residuals beyond this many σ count linearly (Huber)
+HUBER_K = 3.0
+#: bias values tried for the least favourable one (an odd count: 0 is among them)
+_BIAS_GRID = 5
+
+
+def _huber(z: np.ndarray) -> np.ndarray:
+    a = np.abs(z)
+    return np.where(a <= HUBER_K, 0.5 * z * z, HUBER_K * a - 0.5 * HUBER_K * HUBER_K)
+
+
+class AutoTerrain:
+    """Evidence for every terrain of a library against the active one, from the gyro."""
+
+    def __init__(self, library: TerrainLibrary, base: Parameters, cfg: NodeSettings,
+                 selector: TerrainSelector, gyro_bias: Optional[GyroBias] = None) -> None:
+        """``gyro_bias``: the estimate the gyro's readings are corrected with (its ``known``
+        says whether a standstill measured it)."""
+        self.library = library
+        self.selector = selector
+        self.names = library.names
+        self.dt_s = 1.0 / cfg.rate_hz
+        self._models = [DynamicsModel(e.parameters(base), cfg.rate_hz) for e in library.entries]
+        settings = [e.settings(cfg) for e in library.entries]
+        self._var = np.array([s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance
+                              for s in settings])
+        self._tau_s = np.array([s.twist_error_correlation_s for s in settings])
+        self._bias_unknown_radps = cfg.imu_max_bias_radps
+        self._bias_known_radps = cfg.imu_quiet_radps
+        self._gyro_bias = gyro_bias
+        self.evidence = np.zeros(len(self.names))   # CUSUM of each terrain against the active
+        self._t_s = 0.0                  # gyro-observed driving time [s]
+        self._last_switch_s = -math.inf
+
+    def threshold(self, active: int) -> float:
+        """The CUSUM threshold h against terrain ``active``."""
+        return math.log(FALSE_SWITCH_HOURS * 3600.0 / (2.0 * float(self._tau_s[active])))
+
+    def observe(self, u_l: np.ndarray, u_r: np.ndarray, w: Optional[list[float]],
+                ok: Optional[list[bool]]) -> None:
+        """Step every terrain's model over fresh steps (u_l, u_r) [m/s] with the gyro's rates
+        ``w`` [rad/s] (bias-corrected), ``ok`` where fresh; may request a switch."""
+        rates = np.array([m.run(u_l, u_r)[:, 5] for m in self._models])      # (n, k)
+        if w is None or ok is None:
+            return
+        good = np.asarray(ok, dtype=bool)
+        if not good.any():
+            return
+        a = self.names.index(self.selector.active)
+        r = np.asarray(w, dtype=float)[good][None, :] - rates[:, good]       # (n, k)
+        sd = np.sqrt(self._var)[:, None]
+        bound = self.bias_bound_radps
+        deltas = np.linspace(-bound, bound, _BIAS_GRID)
+        # log-likelihood of each terrain per step, for each bias: (d, n, k)
+        ll = -_huber((r[None, :, :] - deltas[:, None, None]) / sd[None, :, :]) \
+            - np.log(sd)[None, :, :]
+        # ratio of each terrain to the active one with the least favourable bias
+        llr = (ll - ll[:, a:a + 1, :]).min(axis=0)                            # (n, k)
+        weight = self.dt_s / (2.0 * np.maximum(self._tau_s, self._tau_s[a]))[:, None]
+        for k in range(llr.shape[1]):       # Page's CUSUM, step by step
+            self.evidence = np.maximum(0.0, self.evidence + weight[:, 0] * llr[:, k])
+        self.evidence[a] = 0.0
+        self._t_s += self.dt_s * int(good.sum())
+        best = int(np.argmax(self.evidence))
+        if best != a and self.evidence[best] >= self.threshold(a) and \
+                self._t_s - self._last_switch_s >= DWELL_S and self.selector.pending is None:
+            self.selector.request(self.names[best], "auto")
+
+    @property
+    def bias_bound_radps(self) -> float:
+        """D: the largest gyro bias error the evidence allows for now."""
+        known = self._gyro_bias is not None and self._gyro_bias.known
+        return self._bias_known_radps if known else self._bias_unknown_radps
+
+    def switched(self, switch: Switch) -> None:
+        """A switch happened (by any path): every CUSUM starts again, the dwell time runs."""
+        self.evidence[:] = 0.0
+        self._last_switch_s = self._t_s
+
+    def diagnostics(self) -> dict[str, str]:
+        """Each terrain's evidence against the active one, and the threshold."""
+        a = self.names.index(self.selector.active)
+        out = {f"terrain_evidence_{n}": f"{e:.2f}" for n, e in zip(self.names, self.evidence)}
+        out["terrain_evidence_threshold"] = f"{self.threshold(a):.2f}"
+        out["terrain_bias_bound_radps"] = f"{self.bias_bound_radps:g}"
+        return out

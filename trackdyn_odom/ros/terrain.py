@@ -1,0 +1,188 @@
+"""The node's terrain library: switching while driving by a parameter, a topic or by itself.
+
+* ``terrain`` is the one parameter writable at runtime (SetParameters and
+  SetParametersAtomically, i.e. ``ros2 param set /trackdyn_odom terrain grip``): a name of the
+  library is accepted and both models switch at the next step boundary; an unknown name is
+  refused (``successful=false``, the reason lists the library). Every other parameter is
+  refused too, saying it is read-only: rclpy refuses the read-only ones itself, and this
+  callback refuses the ROS-defined ones that are not (``use_sim_time``: switching the clock
+  under a running node would reset its pose).
+* ``terrain_select: topic``: std_msgs/String names on ``terrain_topic`` switch it; an unknown
+  name is a WARN once per name and is ignored.
+* ``terrain_select: auto``: :class:`~trackdyn_odom.model.terrain_auto.AutoTerrain` compares
+  every terrain's model with the gyro and asks for a switch (the same code as the replay's).
+
+Which terrain is active and the switches themselves are the pure
+:class:`~trackdyn_odom.model.terrains.TerrainSelector` and
+:meth:`~trackdyn_odom.model.stepping.FixedRateStepper.switch_terrain`.
+"""
+from __future__ import annotations
+
+from typing import Optional
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from ..model.parameters import NodeSettings, ParameterError, Parameters
+from ..model.stepping import NS, FixedRateStepper
+from ..model.terrain_auto import AutoTerrain
+from ..model.terrains import Switch, TerrainLibrary, TerrainSelector
+from ..tools.io.terrainfile import load_library
+from .health import HealthTask, Report
+from .inputs import input_qos
+
+#: ROS-defined parameters rclpy declares writable; refused here like every other one
+RUNTIME_REFUSED = {"use_sim_time": "use_sim_time is read-only at runtime: set it at start-up "
+                   "(switching the clock under a running node would reset its pose)"}
+
+
+def load_node_library(params: Parameters, cfg: NodeSettings
+                      ) -> Optional[tuple[TerrainLibrary, TerrainSelector]]:
+    """The library of ``cfg.terrain_files`` and its selector (None without files); raises
+    ParameterError with one line for a file the library refuses."""
+    if not cfg.terrain_files:
+        return None
+    library = load_library(cfg.terrain_files, params)
+    return library, TerrainSelector(library, cfg.terrain, cfg.terrain_select)
+
+
+class NodeTerrain:
+    """The node's side of the terrain library: the parameter callback, the topic, the switch
+    at the next step boundary, and the diagnostics."""
+
+    def __init__(self, node: Node, params: Parameters, cfg: NodeSettings,
+                 stepper: FixedRateStepper, library: Optional[TerrainLibrary],
+                 selector: Optional[TerrainSelector]) -> None:
+        self._node = node
+        self._log = node.get_logger()
+        self._base_params = params
+        self._base_cfg = cfg
+        self._stepper = stepper
+        self.library = library
+        self.selector = selector
+        self.auto: Optional[AutoTerrain] = None
+        self._own_set = False
+        if selector is not None and library is not None:
+            if cfg.terrain_select == "topic":
+                node.create_subscription(String, cfg.terrain_topic, self._on_topic,
+                                         input_qos(cfg))
+            if cfg.terrain_select == "auto":
+                self.auto = AutoTerrain(library, params, cfg, selector,
+                                        stepper.gyro.bias if stepper.gyro else None)
+                stepper.observer = self.auto.observe
+
+    def accept_runtime_changes(self) -> None:
+        """From now on (after every declaration: rclpy runs this callback for those too),
+        runtime parameter changes go through :meth:`_on_set_parameters`; the ``terrain``
+        parameter says the active terrain."""
+        self._node.add_on_set_parameters_callback(self._on_set_parameters)
+        if self.selector is not None:
+            self._set_own_parameter(self.selector.active)
+
+    def describe(self) -> str:
+        """For the start-up line."""
+        if self.selector is None or self.library is None:
+            return ""
+        how = {"fixed": "the terrain parameter", "topic": f"the terrain parameter and "
+               f"{self._base_cfg.terrain_topic}", "auto": "the terrain parameter and the gyro "
+               "(auto)"}[self.selector.mode]
+        return (f"terrain {self.selector.active} of {len(self.library)} ("
+                f"{self.library.listing()}), switched by {how}")
+
+    # -- requests -------------------------------------------------------------------------
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Refuses every runtime change but ``terrain`` to a name of the library; nothing is
+        applied unless all of them are accepted (SetParametersAtomically)."""
+        if self._own_set:
+            return SetParametersResult(successful=True)
+        for p in params:
+            if p.name in RUNTIME_REFUSED:
+                return SetParametersResult(successful=False, reason=RUNTIME_REFUSED[p.name])
+            if p.name != "terrain":
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} is read-only (set at start-up)")
+        for p in params:
+            if self.selector is None:
+                return SetParametersResult(successful=False, reason=(
+                    "terrain: no terrain library (terrain_files is empty at start-up)"))
+            if p.type_ != Parameter.Type.STRING:
+                return SetParametersResult(successful=False, reason=(
+                    f"terrain = {p.value!r}: expected a name of the library "
+                    f"({self.selector.library.listing()})"))
+            try:
+                self.selector.library.get(p.value)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        for p in params:
+            assert self.selector is not None
+            self.selector.request(p.value, "parameter")
+        return SetParametersResult(successful=True)
+
+    def _on_topic(self, msg: String) -> None:
+        assert self.selector is not None
+        verdict = self.selector.on_message(msg.data)
+        if verdict == "unknown":
+            self._log.warning(f"terrain {msg.data[:80]!r} on {self._base_cfg.terrain_topic} is "
+                              f"not in the library ({self.selector.library.listing()}): "
+                              "ignored (said once per name)")
+
+    def _set_own_parameter(self, name: str) -> None:
+        """The ``terrain`` parameter says the active terrain (after a topic or auto switch)."""
+        self._own_set = True
+        try:
+            self._node.set_parameters([Parameter("terrain", Parameter.Type.STRING, name)])
+        finally:
+            self._own_set = False
+
+    # -- the switch, at a step boundary ---------------------------------------------------
+    def before_steps(self) -> Optional[Switch]:
+        """Apply a waiting switch at the stepper's current step boundary (call before
+        advancing); returns it."""
+        sel = self.selector
+        if sel is None:
+            return None
+        t_ns = self._stepper.time_ns
+        if not sel.timeline and t_ns is not None:
+            sel.start(t_ns)
+        if sel.pending is None:
+            return None
+        before = sel.active
+        switch = sel.take_pending(t_ns if t_ns is not None else 0)
+        assert switch is not None
+        entry = sel.entry
+        self._stepper.switch_terrain(entry.parameters(self._base_params),
+                                     entry.settings(self._base_cfg))
+        if self.auto is not None:
+            self.auto.switched(switch)
+        self._log.info(f"terrain {before} -> {switch.name} ({switch.why}) at "
+                       f"{switch.t_ns / NS:.3f} s: both models switched, pose carries on")
+        if switch.why != "parameter":
+            self._set_own_parameter(switch.name)
+        return switch
+
+    def task(self) -> Optional[HealthTask]:
+        return TerrainTask(self) if self.selector is not None else None
+
+
+class TerrainTask(HealthTask):
+    """The active terrain and since when; with ``auto`` each terrain's evidence."""
+
+    def __init__(self, terrain: NodeTerrain) -> None:
+        self._terrain = terrain
+
+    def run(self, report: Report) -> None:
+        sel = self._terrain.selector
+        assert sel is not None
+        since = sel.since_ns
+        report.values.update({
+            "terrain": sel.active,
+            "terrain_since_s": "start" if since is None else f"{since / NS:.3f}",
+            "terrain_select": sel.mode,
+            "terrain_switches": str(max(0, len(sel.timeline) - 1)),
+            "terrain_library": sel.library.listing(),
+        })
+        auto = self._terrain.auto
+        if auto is not None:
+            report.values.update(auto.diagnostics())
