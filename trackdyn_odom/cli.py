@@ -57,7 +57,7 @@ def _output_file(path: str) -> str:
 
 
 #: argparse attributes that name a command's input files or bags ('bag' is record's output)
-_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input")
+_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input", "terrains")
 #: what ``demo --output DIR`` replaces in DIR, each as a whole
 _DEMO_OUTPUTS = ("calibrated.yaml", "recorded", "plots", "report.json")
 
@@ -246,9 +246,92 @@ def _new_bag(path: str) -> None:
     _output_dir(str(parent) if str(parent) else ".")
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
+def _add_terrain_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--terrains", nargs="+", metavar="FILE",
+                   help="a terrain library: parameter files as `calibrate` writes them, one per "
+                        "terrain (named by the file's stem; its vehicle.* must be --params'); "
+                        "the models run on the active one, as the node's terrain_files")
+    p.add_argument("--terrain", metavar="NAME",
+                   help="with --terrains: the (starting) terrain (default: the first)")
+    p.add_argument("--terrain-select", choices=("auto",),
+                   help="with --terrains: the odometry chooses the terrain itself from the "
+                        "bag's gyro (--imu-topic), as the node's terrain_select auto")
+    p.add_argument("--terrain-topic", metavar="TOPIC",
+                   help="with --terrains: switch to the names of this std_msgs/String topic "
+                        "of the bag at their log times, as the node's terrain_select topic")
+
+
+def _terrain_setup(args: argparse.Namespace, params, node_cfg):
+    """(make, node settings) for a replay with --terrains: ``make(cfg)`` a fresh
+    ReplayTerrain for one replay with settings ``cfg``; None without --terrains. Every
+    refusal is one line (CliError)."""
+    import dataclasses
+
+    from .model.parameters import ParameterError
+    from .model.terrain_auto import AutoTerrain
+    from .model.terrains import TerrainSelector, TerrainSwitcher
     from .tools.io.bagio import BagError
-    from .tools.metrics.replay import input_warnings, replay, report, write_plots
+    from .tools.io.terrainfile import load_library, read_terrain_topic
+    from .tools.metrics.replay import ReplayTerrain
+
+    if not args.terrains:
+        for opt, value in (("--terrain", args.terrain), ("--terrain-select",
+                                                         args.terrain_select),
+                           ("--terrain-topic", args.terrain_topic)):
+            if value:
+                raise CliError(f"{opt} needs --terrains FILE [FILE ...] (the library)")
+        return None
+    if not (args.terrain or args.terrain_select or args.terrain_topic):
+        raise CliError("--terrains needs --terrain NAME, --terrain-select auto or "
+                       "--terrain-topic TOPIC (what chooses the terrain)")
+    if args.terrain_select and args.terrain_topic:
+        raise CliError("--terrain-select auto and --terrain-topic: one of them")
+    if getattr(args, "outage", None) is not None:
+        raise CliError("--terrains with --outage: not supported (give --params the terrain's "
+                       "file instead)")
+    try:
+        library = load_library(args.terrains, params)
+        if args.terrain:
+            library.get(args.terrain)
+    except ParameterError as exc:
+        raise CliError(str(exc)) from None
+    mode = "auto" if args.terrain_select else "topic" if args.terrain_topic else "fixed"
+    node_cfg = dataclasses.replace(node_cfg, terrain_select=mode,
+                                   terrain_files=tuple(str(f) for f in args.terrains),
+                                   terrain=args.terrain)
+    messages: list = []
+    if mode == "topic":
+        try:
+            messages = read_terrain_topic(args.bag, args.terrain_topic)
+        except BagError as exc:
+            raise CliError(str(exc)) from None
+
+    def make(cfg):
+        sel = TerrainSelector(library, args.terrain, mode)
+        auto = AutoTerrain(library, params, cfg, sel) if mode == "auto" else None
+        return ReplayTerrain(TerrainSwitcher(sel, params, cfg, auto), messages)
+
+    return make, node_cfg
+
+
+def _replay_with(data, params, node_cfg, make):
+    """One replay of ``data``: on the terrain library of ``make`` (:func:`_terrain_setup`)
+    when given, else on ``params``; BagError becomes CliError."""
+    from .tools.io.bagio import BagError
+    from .tools.metrics.replay import replay
+
+    terrain = make(node_cfg) if make is not None else None
+    run_params, run_cfg = (terrain.switcher.start_values() if terrain is not None
+                           else (params, node_cfg))
+    try:
+        return replay(data, run_params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                      node_cfg.max_track_speed_mps, run_cfg, terrain)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .tools.metrics.replay import input_warnings, report, timeline_json, write_plots
     from .tools.io.files import json_text
 
     outage = _outage_span(args)           # before the bag is read and replayed
@@ -257,27 +340,35 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.plots:
         _output_dir(args.plots)
     params, node_cfg = load_params(args)
+    setup = _terrain_setup(args, params, node_cfg)
+    make = None
+    if setup is not None:
+        make, node_cfg = setup
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    try:
-        result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                        node_cfg.max_track_speed_mps, node_cfg)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
+    result = _replay_with(data, params, node_cfg, make)
     for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
                                node_cfg.input_timeout_s, node_cfg.rate_hz):
+        print(f"{PROG} replay: warning: {line}", file=sys.stderr)
+    for line in result.terrain_warnings or []:
         print(f"{PROG} replay: warning: {line}", file=sys.stderr)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
+    if make is not None:
+        start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+        rep["terrains"] = {name: str(f) for name, f in zip(
+            make(node_cfg).switcher.selector.library.names, args.terrains)}
+        rep["terrain_select"] = make(node_cfg).switcher.selector.mode
+        rep["heading_source"] = node_cfg.heading_source
+        rep["terrain_timeline"] = timeline_json(result, start)
     if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
         import dataclasses
 
         from .tools.metrics.replay import metrics
 
         # the gyro-aided rows: the node's stepping with heading_source imu
-        imu = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                     node_cfg.max_track_speed_mps,
-                     dataclasses.replace(node_cfg, heading_source="imu"))
+        imu = _replay_with(data, params, dataclasses.replace(node_cfg, heading_source="imu"),
+                           make)
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
     if outage is not None:
@@ -802,6 +893,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "at START_S (JSON 'outage')")
     p.add_argument("--adapt", action="store_true", help="with --outage: also the adaptive "
                    "models, re-fitted online on the reference before the outage")
+    _add_terrain_args(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_replay)
 

@@ -587,8 +587,9 @@ class NodeSettings(_Checked):
                                 default_text="the first of `terrain_files`")
     terrain_select: str = _p("fixed", "–", "what switches the terrain: `fixed` only the "
                              "`terrain` parameter; `topic` also the names on `terrain_topic`; "
-                             "`auto` also the node itself, from the gyro (needs "
-                             "`heading_source: imu`)", choices=("fixed", "topic", "auto"))
+                             "`auto` also the node itself, from the gyro on "
+                             "`imu_topic` (whatever `heading_source`)",
+                             choices=("fixed", "topic", "auto"))
     terrain_topic: str = _p("terrain", "–", "std_msgs/String topic of terrain names (e.g. a "
                             "terrain classifier's), with `terrain_select: topic`", topic=True)
 
@@ -612,9 +613,6 @@ class NodeSettings(_Checked):
         if self.adapt and self.terrain_files:
             raise ParameterError("adapt with terrain_files: not both (an online fit would "
                                  "replace the library's terrain values)")
-        if self.terrain_select == "auto" and self.heading_source != "imu":
-            raise ParameterError("terrain_select = auto: needs heading_source = imu (the gyro "
-                                 "the terrains are compared with)")
         if self.publish_rate_hz is not None and self.publish_rate_hz > self.rate_hz:
             raise ParameterError(f"publish_rate_hz = {self.publish_rate_hz:g}: must be <= "
                                  f"rate_hz = {self.rate_hz:g} (nothing new to publish)")

@@ -81,6 +81,11 @@ class FixedRateStepper:
         self.gyro: Optional[GyroInput] = None
         if cfg.heading_source == "imu":
             self.gyro = GyroInput.from_settings(cfg, cfg.imu_yaw_scale)
+        #: with ``terrain_select: auto`` and the models' own heading: the gyro the terrains
+        #: are compared with (the same bias and freshness rules), not the heading's
+        self.terrain_gyro: Optional[GyroInput] = None
+        if cfg.terrain_select == "auto" and self.gyro is None:
+            self.terrain_gyro = GyroInput.from_settings(cfg, cfg.imu_yaw_scale)
         self._half_tread_m = 0.5 * params.vehicle.tread_m
         self._gain = observer_gain(self.dt_ns / NS, cfg.imu_observer_time_s)
         #: the published (x, y, θ, v_x, v_y, ω) of each model with the gyro's heading
@@ -146,7 +151,8 @@ class FixedRateStepper:
         speeds at the reading's time are the newest samples of each side, unknown (NaN, never
         still) for a side that has sent none yet or whose newest is older than the input
         timeout: a gyro that turns before the speed driver is up is no bias."""
-        if self.gyro is None:
+        gyro = self.gyro if self.gyro is not None else self.terrain_gyro
+        if gyro is None:
             return "unused"
         speeds = list(self._held)
         times = list(self._last_sample_ns)
@@ -160,7 +166,7 @@ class FixedRateStepper:
             t_side = times[side]
             if t_side is None or int(t_ns) - t_side > self.input_timeout_ns:
                 speeds[side] = math.nan
-        return self.gyro.add(t_ns, w_radps, speeds[0], speeds[1])
+        return gyro.add(t_ns, w_radps, speeds[0], speeds[1])
 
     def state_of(self, model: str) -> tuple[float, float, float, float, float, float]:
         """What is published for ``model`` ('dynamics' or 'kinematic'): (x, y, θ) in odom and
@@ -381,7 +387,10 @@ class FixedRateStepper:
                     self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
                     self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
                     if self.observer is not None:
-                        self.observer(u_l, u_r, None, None)
+                        tg = self.terrain_gyro
+                        w, ok = tg.steps(t_seg, self.dt_ns, u_l.size) if tg is not None \
+                            else (None, None)
+                        self.observer(u_l, u_r, w, ok)
                 else:
                     self._run_with_gyro(u_l, u_r, t_seg)
                 res.steps += b - a

@@ -48,8 +48,6 @@ FALSE_SWITCH_HOURS = 10.0
 DWELL_S = 5.0
 #: residuals beyond this many σ count linearly (Huber)
 HUBER_K = 3.0
-#: bias values tried for the least favourable one (an odd count: 0 is among them)
-_BIAS_GRID = 5
 
 
 def _huber(z: np.ndarray) -> np.ndarray:
@@ -73,8 +71,8 @@ class AutoTerrain:
         self._var = np.array([s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance
                               for s in settings])
         self._tau_s = np.array([s.twist_error_correlation_s for s in settings])
-        self._bias_unknown_radps = cfg.imu_max_bias_radps
-        self._bias_known_radps = cfg.imu_quiet_radps
+        self._alpha = min(1.0, self.dt_s / cfg.imu_bias_time_constant_s)
+        self._mean = np.zeros(len(self.names))      # each terrain's running mean residual
         self._gyro_bias = gyro_bias
         self.evidence = np.zeros(len(self.names))   # CUSUM of each terrain against the active
         self._t_s = 0.0                  # gyro-observed driving time [s]
@@ -96,17 +94,16 @@ class AutoTerrain:
             return
         a = self.names.index(self.selector.active)
         r = np.asarray(w, dtype=float)[good][None, :] - rates[:, good]       # (n, k)
-        sd = np.sqrt(self._var)[:, None]
-        bound = self.bias_bound_radps
-        deltas = np.linspace(-bound, bound, _BIAS_GRID)
-        # log-likelihood of each terrain per step, for each bias: (d, n, k)
-        ll = -_huber((r[None, :, :] - deltas[:, None, None]) / sd[None, :, :]) \
-            - np.log(sd)[None, :, :]
-        # ratio of each terrain to the active one with the least favourable bias
-        llr = (ll - ll[:, a:a + 1, :]).min(axis=0)                            # (n, k)
-        weight = self.dt_s / (2.0 * np.maximum(self._tau_s, self._tau_s[a]))[:, None]
-        for k in range(llr.shape[1]):       # Page's CUSUM, step by step
-            self.evidence = np.maximum(0.0, self.evidence + weight[:, 0] * llr[:, k])
+        sd = np.sqrt(self._var)
+        weight = self.dt_s / (2.0 * np.maximum(self._tau_s, self._tau_s[a]))
+        alpha = self._alpha
+        for k in range(r.shape[1]):
+            # each terrain's residual about its own running mean (its view of the bias)
+            e = r[:, k] - self._mean
+            self._mean += alpha * e
+            ll = -_huber(e / sd) - np.log(sd)
+            # Page's CUSUM of each terrain's log-likelihood ratio to the active one's
+            self.evidence = np.maximum(0.0, self.evidence + weight * (ll - ll[a]))
         self.evidence[a] = 0.0
         self._t_s += self.dt_s * int(good.sum())
         best = int(np.argmax(self.evidence))
@@ -114,11 +111,9 @@ class AutoTerrain:
                 self._t_s - self._last_switch_s >= DWELL_S and self.selector.pending is None:
             self.selector.request(self.names[best], "auto")
 
-    @property
-    def bias_bound_radps(self) -> float:
-        """D: the largest gyro bias error the evidence allows for now."""
-        known = self._gyro_bias is not None and self._gyro_bias.known
-        return self._bias_known_radps if known else self._bias_unknown_radps
+    def bind_bias(self, gyro_bias: GyroBias) -> None:
+        """The estimate the gyro's readings are corrected with (the stepper's)."""
+        self._gyro_bias = gyro_bias
 
     def switched(self, switch: Switch) -> None:
         """A switch happened (by any path): every CUSUM starts again, the dwell time runs."""
@@ -130,5 +125,6 @@ class AutoTerrain:
         a = self.names.index(self.selector.active)
         out = {f"terrain_evidence_{n}": f"{e:.2f}" for n, e in zip(self.names, self.evidence)}
         out["terrain_evidence_threshold"] = f"{self.threshold(a):.2f}"
-        out["terrain_bias_bound_radps"] = f"{self.bias_bound_radps:g}"
+        out.update({f"terrain_mean_residual_{n}_radps": f"{m:.4f}"
+                    for n, m in zip(self.names, self._mean)})
         return out

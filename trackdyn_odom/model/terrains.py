@@ -203,3 +203,42 @@ class TerrainSelector:
         if not self.timeline:
             self.timeline.append(Switch(int(t_ns), self.active, "start"))
             self.since_ns = int(t_ns)
+
+
+class TerrainSwitcher:
+    """Applies the selector's waiting switch to a stepper at its step boundary: the one code
+    path of the node and the replay (:meth:`apply`)."""
+
+    def __init__(self, selector: TerrainSelector, base_params: Parameters,
+                 base_cfg: NodeSettings, auto: Optional[Any] = None) -> None:
+        """``base_params``/``base_cfg``: the node's own values (vehicle, model options,
+        settings); ``auto``: the automatic choice (:class:`~.terrain_auto.AutoTerrain`),
+        told of every switch."""
+        self.selector = selector
+        self.base_params = base_params
+        self.base_cfg = base_cfg
+        self.auto = auto
+
+    def start_values(self) -> tuple[Parameters, NodeSettings]:
+        """The values to build the stepper with: the active terrain's."""
+        entry = self.selector.entry
+        return entry.parameters(self.base_params), entry.settings(self.base_cfg)
+
+    def apply(self, stepper: Any) -> Optional[tuple[str, Switch]]:
+        """Switch ``stepper`` (a :class:`~.stepping.FixedRateStepper`) to the waiting terrain
+        at its current step boundary; returns (the terrain before, the switch) or None. The
+        first call records the start of the timeline."""
+        sel = self.selector
+        t_ns = stepper.time_ns
+        if not sel.timeline and t_ns is not None:
+            sel.start(t_ns)
+        if sel.pending is None:
+            return None
+        before = sel.active
+        switch = sel.take_pending(t_ns if t_ns is not None else 0)
+        assert switch is not None
+        params, settings = self.start_values()
+        stepper.switch_terrain(params, settings)
+        if self.auto is not None:
+            self.auto.switched(switch)
+        return before, switch

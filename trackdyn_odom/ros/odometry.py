@@ -77,7 +77,7 @@ class OdometryNode(Node):
                                            self.clock.now_ns)
         self.stats = InputStats(self.get_logger())
         self.inputs: list[NodeInput] = [self._track_speed_input()]
-        if cfg.heading_source == "imu":
+        if cfg.heading_source == "imu" or cfg.terrain_select == "auto":
             self.inputs.append(ImuInput(self, cfg, self.stepper, self.clock,
                                         self._adapt.on_gyro if self._adapt else None))
         self._gyro_used = False

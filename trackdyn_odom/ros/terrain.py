@@ -28,7 +28,7 @@ from std_msgs.msg import String
 from ..model.parameters import NodeSettings, ParameterError, Parameters
 from ..model.stepping import NS, FixedRateStepper
 from ..model.terrain_auto import AutoTerrain
-from ..model.terrains import Switch, TerrainLibrary, TerrainSelector
+from ..model.terrains import Switch, TerrainLibrary, TerrainSelector, TerrainSwitcher
 from ..tools.io.terrainfile import load_library
 from .health import HealthTask, Report
 from .inputs import input_qos
@@ -64,14 +64,17 @@ class NodeTerrain:
         self.selector = selector
         self.auto: Optional[AutoTerrain] = None
         self._own_set = False
+        self._switcher: Optional[TerrainSwitcher] = None
         if selector is not None and library is not None:
             if cfg.terrain_select == "topic":
                 node.create_subscription(String, cfg.terrain_topic, self._on_topic,
                                          input_qos(cfg))
             if cfg.terrain_select == "auto":
+                gyro = stepper.gyro if stepper.gyro is not None else stepper.terrain_gyro
                 self.auto = AutoTerrain(library, params, cfg, selector,
-                                        stepper.gyro.bias if stepper.gyro else None)
+                                        gyro.bias if gyro is not None else None)
                 stepper.observer = self.auto.observe
+            self._switcher = TerrainSwitcher(selector, params, cfg, self.auto)
 
     def accept_runtime_changes(self) -> None:
         """From now on (after every declaration: rclpy runs this callback for those too),
@@ -140,22 +143,12 @@ class NodeTerrain:
     def before_steps(self) -> Optional[Switch]:
         """Apply a waiting switch at the stepper's current step boundary (call before
         advancing); returns it."""
-        sel = self.selector
-        if sel is None:
+        if self._switcher is None:
             return None
-        t_ns = self._stepper.time_ns
-        if not sel.timeline and t_ns is not None:
-            sel.start(t_ns)
-        if sel.pending is None:
+        done = self._switcher.apply(self._stepper)
+        if done is None:
             return None
-        before = sel.active
-        switch = sel.take_pending(t_ns if t_ns is not None else 0)
-        assert switch is not None
-        entry = sel.entry
-        self._stepper.switch_terrain(entry.parameters(self._base_params),
-                                     entry.settings(self._base_cfg))
-        if self.auto is not None:
-            self.auto.switched(switch)
+        before, switch = done
         self._log.info(f"terrain {before} -> {switch.name} ({switch.why}) at "
                        f"{switch.t_ns / NS:.3f} s: both models switched, pose carries on")
         if switch.why != "parameter":

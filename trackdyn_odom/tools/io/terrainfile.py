@@ -48,3 +48,32 @@ def load_library(files: Sequence[str | Path], node_params: Parameters) -> Terrai
                                  f"({files[names.index(name)]} and {files[i]}); a terrain is "
                                  "named by its file's stem")
     return TerrainLibrary([read_terrain(f, node_params) for f in files], node_params.vehicle)
+
+
+#: at most this many terrain-topic messages are read from a bag (a classifier at 100 Hz for
+#: over 5 hours); more is refused rather than held in memory
+MAX_TERRAIN_MESSAGES = 2_000_000
+
+
+def read_terrain_topic(bag: str | Path, topic: str) -> list[tuple[int, str]]:
+    """The std_msgs/String messages of ``topic`` in ``bag``: (log time ns, name), in time
+    order; raises BagError with one line for a bag without that topic or of another type."""
+    from .bagio import BagError, iter_raw, typestore
+
+    ts = typestore()
+    out: list[tuple[int, str]] = []
+    wanted = "/" + topic.lstrip("/")
+    for name, msgtype, t_ns, raw in iter_raw(bag, [topic]):
+        if name != wanted:       # (a bag reader given no connection reads them all)
+            continue
+        if msgtype != "std_msgs/msg/String":
+            raise BagError(f"{bag}: {topic} is {msgtype}, not std_msgs/msg/String")
+        if len(out) >= MAX_TERRAIN_MESSAGES:
+            raise BagError(f"{bag}: more than {MAX_TERRAIN_MESSAGES} messages on {topic}")
+        try:
+            out.append((int(t_ns), str(ts.deserialize_cdr(raw, msgtype).data)))
+        except Exception:         # an undecodable message: skipped, as the node cannot read it
+            continue
+    if not out:
+        raise BagError(f"{bag}: no messages on {topic} (the terrain topic)")
+    return out

@@ -8,7 +8,7 @@ the first ground-truth sample ("aligned at the first truth sample").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
@@ -19,6 +19,7 @@ from ..io.files import atomic_file
 from ...model.covariance import inside_ellipse_95
 from ...model.parameters import NodeSettings, Parameters
 from ...model.stepping import FixedRateStepper
+from ...model.terrains import Switch, TerrainSwitcher
 
 
 @dataclass
@@ -34,16 +35,38 @@ class ReplayResult:
     dynamics_cov: Optional[np.ndarray] = None     # (k, 3, 3) published (x, y, yaw) covariance
     kinematic_cov: Optional[np.ndarray] = None
     dropped_samples: int = 0      # inputs the node drops (NaN, inf, faster than the maximum)
+    #: with a terrain library: the switches (time ns, name, why), the first one the start
+    terrain_timeline: Optional[list[Switch]] = None
+    #: one line per unknown name on the terrain topic (as the node warns, once per name)
+    terrain_warnings: Optional[list[str]] = None
+
+
+@dataclass
+class ReplayTerrain:
+    """A terrain library in a replay: what switches (``switcher``, with ``auto`` the automatic
+    choice) and the terrain topic's messages (log time ns, name) in time order."""
+
+    switcher: TerrainSwitcher
+    messages: list[tuple[int, str]] = field(default_factory=list)
 
 
 def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
            input_timeout_s: float = 0.5, max_track_speed_mps: float = 30.0,
-           settings: Optional[NodeSettings] = None) -> ReplayResult:
+           settings: Optional[NodeSettings] = None,
+           terrain: Optional[ReplayTerrain] = None) -> ReplayResult:
     """Run both models over the bag's samples at ``rate_hz`` with the node's stepping; the
     samples the node would drop (non-finite, above ``max_track_speed_mps``) are dropped.
     ``settings`` gives the covariance parameters (default: the node's defaults) and, with
     ``heading_source: imu``, the gyro's use: the bag's gyro readings are fed in time order
-    with the speeds, as the node receives them."""
+    with the speeds, as the node receives them.
+
+    With ``terrain`` (a library), ``params`` and ``settings`` are its active terrain's
+    (:meth:`TerrainSwitcher.start_values`); a terrain-topic message switches at its log time,
+    the automatic choice's requests at the next period of the node's publish timer
+    (``settings.publish_hz``), both at the stepper's step boundary, as in the node."""
+    if terrain is not None:
+        return _replay_terrain(data, params, rate_hz, input_timeout_s, max_track_speed_mps,
+                               settings, terrain)
     stepper = FixedRateStepper(params, rate_hz, input_timeout_s, settings)
     t, side, u, dropped = data.usable_samples(max_track_speed_mps)
     gyro = data.gyro if stepper.gyro is not None else None
@@ -93,6 +116,79 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
 
 
 _MAX_QUEUED = 5_000      # samples queued in the stepper before replay steps up to them
+
+
+def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_timeout_s: float,
+                    max_track_speed_mps: float, settings: Optional[NodeSettings],
+                    terrain: ReplayTerrain) -> ReplayResult:
+    """:func:`replay` with a terrain library: the same feeding, with stops at the terrain
+    messages and (with the automatic choice) at every publish-timer period."""
+    cfg = settings if settings is not None else NodeSettings()
+    stepper = FixedRateStepper(params, rate_hz, input_timeout_s, cfg)
+    switcher = terrain.switcher
+    sel = switcher.selector
+    if switcher.auto is not None:
+        stepper.observer = switcher.auto.observe
+        own = stepper.gyro if stepper.gyro is not None else stepper.terrain_gyro
+        if own is not None:
+            switcher.auto.bind_bias(own.bias)
+    t, side, u, dropped = data.usable_samples(max_track_speed_mps)
+    gyro = data.gyro if (stepper.gyro is not None or stepper.terrain_gyro is not None) \
+        else None
+    g_t = gyro.t_ns if gyro is not None else np.zeros(0, np.int64)
+    g_w = gyro.u_mps if gyro is not None else np.zeros(0)
+    query = data.truth.t_ns if data.truth is not None else \
+        _query_grid(t, NS // 10, int(round(input_timeout_s * NS)))
+    # stops: (time, kind, payload) with kind 0 a terrain message, 1 a timer period, 2 a query
+    stops: list[tuple[int, int, Any]] = [(int(tm), 0, name) for tm, name in terrain.messages]
+    if switcher.auto is not None and t.size:
+        period = int(round(NS / cfg.publish_hz))
+        stops += [(int(x), 1, None) for x in range(int(t[0]), int(t[-1]) + period, period)]
+    stops += [(int(q), 2, None) for q in query]
+    stops.sort(key=lambda s: (s[0], s[1]))
+    warnings: list[str] = []
+    rows_t, dyn, kin, dyn_cov, kin_cov = [], [], [], [], []
+    j = g = 0
+    steps = stale = 0
+    for when, kind, payload in stops:
+        while j < t.size and t[j] <= when:
+            while g < g_t.size and g_t[g] <= t[j]:
+                stepper.add_gyro(int(g_t[g]), float(g_w[g]))
+                g += 1
+            if stepper.pending_samples >= _MAX_QUEUED:
+                res = stepper.advance_to(int(t[j]))
+                steps, stale = steps + res.steps, stale + res.stale_steps
+            stepper.add_sample(int(t[j]), int(side[j]), float(u[j]))
+            j += 1
+        while g < g_t.size and g_t[g] <= when:
+            stepper.add_gyro(int(g_t[g]), float(g_w[g]))
+            g += 1
+        switcher.apply(stepper)                 # a request of the last period, at its boundary
+        res = stepper.advance_to(when)
+        steps, stale = steps + res.steps, stale + res.stale_steps
+        if kind == 0:
+            if sel.on_message(str(payload)) == "unknown":
+                warnings.append(f"terrain {str(payload)[:80]!r} at {(when - int(t[0])) / NS:.3f}"
+                                f" s is not in the library ({sel.library.listing()}): ignored")
+            switcher.apply(stepper)
+        elif kind == 2:
+            rows_t.append(stepper.time_ns)
+            dyn.append(stepper.state_of("dynamics"))
+            kin.append(stepper.state_of("kinematic"))
+            dyn_cov.append(stepper.dynamics_cov.matrix.copy())
+            kin_cov.append(stepper.kinematic_cov.matrix.copy())
+    if steps == 0:
+        raise BagError(f"{data.path}: no model step had fresh samples of both tracks (each "
+                       f"within input_timeout_s = {input_timeout_s:g} s)")
+    return ReplayResult(np.array(rows_t, dtype=np.int64), np.array(dyn), np.array(kin),
+                        steps, stale, np.array(dyn_cov), np.array(kin_cov), dropped,
+                        list(sel.timeline), warnings)
+
+
+def timeline_json(result: ReplayResult, start_ns: int) -> list[dict[str, Any]]:
+    """``terrain_timeline`` of the JSON: time [s from the first sample], name, why."""
+    return [{"time_s": round((s.t_ns - start_ns) / NS, 3), "name": s.name, "why": s.why}
+            for s in (result.terrain_timeline or [])]
 
 
 def _query_grid(t_ns: np.ndarray, tick_ns: int, timeout_ns: int) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""The terrain library offline (``replay --terrains``): the same stepping as the node, the
+timeline of the active terrain, --terrain NAME exactly --params NAME's file, the automatic
+choice on the crossing drive, and refusals with one line."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from test_terrain import terrain_file
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "test" / "data"
+VEHICLE = str(REPO / "config" / "peer_tracked.yaml")
+SLICK, GRIP = str(REPO / "config" / "slick.yaml"), str(REPO / "config" / "grip.yaml")
+CUT = str(DATA / "peer_tracked_terrain" / "cross_slick_grip_cut")
+
+
+def run(cli_cmd, *args, expect=0):
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run(cli_cmd + list(args), capture_output=True, text=True, timeout=300,
+                          env=env)
+    assert proc.returncode == expect, proc.stderr
+    return proc
+
+
+def replay_json(cli_cmd, tmp_path, bag, *args, name="r.json"):
+    out = tmp_path / name
+    run(cli_cmd, "replay", str(bag), "--output", str(out), *args)
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("bag,terrain,path", [
+    (DATA / "peer_tracked" / "general", "slick", SLICK),
+    (DATA / "peer_tracked_terrain" / "grip_general", "grip", GRIP)])
+def test_terrain_name_gives_exactly_what_its_file_gives(cli_cmd, tmp_path, bag, terrain, path):
+    lib = replay_json(cli_cmd, tmp_path, bag, "--params", VEHICLE, "--terrains", SLICK, GRIP,
+                      "--terrain", terrain, name="lib.json")
+    own = replay_json(cli_cmd, tmp_path, bag, "--params", path, name="own.json")
+    # the models' rows; the gyro-aided ones use the gyro scale of --params (a gyro's
+    # property, which calibrate writes beside the terrain), so they are compared only where
+    # the terrain's file gives none
+    for row in ("dynamics", "kinematic"):
+        assert lib["models"][row] == own["models"][row]
+    if "imu_yaw_scale" not in Path(path).read_text():
+        assert lib["models"] == own["models"]
+    assert lib["terrain_timeline"] == [{"time_s": 0.0, "name": terrain, "why": "start"}]
+    assert lib["terrains"] == {"slick": SLICK, "grip": GRIP}
+
+
+def test_the_terrain_topic_switches_at_its_log_times(cli_cmd, tmp_path):
+    rep = replay_json(cli_cmd, tmp_path, CUT, "--params", VEHICLE, "--terrains", SLICK, GRIP,
+                      "--terrain-topic", "/terrain")
+    assert [(e["name"], e["why"]) for e in rep["terrain_timeline"]] == \
+        [("slick", "start"), ("grip", "topic")]
+    # the ground changes 20 s into the cut (62 s into the drive), at the next step
+    assert rep["terrain_timeline"][1]["time_s"] == pytest.approx(20.0, abs=0.011)
+    fixed = replay_json(cli_cmd, tmp_path, CUT, "--params", VEHICLE, "--terrains", SLICK,
+                        GRIP, "--terrain", "slick", name="fixed.json")
+    assert rep["models"]["dynamics"]["mean_position_error_m"] < \
+        fixed["models"]["dynamics"]["mean_position_error_m"]
+
+
+def test_unknown_names_on_the_terrain_topic_are_warned_once_and_ignored(cli_cmd, tmp_path):
+    a = terrain_file(tmp_path / "sand.yaml", 25.0, 0.01)
+    b = terrain_file(tmp_path / "clay.yaml", 15.0, 0.02)
+    out = tmp_path / "r.json"
+    proc = run(cli_cmd, "replay", CUT, "--params", VEHICLE, "--terrains", str(a), str(b),
+               "--terrain-topic", "/terrain", "--output", str(out))
+    warned = [ln for ln in proc.stderr.splitlines() if "not in the library" in ln]
+    assert len(warned) == 2 and "'slick'" in warned[0] and "'grip'" in warned[1], proc.stderr
+    assert json.loads(out.read_text())["terrain_timeline"] == [
+        {"time_s": 0.0, "name": "sand", "why": "start"}]
+
+
+def test_auto_finds_the_crossing_from_the_gyro(cli_cmd, tmp_path):
+    rep = replay_json(cli_cmd, tmp_path, CUT, "--params", VEHICLE, "--terrains", SLICK, GRIP,
+                      "--terrain-select", "auto")
+    names = [(e["name"], e["why"]) for e in rep["terrain_timeline"]]
+    assert names == [("slick", "start"), ("grip", "auto")]
+    assert 20.0 <= rep["terrain_timeline"][1]["time_s"] <= 30.0
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--terrain", "grip"], "--terrain needs --terrains"),
+    (["--terrains", SLICK, GRIP], "needs --terrain NAME"),
+    (["--terrains", SLICK, GRIP, "--terrain", "mud"], "unknown terrain 'mud'"),
+    (["--terrains", SLICK, str(REPO / "config" / "marmotte.yaml"), "--terrain", "slick"],
+     "another vehicle"),
+    (["--terrains", SLICK, SLICK, "--terrain", "slick"], "two terrains named 'slick'"),
+    (["--terrains", SLICK, GRIP, "--terrain-topic", "/nothing"], "no messages on /nothing"),
+])
+def test_bad_terrain_options_are_one_line_and_exit_2(cli_cmd, args, words):
+    proc = run(cli_cmd, "replay", CUT, "--params", VEHICLE, *args, expect=2)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in proc.stderr, \
+        proc.stderr
