@@ -203,3 +203,42 @@ def test_bad_terrain_files_are_refused_at_start_with_one_line(cli_cmd, tmp_path,
     want = {"other_vehicle": "another vehicle", "duplicate": "two terrains named 'grip'",
             "missing": "not found", "unknown_active": "slick, grip"}[case]
     assert want in errors[0], errors[0]
+
+
+def test_auto_finds_the_crossing_in_the_node_from_the_gyro_pose_continuous(harness):
+    from sensor_msgs.msg import Imu
+
+    slick, grip = str(REPO / "config" / "slick.yaml"), str(REPO / "config" / "grip.yaml")
+    h = harness(terrain_files=[slick, grip], terrain_select="auto", imu_topic="imu/data",
+                **vehicle_overrides())
+    imu = h.tester.create_publisher(Imu, "imu/data", 10)
+    h.wait_for(lambda: imu.get_subscription_count() > 0, what="imu discovery")
+    data = read_bag(CUT)
+    t0 = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    end_ns = 28 * NS                       # the ground changes 20 s into the cut
+    speeds = {int(t - t0): (float(ul), float(ur)) for t, ul, ur in
+              zip(data.left.t_ns, data.left.u_mps, data.right.u_mps) if t - t0 < end_ns}
+    gyro = [(int(t - t0), float(w)) for t, w in zip(data.gyro.t_ns, data.gyro.u_mps)
+            if t - t0 < end_ns]
+    reader = h.node.inputs[-1]
+    for t_ns, w in gyro:                   # /clock at each gyro time (100 Hz)
+        h.set_clock(t_ns + 10_000_000)
+        if t_ns in speeds:
+            h.send(*speeds[t_ns])
+        n = reader.messages
+        msg = Imu()
+        msg.angular_velocity.z = w
+        imu.publish(msg)
+        h.spin_until(lambda: reader.messages > n, what="imu")
+    h.set_clock(end_ns + 20_000_000)
+    h.settle()
+    timeline = h.node.terrain.selector.timeline
+    assert [(s.name, s.why) for s in timeline] == [("slick", "start"), ("grip", "auto")]
+    assert 20.0 <= timeline[1].t_ns / NS <= 28.0
+    assert h.node.get_parameter("terrain").value == "grip"
+    # the pose carried on through the switch: no jump between consecutive odometry messages
+    speed = float(np.max(np.abs(np.r_[data.left.u_mps, data.right.u_mps])))
+    assert max_step_m(h.got.odom) < 2 * speed * 0.01 + 1e-3
+    vals = h.diagnostics_when(lambda v: v.get("terrain") == "grip")
+    assert {"terrain_evidence_slick", "terrain_evidence_grip",
+            "terrain_evidence_threshold"} <= set(vals)

@@ -15,11 +15,14 @@ a drive:
   (the calibration measures it), so 100 steps per second are not 100 independent samples:
   each step's log-likelihood ratio is weighted by dt / (2 τ), the share of one independent
   sample it holds (the same 2 τ σ² the covariance uses for the error's density).
-* **The gyro's bias** is common to all terrains but shifts each ratio by (ω_a − ω_j) δ / σ²:
-  each step counts with the least favourable bias δ within ±D, so only evidence that no
-  plausible bias explains accumulates. D is ``imu_max_bias_radps`` (the largest bias the node
-  takes as plausible) until a standstill measured the bias, then ``imu_quiet_radps`` (the
-  spread a standstill's readings may have, which bounds the estimate's error).
+* **The gyro's bias** (what the standstill estimate has not removed) is common to all
+  terrains but would shift each ratio by (ω_a − ω_j) b / σ². Each terrain's residual is
+  taken about its own running mean over ``imu_bias_time_constant_s`` (the time over which the
+  node takes the bias as constant): under the hypothesis "terrain i" that mean is the bias's
+  estimate, and the step's innovation e_i = r_i − mean_i is what the likelihood scores (a
+  prediction-error decomposition). A constant bias then leaves the evidence unchanged once
+  the means have settled; a terrain that is wrong shows as innovations at every change of
+  the driving, before its mean can absorb them.
 * **Significance.** CUSUM's false-alarm run length is at least e^h independent samples
   (Lorden 1971): h = ln(:data:`FALSE_SWITCH_HOURS` h / (2 τ)), one false switch per 10 hours
   of driving between terrains the models cannot tell apart (9.8 for τ = 1 s).
@@ -37,7 +40,6 @@ from typing import Optional
 
 import numpy as np
 
-from .gyro import GyroBias
 from .models import DynamicsModel
 from .parameters import NodeSettings, Parameters
 from .terrains import Switch, TerrainLibrary, TerrainSelector
@@ -59,9 +61,9 @@ class AutoTerrain:
     """Evidence for every terrain of a library against the active one, from the gyro."""
 
     def __init__(self, library: TerrainLibrary, base: Parameters, cfg: NodeSettings,
-                 selector: TerrainSelector, gyro_bias: Optional[GyroBias] = None) -> None:
-        """``gyro_bias``: the estimate the gyro's readings are corrected with (its ``known``
-        says whether a standstill measured it)."""
+                 selector: TerrainSelector) -> None:
+        """``base``/``cfg``: the node's own values (each terrain's model and noise derive
+        from them)."""
         self.library = library
         self.selector = selector
         self.names = library.names
@@ -73,7 +75,6 @@ class AutoTerrain:
         self._tau_s = np.array([s.twist_error_correlation_s for s in settings])
         self._alpha = min(1.0, self.dt_s / cfg.imu_bias_time_constant_s)
         self._mean = np.zeros(len(self.names))      # each terrain's running mean residual
-        self._gyro_bias = gyro_bias
         self.evidence = np.zeros(len(self.names))   # CUSUM of each terrain against the active
         self._t_s = 0.0                  # gyro-observed driving time [s]
         self._last_switch_s = -math.inf
@@ -110,10 +111,6 @@ class AutoTerrain:
         if best != a and self.evidence[best] >= self.threshold(a) and \
                 self._t_s - self._last_switch_s >= DWELL_S and self.selector.pending is None:
             self.selector.request(self.names[best], "auto")
-
-    def bind_bias(self, gyro_bias: GyroBias) -> None:
-        """The estimate the gyro's readings are corrected with (the stepper's)."""
-        self._gyro_bias = gyro_bias
 
     def switched(self, switch: Switch) -> None:
         """A switch happened (by any path): every CUSUM starts again, the dwell time runs."""

@@ -70,9 +70,7 @@ class NodeTerrain:
                 node.create_subscription(String, cfg.terrain_topic, self._on_topic,
                                          input_qos(cfg))
             if cfg.terrain_select == "auto":
-                gyro = stepper.gyro if stepper.gyro is not None else stepper.terrain_gyro
-                self.auto = AutoTerrain(library, params, cfg, selector,
-                                        gyro.bias if gyro is not None else None)
+                self.auto = AutoTerrain(library, params, cfg, selector)
                 stepper.observer = self.auto.observe
             self._switcher = TerrainSwitcher(selector, params, cfg, self.auto)
 

@@ -129,9 +129,6 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
     sel = switcher.selector
     if switcher.auto is not None:
         stepper.observer = switcher.auto.observe
-        own = stepper.gyro if stepper.gyro is not None else stepper.terrain_gyro
-        if own is not None:
-            switcher.auto.bind_bias(own.bias)
     t, side, u, dropped = data.usable_samples(max_track_speed_mps)
     gyro = data.gyro if (stepper.gyro is not None or stepper.terrain_gyro is not None) \
         else None
