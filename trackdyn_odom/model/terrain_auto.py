@@ -52,9 +52,9 @@ DWELL_S = 5.0
 HUBER_K = 3.0
 
 
-def _huber(z: np.ndarray) -> np.ndarray:
-    a = np.abs(z)
-    return np.where(a <= HUBER_K, 0.5 * z * z, HUBER_K * a - 0.5 * HUBER_K * HUBER_K)
+def _huber(z: float) -> float:
+    a = abs(z)
+    return 0.5 * z * z if a <= HUBER_K else HUBER_K * a - 0.5 * HUBER_K * HUBER_K
 
 
 class AutoTerrain:
@@ -70,12 +70,14 @@ class AutoTerrain:
         self.dt_s = 1.0 / cfg.rate_hz
         self._models = [DynamicsModel(e.parameters(base), cfg.rate_hz) for e in library.entries]
         settings = [e.settings(cfg) for e in library.entries]
-        self._var = np.array([s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance
-                              for s in settings])
-        self._tau_s = np.array([s.twist_error_correlation_s for s in settings])
+        self._sd = [math.sqrt(s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance)
+                    for s in settings]
+        self._log_sd = [math.log(v) for v in self._sd]
+        self._tau_s = [s.twist_error_correlation_s for s in settings]
         self._alpha = min(1.0, self.dt_s / cfg.imu_bias_time_constant_s)
-        self._mean = np.zeros(len(self.names))      # each terrain's running mean residual
-        self.evidence = np.zeros(len(self.names))   # CUSUM of each terrain against the active
+        self._mean = [0.0] * len(self.names)        # each terrain's running mean residual
+        #: CUSUM of each terrain against the active one
+        self.evidence = [0.0] * len(self.names)
         self._t_s = 0.0                  # gyro-observed driving time [s]
         self._last_switch_s = -math.inf
 
@@ -87,34 +89,45 @@ class AutoTerrain:
                 ok: Optional[list[bool]]) -> None:
         """Step every terrain's model over fresh steps (u_l, u_r) [m/s] with the gyro's rates
         ``w`` [rad/s] (bias-corrected), ``ok`` where fresh; may request a switch."""
-        rates = np.array([m.run(u_l, u_r)[:, 5] for m in self._models])      # (n, k)
+        if u_l.size == 1:                  # the node's timer: one step per call
+            for m in self._models:
+                m.run_trusted(u_l, u_r)
+            rates = [[m.twist[2]] for m in self._models]
+        else:
+            rates = [list(m.run(u_l, u_r)[:, 5]) for m in self._models]
         if w is None or ok is None:
             return
-        good = np.asarray(ok, dtype=bool)
-        if not good.any():
-            return
         a = self.names.index(self.selector.active)
-        r = np.asarray(w, dtype=float)[good][None, :] - rates[:, good]       # (n, k)
-        sd = np.sqrt(self._var)
-        weight = self.dt_s / (2.0 * np.maximum(self._tau_s, self._tau_s[a]))
+        n = len(self._models)
+        sd, log_sd, mean, ev = self._sd, self._log_sd, self._mean, self.evidence
+        weight = [self.dt_s / (2.0 * max(tau, self._tau_s[a])) for tau in self._tau_s]
         alpha = self._alpha
-        for k in range(r.shape[1]):
-            # each terrain's residual about its own running mean (its view of the bias)
-            e = r[:, k] - self._mean
-            self._mean += alpha * e
-            ll = -_huber(e / sd) - np.log(sd)
+        used = 0
+        for k, fresh in enumerate(ok):
+            if not fresh:
+                continue
+            used += 1
+            ll = [0.0] * n
+            for i in range(n):
+                # each terrain's residual about its own running mean (its view of the bias)
+                e = w[k] - rates[i][k] - mean[i]
+                mean[i] += alpha * e
+                ll[i] = -_huber(e / sd[i]) - log_sd[i]
             # Page's CUSUM of each terrain's log-likelihood ratio to the active one's
-            self.evidence = np.maximum(0.0, self.evidence + weight * (ll - ll[a]))
-        self.evidence[a] = 0.0
-        self._t_s += self.dt_s * int(good.sum())
-        best = int(np.argmax(self.evidence))
+            for i in range(n):
+                ev[i] = max(0.0, ev[i] + weight[i] * (ll[i] - ll[a]))
+        if not used:
+            return
+        ev[a] = 0.0
+        self._t_s += self.dt_s * used
+        best = max(range(n), key=ev.__getitem__)
         if best != a and self.evidence[best] >= self.threshold(a) and \
                 self._t_s - self._last_switch_s >= DWELL_S and self.selector.pending is None:
             self.selector.request(self.names[best], "auto")
 
     def switched(self, switch: Switch) -> None:
         """A switch happened (by any path): every CUSUM starts again, the dwell time runs."""
-        self.evidence[:] = 0.0
+        self.evidence[:] = [0.0] * len(self.evidence)
         self._last_switch_s = self._t_s
 
     def diagnostics(self) -> dict[str, str]:
