@@ -8,9 +8,11 @@ node switches to j when it passes a threshold. The choices, on principle rather 
 a drive:
 
 * **Likelihood.** The residual r_i = w − ω_i is Gaussian with the variance the calibration
-  measured for terrain i's yaw rate (``twist_covariance_diagonal[5]``) plus the gyro's
-  (``imu_yaw_rate_variance``), in Huber's form beyond 3 σ (a glitch or a model outside its
-  validity counts as one 3-σ miss per step, not quadratically).
+  measured for terrain i's yaw rate (``twist_covariance_diagonal[5]``), plus its drive-long
+  yaw-rate scale error at the rate (``twist_scale_error[1]`` × ω_i: a difference between two
+  terrains that a calibration's own held-out scale error explains is no evidence), plus the
+  gyro's (``imu_yaw_rate_variance``), in Huber's form beyond 3 σ (a glitch or a model outside
+  its validity counts as one 3-σ miss per step, not quadratically).
 * **Correlated errors.** A model's error is correlated over ``twist_error_correlation_s`` τ
   (the calibration measures it), so 100 steps per second are not 100 independent samples:
   each step's log-likelihood ratio is weighted by dt / (2 τ), the share of one independent
@@ -70,9 +72,9 @@ class AutoTerrain:
         self.dt_s = 1.0 / cfg.rate_hz
         self._models = [DynamicsModel(e.parameters(base), cfg.rate_hz) for e in library.entries]
         settings = [e.settings(cfg) for e in library.entries]
-        self._sd = [math.sqrt(s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance)
-                    for s in settings]
-        self._log_sd = [math.log(v) for v in self._sd]
+        self._var = [s.twist_covariance_diagonal[5] + cfg.imu_yaw_rate_variance
+                     for s in settings]
+        self._scale_var = [s.twist_scale_error[1] ** 2 for s in settings]
         self._tau_s = [s.twist_error_correlation_s for s in settings]
         self._alpha = min(1.0, self.dt_s / cfg.imu_bias_time_constant_s)
         self._mean = [0.0] * len(self.names)        # each terrain's running mean residual
@@ -99,7 +101,7 @@ class AutoTerrain:
             return
         a = self.names.index(self.selector.active)
         n = len(self._models)
-        sd, log_sd, mean, ev = self._sd, self._log_sd, self._mean, self.evidence
+        var, scale_var, mean, ev = self._var, self._scale_var, self._mean, self.evidence
         weight = [self.dt_s / (2.0 * max(tau, self._tau_s[a])) for tau in self._tau_s]
         alpha = self._alpha
         used = 0
@@ -112,7 +114,9 @@ class AutoTerrain:
                 # each terrain's residual about its own running mean (its view of the bias)
                 e = w[k] - rates[i][k] - mean[i]
                 mean[i] += alpha * e
-                ll[i] = -_huber(e / sd[i]) - log_sd[i]
+                # the twist noise and the drive-long yaw-rate scale error at this rate
+                v = var[i] + scale_var[i] * rates[i][k] * rates[i][k]
+                ll[i] = -_huber(e / math.sqrt(v)) - 0.5 * math.log(v)
             # Page's CUSUM of each terrain's log-likelihood ratio to the active one's
             for i in range(n):
                 ev[i] = max(0.0, ev[i] + weight[i] * (ll[i] - ll[a]))
