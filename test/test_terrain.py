@@ -151,3 +151,11 @@ def test_the_selector_queues_requests_and_keeps_a_timeline(two):
     assert sel.on_message("slick") == "" and sel.pending == ("slick", "topic")
     assert [(s.t_ns, s.name, s.why) for s in sel.timeline] == [(0, "slick", "start"),
                                                                (5 * NS, "grip", "parameter")]
+
+
+def test_the_automatic_choice_costs_under_2_percent_of_a_core_per_terrain():
+    from trackdyn_odom.tools.evaluation.terrain_bench import terrain_cost
+
+    cost = terrain_cost(5.0)
+    assert set(cost["auto_extra_cpu_percent_of_one_core"]) == {"1", "2", "3"}
+    assert cost["per_terrain_cpu_percent_of_one_core"] < 2.0, cost

@@ -176,6 +176,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _bounded("--node-seconds", args.node_seconds, 0.0, MAX_NODE_SECONDS)
     _bounded("--adapt-seconds", args.adapt_seconds, 0.0, MAX_NODE_SECONDS)
     _bounded("--gyro-seconds", args.gyro_seconds, 0.0, MAX_NODE_SECONDS)
+    _bounded("--terrain-seconds", args.terrain_seconds, 0.0, MAX_NODE_SECONDS)
     if args.output:
         _output_file(args.output)
     if args.against is not None and not (Path(args.against) / "trackdyn_odom" / "model"
@@ -185,6 +186,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
                             against=None if args.against is None else Path(args.against))
     if args.node_seconds > 0:
         report["node"] = node_load(args.node_seconds)
+    if args.terrain_seconds > 0:
+        from .tools.evaluation.terrain_bench import terrain_cost
+
+        report["terrain_auto"] = terrain_cost(args.terrain_seconds)
     if args.adapt_seconds > 0:
         # the same run: the node without and with online adaptation, over the same time
         plain, adapting = node_load(args.adapt_seconds), node_load(args.adapt_seconds,
@@ -851,6 +856,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gyro-seconds", type=float, default=30.0,
                    help="length of the node-with-a-200-Hz-gyro comparison (0 skips it; "
                         "default 30)")
+    p.add_argument("--terrain-seconds", type=float, default=20.0,
+                   help="seconds of 100 Hz stepping over which terrain_select auto's extra CPU "
+                        "per library size is measured (0: skip; JSON 'terrain_auto')")
     p.add_argument("--node-seconds", type=float, default=20.0,
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--against", metavar="DIR",
