@@ -98,3 +98,13 @@ def test_bad_terrain_options_are_one_line_and_exit_2(cli_cmd, args, words):
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in proc.stderr, \
         proc.stderr
+
+
+def test_evaluate_takes_the_terrain_options_and_refuses_them_alone(cli_cmd, tmp_path):
+    train = str(DATA / "peer_tracked" / "turn_v0.5_R2")
+    proc = run(cli_cmd, "evaluate", "--train", train, "--test", CUT, "--params", VEHICLE,
+               "--terrain", "grip", expect=2)
+    assert "--terrain needs --terrains" in proc.stderr and "Traceback" not in proc.stderr
+    proc = run(cli_cmd, "evaluate", "--train", train, "--test", CUT, "--params", VEHICLE,
+               "--terrains", SLICK, GRIP, "--terrain", "grip", "--outage", "0.5", expect=2)
+    assert "not supported" in proc.stderr and "Traceback" not in proc.stderr

@@ -304,28 +304,28 @@ def _terrain_setup(args: argparse.Namespace, params, node_cfg):
     node_cfg = dataclasses.replace(node_cfg, terrain_select=mode,
                                    terrain_files=tuple(str(f) for f in args.terrains),
                                    terrain=args.terrain)
-    messages: list = []
-    if mode == "topic":
-        try:
-            messages = read_terrain_topic(args.bag, args.terrain_topic)
-        except BagError as exc:
-            raise CliError(str(exc)) from None
+    topics: dict[str, list] = {}
 
-    def make(cfg):
+    def make(cfg, bag: str):
+        if mode == "topic" and bag not in topics:
+            try:
+                topics[bag] = read_terrain_topic(bag, args.terrain_topic)
+            except BagError as exc:
+                raise CliError(str(exc)) from None
         sel = TerrainSelector(library, args.terrain, mode)
         auto = AutoTerrain(library, params, cfg, sel) if mode == "auto" else None
-        return ReplayTerrain(TerrainSwitcher(sel, params, cfg, auto), messages)
+        return ReplayTerrain(TerrainSwitcher(sel, params, cfg, auto), topics.get(bag, []))
 
     return make, node_cfg
 
 
-def _replay_with(data, params, node_cfg, make):
-    """One replay of ``data``: on the terrain library of ``make`` (:func:`_terrain_setup`)
-    when given, else on ``params``; BagError becomes CliError."""
+def _replay_with(data, params, node_cfg, make, bag: str = ""):
+    """One replay of ``data`` (read from ``bag``): on the terrain library of ``make``
+    (:func:`_terrain_setup`) when given, else on ``params``; BagError becomes CliError."""
     from .tools.io.bagio import BagError
     from .tools.metrics.replay import replay
 
-    terrain = make(node_cfg) if make is not None else None
+    terrain = make(node_cfg, bag) if make is not None else None
     run_params, run_cfg = (terrain.switcher.start_values() if terrain is not None
                            else (params, node_cfg))
     try:
@@ -335,8 +335,51 @@ def _replay_with(data, params, node_cfg, make):
         raise CliError(str(exc)) from None
 
 
+def _terrain_report(args: argparse.Namespace, data, result, terrain) -> dict:
+    """The JSON keys of a replay on a terrain library: the library, how it was switched and
+    the timeline of the active terrain (seconds from the bag's first sample)."""
+    from .tools.metrics.replay import timeline_json
+
+    start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    sel = terrain.switcher.selector
+    return {"terrains": {name: str(f) for name, f in zip(sel.library.names, args.terrains)},
+            "terrain_select": sel.mode, "terrain_timeline": timeline_json(result, start)}
+
+
+def _evaluate_terrains(args: argparse.Namespace, params, node_cfg, make) -> dict:
+    """evaluate's rows of the terrain library (calibrated beforehand, not by this run) on
+    each test bag: the models' metrics (and the gyro-aided rows where the bag has a gyro) and
+    the timeline, as ``replay --terrains`` gives them; prints one line per bag and model."""
+    import dataclasses
+
+    from .tools.metrics.replay import metrics
+
+    out = {}
+    for bag in args.test:
+        data, _ = _read_bag(args, bag, params, node_cfg)
+        if data.truth is None:
+            continue
+        result = _replay_with(data, params, node_cfg, make, bag)
+        row = {"models": metrics(data, result)["models"]}
+        if data.gyro is not None:
+            imu = _replay_with(data, params, dataclasses.replace(node_cfg,
+                                                                 heading_source="imu"),
+                               make, bag)
+            row["models"].update({f"{k}_imu": v for k, v in
+                                  metrics(data, imu)["models"].items()})
+        row.update(_terrain_report(args, data, result, make(node_cfg, bag)))
+        out[bag] = row
+        switches = ", ".join(f"{e['name']} at {e['time_s']:g} s ({e['why']})"
+                             for e in row["terrain_timeline"])
+        for model, m in row["models"].items():
+            print(f"terrain library on {bag}: {model} mean position error "
+                  f"{m['mean_position_error_m']} m ({m['mean_position_error_pct']} % of "
+                  f"distance); terrains: {switches}")
+    return out
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .tools.metrics.replay import input_warnings, report, timeline_json, write_plots
+    from .tools.metrics.replay import input_warnings, report, write_plots
     from .tools.io.files import json_text
 
     outage = _outage_span(args)           # before the bag is read and replayed
@@ -349,8 +392,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     make = None
     if setup is not None:
         make, node_cfg = setup
+    if make is not None:
+        make(node_cfg, args.bag)          # the terrain topic read (and refused) first
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    result = _replay_with(data, params, node_cfg, make)
+    result = _replay_with(data, params, node_cfg, make, args.bag)
     for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
                                node_cfg.input_timeout_s, node_cfg.rate_hz):
         print(f"{PROG} replay: warning: {line}", file=sys.stderr)
@@ -360,12 +405,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
     if make is not None:
-        start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
-        rep["terrains"] = {name: str(f) for name, f in zip(
-            make(node_cfg).switcher.selector.library.names, args.terrains)}
-        rep["terrain_select"] = make(node_cfg).switcher.selector.mode
-        rep["heading_source"] = node_cfg.heading_source
-        rep["terrain_timeline"] = timeline_json(result, start)
+        rep.update(_terrain_report(args, data, result, make(node_cfg, args.bag)))
     if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
         import dataclasses
 
@@ -373,7 +413,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
         # the gyro-aided rows: the node's stepping with heading_source imu
         imu = _replay_with(data, params, dataclasses.replace(node_cfg, heading_source="imu"),
-                           make)
+                           make, args.bag)
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
     if outage is not None:
@@ -603,6 +643,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.outage is not None and not 0.0 < args.outage < 1.0:
         raise CliError(f"--outage {args.outage:g}: a fraction of each test bag, in (0, 1)")
     _check_held_out(args.train, args.test)
+    setup = _terrain_setup(args, params, node_cfg)       # refusals before any work
     accept = _accept_shrink(args)
     opts = EvalOptions(accept_shrink=accept, rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
@@ -623,6 +664,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         rep["plots"] = [str(p) for p in _plots(write_plots, rep, args.plots)]
     out = public(rep)
     print(table(rep))
+    if setup is not None:
+        make, terrain_cfg = setup
+        out["terrain_library"] = _evaluate_terrains(args, params, terrain_cfg, make)
     if args.output:
         _write(args.output, json_text(out) + "\n")
         print(f"wrote {args.output}")
@@ -948,6 +992,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "of the bag (e.g. 0.5), then withheld; fixed and adaptive models compared "
                    "over the rest")
     _add_objective_arg(p)
+    _add_terrain_args(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_evaluate)
 
