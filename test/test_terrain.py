@@ -87,8 +87,12 @@ def test_node_settings_refuse_a_terrain_outside_the_library():
         NodeSettings(terrain_files=("a/slick.yaml", "grip.yaml"), terrain="mud")
     with pytest.raises(ParameterError, match="needs terrain_files"):
         NodeSettings(terrain="grip")
-    with pytest.raises(ParameterError, match="needs heading_source = imu"):
-        NodeSettings(terrain_files=("grip.yaml",), terrain_select="auto")
+    with pytest.raises(ParameterError, match="terrain_select = auto: needs terrain_files"):
+        NodeSettings(terrain_select="auto")
+    with pytest.raises(ParameterError, match="adapt with terrain_files"):
+        NodeSettings(terrain_files=("grip.yaml",), adapt=True)
+    # auto needs a gyro, not the gyro's heading
+    NodeSettings(terrain_files=("grip.yaml",), terrain_select="auto")
     cfg = NodeSettings(terrain_files=("a/slick.yaml", "grip.yaml"), terrain="slick")
     assert cfg.terrain_files == ("a/slick.yaml", "grip.yaml")
     with pytest.raises(ParameterError, match="list of non-empty strings"):
@@ -159,3 +163,18 @@ def test_the_automatic_choice_costs_under_2_percent_of_a_core_per_terrain():
     cost = terrain_cost(5.0)
     assert set(cost["auto_extra_cpu_percent_of_one_core"]) == {"1", "2", "3"}
     assert cost["per_terrain_cpu_percent_of_one_core"] < 2.0, cost
+
+
+def test_a_hostile_terrain_topic_is_remembered_in_bounded_memory(two):
+    from trackdyn_odom.model.terrains import MAX_NAME_CHARS, MAX_UNKNOWN_NAMES
+
+    base, _ = load(VEHICLE)
+    sel = TerrainSelector(load_library(two, base), None, "topic")
+    long = "x" * 1_000_000
+    assert sel.on_message(long) == "unknown"
+    assert sel.on_message(long) == "unknown_again"
+    for k in range(MAX_UNKNOWN_NAMES + 50):
+        sel.on_message(f"name{k}")
+    assert len(sel._unknown_seen) == MAX_UNKNOWN_NAMES
+    assert max(len(n) for n in sel._unknown_seen) <= MAX_NAME_CHARS
+    assert sel.active == "slick" and sel.pending is None

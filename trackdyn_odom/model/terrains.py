@@ -29,6 +29,9 @@ NOISE_KEYS: tuple[str, ...] = (
     "twist_scale_correlation_s", "kinematic_twist_covariance_diagonal",
     "kinematic_twist_error_correlation_s", "kinematic_twist_scale_error",
     "kinematic_twist_scale_correlation_s")
+#: unknown terrain names remembered (each warned once), and the characters kept of each
+MAX_UNKNOWN_NAMES = 1000
+MAX_NAME_CHARS = 200
 #: ``terrain_select`` values
 SELECT_MODES = ("fixed", "topic", "auto")
 #: a file's vehicle value equals the node's within this relative difference (``calibrate``
@@ -177,10 +180,11 @@ class TerrainSelector:
         unknown names change nothing."""
         name = name.strip()
         if name not in self.library:
-            if name in self._unknown_seen:
+            key = name[:MAX_NAME_CHARS]             # bounded memory for a hostile topic
+            if key in self._unknown_seen:
                 return "unknown_again"
-            if len(self._unknown_seen) < 1000:      # bounded memory for a hostile topic
-                self._unknown_seen.add(name)
+            if len(self._unknown_seen) < MAX_UNKNOWN_NAMES:
+                self._unknown_seen.add(key)
             return "unknown"
         self.request(name, "topic")
         return ""

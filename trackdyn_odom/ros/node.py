@@ -14,7 +14,10 @@ Topics (REP-103/105; pose in ``odom_frame``, twist in ``base_frame``):
 * out: ``odom`` (dynamics model), ``odom_kinematic`` (baseline), nav_msgs/Odometry with the
   propagated pose covariance; ``/tf`` (tf2_msgs/TFMessage, with ``publish_tf``);
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status named after the node);
-* service ``~/reset`` (std_srvs/Trigger): both models back to the origin, at rest.
+* service ``~/reset`` (std_srvs/Trigger): both models back to the origin, at rest;
+* with a terrain library (``terrain_files``): the ``terrain`` parameter writable at runtime,
+  ``terrain_topic`` (std_msgs/String) with ``terrain_select: topic``, and ``imu_topic`` with
+  ``terrain_select: auto`` (:mod:`.terrain`).
 """
 from __future__ import annotations
 
@@ -40,8 +43,10 @@ topics:
        /tf with publish_tf:=true
   srv  ~/reset (std_srvs/Trigger)
 
-Every parameter is read-only and set at start-up with -p or a params file (the files in the
-package's config/ directory, or one written by `trackdyn-odom calibrate`). Unknown names and
+Every parameter is set at start-up with -p or a params file (the files in the package's
+config/ directory, or one written by `trackdyn-odom calibrate`) and is read-only but one:
+`terrain`, the active terrain of the library terrain_files (ros2 param set /trackdyn_odom
+terrain NAME switches both models at the next step; see doc/terrains.md). Unknown names and
 values out of range are refused with one line and exit status 2. A params file applies as
 rcl reads it: under /**, trackdyn_odom, /ns/trackdyn_odom or /**/trackdyn_odom (the shipped
 and written files use /**, any name and namespace); a file with no entry for the node is
