@@ -24,15 +24,6 @@ PATH = re.compile(r"(?<![\w./~$-])((?:\.\./)*(?:%s)[\w./*-]*\w|[\w-]+\.(?:py|md|
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 #: file names of other projects that the texts name as such (not files of this repository)
 FOREIGN = {"qos.py", "ekf.yaml", "userdoc.rst", "index.rst", "setup.bash"}
-#: pages written on another branch (the terrain library): a reference to one counts while the
-#: page is absent, and is checked like any other once it is there
-PENDING = {"doc/terrains.md"}
-
-
-def _pending(name: str) -> bool:
-    return any(p == name or p.endswith("/" + name) for p in PENDING) and not any(
-        (REPO / p).exists() for p in PENDING if p == name or p.endswith("/" + name))
-
 
 def _docstrings(path: Path) -> list[tuple[int, str]]:
     tree = ast.parse(path.read_text(), str(path))
@@ -59,8 +50,6 @@ def _anchors(page: Path) -> set[str]:
 
 def _exists(name: str, here: Path) -> bool:
     name = name.rstrip(".")
-    if _pending(name.lstrip("./")):
-        return True
     if "*" in name:
         return any(REPO.glob(name)) or any(here.glob(name))
     if "/" not in name:        # a bare file name: somewhere in the repository
@@ -84,8 +73,7 @@ def test_every_relative_link_resolves(page):
         path, _, anchor = target.partition("#")
         dest = (page.parent / path).resolve() if path else page
         if not dest.exists():
-            if not (dest.is_relative_to(REPO) and _pending(str(dest.relative_to(REPO)))):
-                broken.append(target)
+            broken.append(target)
         elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
             broken.append(target + " (no such heading)")
     assert not broken, f"{page.relative_to(REPO)}: {broken}"

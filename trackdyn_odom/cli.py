@@ -57,7 +57,7 @@ def _output_file(path: str) -> str:
 
 
 #: argparse attributes that name a command's input files or bags ('bag' is record's output)
-_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input")
+_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input", "terrains")
 #: what ``demo --output DIR`` replaces in DIR, each as a whole
 _DEMO_OUTPUTS = ("calibrated.yaml", "recorded", "plots", "report.json")
 
@@ -177,6 +177,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _bounded("--node-seconds", args.node_seconds, 0.0, MAX_NODE_SECONDS)
     _bounded("--adapt-seconds", args.adapt_seconds, 0.0, MAX_NODE_SECONDS)
     _bounded("--gyro-seconds", args.gyro_seconds, 0.0, MAX_NODE_SECONDS)
+    _bounded("--terrain-seconds", args.terrain_seconds, 0.0, MAX_NODE_SECONDS)
     if args.output:
         _output_file(args.output)
     if args.against is not None and not (Path(args.against) / "trackdyn_odom" / "model"
@@ -186,6 +187,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
                             against=None if args.against is None else Path(args.against))
     if args.node_seconds > 0:
         report["node"] = node_load(args.node_seconds)
+    if args.terrain_seconds > 0:
+        from .tools.evaluation.terrain_bench import terrain_cost
+
+        report["terrain_auto"] = terrain_cost(args.terrain_seconds)
     if args.adapt_seconds > 0:
         # the same run: the node without and with online adaptation, over the same time
         plain, adapting = node_load(args.adapt_seconds), node_load(args.adapt_seconds,
@@ -247,9 +252,135 @@ def _new_bag(path: str) -> None:
     _output_dir(str(parent) if str(parent) else ".")
 
 
-def cmd_replay(args: argparse.Namespace) -> int:
+def _add_terrain_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--terrains", nargs="+", metavar="FILE",
+                   help="a terrain library: parameter files as `calibrate` writes them, one per "
+                        "terrain (named by the file's stem; its vehicle.* must be --params'); "
+                        "the models run on the active one, as the node's terrain_files")
+    p.add_argument("--terrain", metavar="NAME",
+                   help="with --terrains: the (starting) terrain (default: the first)")
+    p.add_argument("--terrain-select", choices=("auto",),
+                   help="with --terrains: the odometry chooses the terrain itself from the "
+                        "bag's gyro (--imu-topic), as the node's terrain_select auto")
+    p.add_argument("--terrain-topic", metavar="TOPIC",
+                   help="with --terrains: switch to the names of this std_msgs/String topic "
+                        "of the bag at their log times, as the node's terrain_select topic")
+
+
+def _terrain_setup(args: argparse.Namespace, params, node_cfg):
+    """(make, node settings) for a replay with --terrains: ``make(cfg)`` a fresh
+    ReplayTerrain for one replay with settings ``cfg``; None without --terrains. Every
+    refusal is one line (CliError)."""
+    import dataclasses
+
+    from .model.parameters import ParameterError
+    from .model.terrain_auto import AutoTerrain
+    from .model.terrains import TerrainSelector, TerrainSwitcher
     from .tools.io.bagio import BagError
-    from .tools.metrics.replay import input_warnings, replay, report, write_plots
+    from .tools.io.terrainfile import load_library, read_terrain_topic
+    from .tools.metrics.replay import ReplayTerrain
+
+    if not args.terrains:
+        for opt, value in (("--terrain", args.terrain), ("--terrain-select",
+                                                         args.terrain_select),
+                           ("--terrain-topic", args.terrain_topic)):
+            if value:
+                raise CliError(f"{opt} needs --terrains FILE [FILE ...] (the library)")
+        return None
+    if not (args.terrain or args.terrain_select or args.terrain_topic):
+        raise CliError("--terrains needs --terrain NAME, --terrain-select auto or "
+                       "--terrain-topic TOPIC (what chooses the terrain)")
+    if args.terrain_select and args.terrain_topic:
+        raise CliError("--terrain-select auto and --terrain-topic: one of them")
+    if getattr(args, "outage", None) is not None:
+        raise CliError("--terrains with --outage: not supported (give --params the terrain's "
+                       "file instead)")
+    try:
+        library = load_library(args.terrains, params)
+        if args.terrain:
+            library.get(args.terrain)
+    except ParameterError as exc:
+        raise CliError(str(exc)) from None
+    mode = "auto" if args.terrain_select else "topic" if args.terrain_topic else "fixed"
+    node_cfg = dataclasses.replace(node_cfg, terrain_select=mode,
+                                   terrain_files=tuple(str(f) for f in args.terrains),
+                                   terrain=args.terrain)
+    topics: dict[str, list] = {}
+
+    def make(cfg, bag: str):
+        if mode == "topic" and bag not in topics:
+            try:
+                topics[bag] = read_terrain_topic(bag, args.terrain_topic)
+            except BagError as exc:
+                raise CliError(str(exc)) from None
+        sel = TerrainSelector(library, args.terrain, mode)
+        auto = AutoTerrain(library, params, cfg, sel) if mode == "auto" else None
+        return ReplayTerrain(TerrainSwitcher(sel, params, cfg, auto), topics.get(bag, []))
+
+    return make, node_cfg
+
+
+def _replay_with(data, params, node_cfg, make, bag: str = ""):
+    """One replay of ``data`` (read from ``bag``): on the terrain library of ``make``
+    (:func:`_terrain_setup`) when given, else on ``params``; BagError becomes CliError."""
+    from .tools.io.bagio import BagError
+    from .tools.metrics.replay import replay
+
+    terrain = make(node_cfg, bag) if make is not None else None
+    run_params, run_cfg = (terrain.switcher.start_values() if terrain is not None
+                           else (params, node_cfg))
+    try:
+        return replay(data, run_params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                      node_cfg.max_track_speed_mps, run_cfg, terrain)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _terrain_report(args: argparse.Namespace, data, result, terrain) -> dict:
+    """The JSON keys of a replay on a terrain library: the library, how it was switched and
+    the timeline of the active terrain (seconds from the bag's first sample)."""
+    from .tools.metrics.replay import timeline_json
+
+    start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    sel = terrain.switcher.selector
+    return {"terrains": {name: str(f) for name, f in zip(sel.library.names, args.terrains)},
+            "terrain_select": sel.mode, "terrain_timeline": timeline_json(result, start)}
+
+
+def _evaluate_terrains(args: argparse.Namespace, params, node_cfg, make) -> dict:
+    """evaluate's rows of the terrain library (calibrated beforehand, not by this run) on
+    each test bag: the models' metrics (and the gyro-aided rows where the bag has a gyro) and
+    the timeline, as ``replay --terrains`` gives them; prints one line per bag and model."""
+    import dataclasses
+
+    from .tools.metrics.replay import metrics
+
+    out = {}
+    for bag in args.test:
+        data, _ = _read_bag(args, bag, params, node_cfg)
+        if data.truth is None:
+            continue
+        result = _replay_with(data, params, node_cfg, make, bag)
+        row = {"models": metrics(data, result)["models"]}
+        if data.gyro is not None:
+            imu = _replay_with(data, params, dataclasses.replace(node_cfg,
+                                                                 heading_source="imu"),
+                               make, bag)
+            row["models"].update({f"{k}_imu": v for k, v in
+                                  metrics(data, imu)["models"].items()})
+        row.update(_terrain_report(args, data, result, make(node_cfg, bag)))
+        out[bag] = row
+        switches = ", ".join(f"{e['name']} at {e['time_s']:g} s ({e['why']})"
+                             for e in row["terrain_timeline"])
+        for model, m in row["models"].items():
+            print(f"terrain library on {bag}: {model} mean position error "
+                  f"{m['mean_position_error_m']} m ({m['mean_position_error_pct']} % of "
+                  f"distance); terrains: {switches}")
+    return out
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .tools.metrics.replay import input_warnings, report, write_plots
     from .tools.io.files import json_text
 
     outage = _outage_span(args)           # before the bag is read and replayed
@@ -258,27 +389,32 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.plots:
         _output_dir(args.plots)
     params, node_cfg = load_params(args)
+    setup = _terrain_setup(args, params, node_cfg)
+    make = None
+    if setup is not None:
+        make, node_cfg = setup
+    if make is not None:
+        make(node_cfg, args.bag)          # the terrain topic read (and refused) first
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    try:
-        result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                        node_cfg.max_track_speed_mps, node_cfg)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
+    result = _replay_with(data, params, node_cfg, make, args.bag)
     for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
                                node_cfg.input_timeout_s, node_cfg.rate_hz):
+        print(f"{PROG} replay: warning: {line}", file=sys.stderr)
+    for line in result.terrain_warnings or []:
         print(f"{PROG} replay: warning: {line}", file=sys.stderr)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
+    if make is not None:
+        rep.update(_terrain_report(args, data, result, make(node_cfg, args.bag)))
     if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
         import dataclasses
 
         from .tools.metrics.replay import metrics
 
         # the gyro-aided rows: the node's stepping with heading_source imu
-        imu = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                     node_cfg.max_track_speed_mps,
-                     dataclasses.replace(node_cfg, heading_source="imu"))
+        imu = _replay_with(data, params, dataclasses.replace(node_cfg, heading_source="imu"),
+                           make, args.bag)
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
     if outage is not None:
@@ -508,6 +644,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.outage is not None and not 0.0 < args.outage < 1.0:
         raise CliError(f"--outage {args.outage:g}: a fraction of each test bag, in (0, 1)")
     _check_held_out(args.train, args.test)
+    setup = _terrain_setup(args, params, node_cfg)       # refusals before any work
     accept = _accept_shrink(args)
     opts = EvalOptions(accept_shrink=accept, rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
@@ -528,6 +665,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         rep["plots"] = [str(p) for p in _plots(write_plots, rep, args.plots)]
     out = public(rep)
     print(table(rep))
+    if setup is not None:
+        make, terrain_cfg = setup
+        out["terrain_library"] = _evaluate_terrains(args, params, terrain_cfg, make)
     if args.output:
         _write(args.output, json_text(out) + "\n")
         print(f"wrote {args.output}")
@@ -772,6 +912,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gyro-seconds", type=float, default=30.0,
                    help="length of the node-with-a-200-Hz-gyro comparison (0 skips it; "
                         "default 30)")
+    p.add_argument("--terrain-seconds", type=float, default=20.0,
+                   help="seconds of 100 Hz stepping over which terrain_select auto's extra CPU "
+                        "per library size is measured (0: skip; JSON 'terrain_auto')")
     p.add_argument("--node-seconds", type=float, default=20.0,
                    help="length of the node CPU/latency measurement (0 skips it; default 20)")
     p.add_argument("--against", metavar="DIR",
@@ -814,6 +957,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "at START_S (JSON 'outage')")
     p.add_argument("--adapt", action="store_true", help="with --outage: also the adaptive "
                    "models, re-fitted online on the reference before the outage")
+    _add_terrain_args(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_replay)
 
@@ -860,6 +1004,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "of the bag (e.g. 0.5), then withheld; fixed and adaptive models compared "
                    "over the rest")
     _add_objective_arg(p)
+    _add_terrain_args(p)
     _add_bag_input_args(p)
     p.set_defaults(func=cmd_evaluate)
 
