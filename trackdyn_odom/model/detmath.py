@@ -6,34 +6,74 @@ CPython's ``math`` module call) choose at load time between an FMA build and a p
 CPU they run on, and the two differ in the last bit for about one argument in 1 500 (measured
 here with ``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA``). The model's integrator and the
 calibration's flat valleys turn such bits into different trajectories and fitted parameters on
-different machines, so the kernels use these instead. They are fdlibm's algorithms (Sun, 1993;
-as in musl): the same polynomials and argument reductions, below 1 ulp of error, with every
-operation written out so that, numba compiling without ``fastmath`` (no FMA contraction, no
-reassociation), the result does not depend on the CPU, its vector width or the compiler target
-(test/test_determinism.py).
+different machines, so the kernels use these instead. sin, cos and tanh are fdlibm's
+algorithms (Sun, 1993; as in musl): the same polynomials and argument reductions, below 1 ulp
+of error. exp is table-driven (2**(j/128) and a degree-5 polynomial, as ARM's optimized-routines
+and recent glibc build theirs; the table is computed here in decimal arithmetic): below 0.51 ulp
+for a normal result, without a division, and branch-free in :func:`exp_fast` so that LLVM
+vectorises the loops that call it. Every operation is written out so that, numba compiling
+without ``fastmath`` (no FMA contraction, no reassociation), the result does not depend on the
+CPU, its vector width or the compiler target (test/test_determinism.py).
 
 Each is an ``@njit`` function, callable from Python and from the kernels.
 """
 from __future__ import annotations
 
 import math
+import struct
+from decimal import Decimal, localcontext
 
 import numpy as np
+from llvmlite import ir
 
 from . import _numba_cache  # noqa: F401  (must precede the @njit(cache=True) decorators)
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
-# exp (fdlibm e_exp.c)
-_LN2_HI = 6.93147180369123816490e-01     # ln 2's upper 32 bits: k * _LN2_HI is exact
-_LN2_LO = 1.90821492927058770002e-10
-_INV_LN2 = 1.44269504088896338700e+00
-_P1 = 1.66666666666666019037e-01
-_P2 = -2.77777777770155933842e-03
-_P3 = 6.61375632143793436117e-05
-_P4 = -1.65339022054652515390e-06
-_P5 = 4.13813679705723846039e-08
-_EXP_OVER = 7.09782712893383973096e+02   # above: inf
+# exp: a table of 2**(j/N) and a short polynomial (the design of ARM's optimized-routines exp,
+# which recent glibc uses too; table and coefficients computed here). x = k ln2/N + r with
+# |r| <= ln2/(2N), e**x = 2**(k >> 7) * 2**(j/N) * e**r, j = k mod N.
+_EXP_BITS = 7
+_EXP_N = 1 << _EXP_BITS
+_INV_LN2N = float(Decimal(_EXP_N) / Decimal(2).ln())          # N / ln 2, rounded once
+_SHIFT = 6755399441055744.0          # 1.5 * 2**52: x + _SHIFT - _SHIFT rounds x to an integer
+
+
+def _split_ln2n() -> tuple[float, float]:
+    """ln2/N as hi + lo, hi with 35 significant bits: k * hi is exact for |k| < 2**18 (all k
+    of a finite non-overflowing result), and x - k*hi exact (Sterbenz)."""
+    exact = Decimal(2).ln() / _EXP_N
+    m, e = math.frexp(float(exact))
+    hi = math.ldexp(float(int(m * 2 ** 35)), e - 35)
+    return hi, float(exact - Decimal(hi))
+
+
+def _exp_table() -> tuple[np.ndarray, np.ndarray]:
+    """2**(j/N) ~= H_j (1 + T_j), j < N: the bits of H_j (exponent field 0 for 2**0) and T_j,
+    in 40-digit decimal arithmetic (software: the same table everywhere)."""
+    hbits = np.empty(_EXP_N, dtype=np.int64)
+    tail = np.empty(_EXP_N)
+    for j in range(_EXP_N):
+        exact = Decimal(2) ** (Decimal(j) / _EXP_N)
+        h = float(exact)
+        hbits[j] = struct.unpack("<q", struct.pack("<d", h))[0]
+        tail[j] = float((exact - Decimal(h)) / Decimal(h))
+    return hbits, tail
+
+
+with localcontext() as _ctx:
+    _ctx.prec = 40
+    _LN2N_HI, _LN2N_LO = _split_ln2n()
+    _EXP_HBITS, _EXP_TAIL = _exp_table()
+# e**r - 1 ~= r + r**2/2 + r**3/6 + r**4/24 + r**5/120: Taylor's terms leave r**6/720 < 2**-60
+# relative at |r| <= ln2/256, below 0.003 ulp
+_E3 = 1.0 / 6.0
+_E4 = 1.0 / 24.0
+_E5 = 1.0 / 120.0
+_EXP_OVER = 7.09782712893383973096e+02   # above: inf (e**x at it is finite)
 _EXP_UNDER = -7.45133219101941108420e+02  # below: 0
+_EXP_FAST = 700.0    # |x| up to: s and s*t normal (s*t rounded in full precision)
+_EXP_MASK = _EXP_N - 1
 
 # sin, cos (fdlibm k_sin.c, k_cos.c; the reduction of musl's __rem_pio2, medium branch)
 _S1 = -1.66666666666666324348e-01
@@ -63,33 +103,71 @@ _REDUCE_MAX = 1.647099e6
 _TWO_PI = 6.283185307179586
 
 
+@intrinsic
+def _bits(typingctx, x):
+    """The IEEE bits of a float64 as an int64 (a reinterpretation, no conversion)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _from_bits(typingctx, b):
+    """The float64 whose IEEE bits are the int64 b."""
+    if b != types.int64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+_SHIFT_BITS = struct.unpack("<q", struct.pack("<d", _SHIFT))[0]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _exp_parts(x: float) -> tuple[int, float]:
+    """(k, t) with e**x = 2**(k/N) (1 + t) for |x| <= 745.2: k = round(x N/ln 2) and
+    t = (1 + T_j) e**r - 1 without its product term (below 2**-60 relative)."""
+    z = x * _INV_LN2N + _SHIFT
+    kd = z - _SHIFT                      # the nearest integer to x N/ln 2, exact
+    k = _bits(z) - _SHIFT_BITS  # type: ignore[call-arg]   # the same integer (z's bits)
+    r = (x - kd * _LN2N_HI) - kd * _LN2N_LO
+    r2 = r * r
+    p = r + r2 * (0.5 + r * _E3) + (r2 * r2) * (_E4 + r * _E5)
+    return k, _EXP_TAIL[k & _EXP_MASK] + p
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def exp_fast(x: float) -> float:
+    """e**x for |x| <= 700, as :func:`exp` bit for bit; branch-free, for
+    loops that LLVM vectorises (the caller keeps the argument in range)."""
+    k, t = _exp_parts(x)
+    s: float = _from_bits(  # type: ignore[call-arg]
+        _EXP_HBITS[k & _EXP_MASK] + ((k >> _EXP_BITS) << 52))
+    return s + s * t
+
+
 @njit(cache=True, error_model="numpy")
 def exp(x: float) -> float:
-    """e**x, below 1 ulp of error; inf above 709.78, 0 below -745.13, NaN for NaN."""
-    if not x < _EXP_OVER:
+    """e**x, below 0.52 ulp of error for a normal result (1 ulp for a subnormal one); inf above
+    709.78, 0 below -745.13, NaN for NaN."""
+    if abs(x) <= _EXP_FAST:
+        return exp_fast(x)
+    if not x <= _EXP_OVER:
         return x if x != x else math.inf
     if x < _EXP_UNDER:
         return 0.0
-    ax = abs(x)
-    if ax < 3.7252902984e-09:          # 2**-28: 1 + x is exact to the last bit
-        return 1.0 + x
-    if ax > 3.46573590279972654709e-01:   # 0.5 ln 2
-        k = int(_INV_LN2 * x + (0.5 if x >= 0.0 else -0.5))
-        t = float(k)
-        hi = x - t * _LN2_HI
-        lo = t * _LN2_LO
-        r = hi - lo
-    else:
-        k = 0
-        hi = x
-        lo = 0.0
-        r = x
-    t = r * r
-    c = r - t * (_P1 + t * (_P2 + t * (_P3 + t * (_P4 + t * _P5))))
-    if k == 0:
-        return 1.0 - ((r * c) / (c - 2.0) - r)
-    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
-    return math.ldexp(y, k)   # exact (rounded once for a subnormal result): IEEE scaling
+    k, t = _exp_parts(x)
+    # the scale in two exact factors: 2**e alone would leave the normal range
+    e = k >> _EXP_BITS
+    e2 = 100 if e > 0 else -100
+    s: float = _from_bits(_EXP_HBITS[k & _EXP_MASK] + ((e - e2) << 52))  # type: ignore
+    scale: float = _from_bits((1023 + e2) << 52)
+    return (s + s * t) * scale          # rounds once more if the result is subnormal
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -47,7 +47,7 @@ Symmetry. Each track is summed on its own and the two are combined with mirror-e
 so mirrored inputs give bit-for-bit mirrored forces and u_l == u_r gives exactly zero yaw.
 
 Argument groups. The helpers pass their many arrays as a few tuples (numba unpacks them at no
-cost): ``geo = (prm, xw, xp, wp, tc, xm)`` (constants, layout and this step's contact
+cost): ``geo = (prm, xw, xp2, wp2, tc, xm)`` (constants, layout and this step's contact
 geometry), ``inp = (ul, ur)`` (this step's track speeds),
 ``tol = (atol, rtol)`` and ``work``, the preallocated work arrays of :func:`dynamics_run`.
 """
@@ -157,13 +157,14 @@ _S_EPS = 1e-12    # |v_s| below which the linear-zone limit of tau/|v_s| is used
 def _contact(u, xp, half_l, umin, tc, xm, side):
     """Contact time t_c(x) [s] and the mean lateral lever (x + x_e)/2 [m] of one track.
 
-    Writes row ``side`` of tc and xm (rows, not views: views cost reference counting).
+    Writes the side's half of tc and xm (2 n q: left points, then right; xp the n q points).
     """
     x_e = half_l if u >= 0.0 else -half_l
     inv_u = 1.0 / max(abs(u), umin)
+    o = side * xp.size
     for i in range(xp.size):
-        tc[side, i] = abs(x_e - xp[i]) * inv_u
-        xm[side, i] = 0.5 * (xp[i] + x_e)
+        tc[o + i] = abs(x_e - xp[i]) * inv_u
+        xm[o + i] = 0.5 * (xp[i] + x_e)
 
 
 # No fastmath anywhere (it was {contract, arcp, afn, reassoc, nsz} here): reassociation lets
@@ -172,88 +173,105 @@ def _contact(u, xp, half_l, umin, tc, xm, side):
 # last bits on different CPUs (NUMBA_CPU_NAME=generic against this host), and the calibration's
 # flat valleys turned those bits into different fitted parameters. Every operation is now the
 # IEEE one in source order, whatever the vector width (test/test_determinism.py).
-@_helper()
-def _wheel_sums(a, vy, om, tc, xm, xp, wp, nq, inv_k, literal, jac, out, side):
-    """Shear-force sums per road wheel of one track, for a unit pressure coefficient.
+#
+# Speed without reassociation: the per-point terms (an exp, two square roots, a division) are
+# one loop over the points with no call, no branch (selects) and no dependence between its
+# iterations, which LLVM vectorises as it is (each lane the IEEE operations of one point: the
+# same bits at any width); the sums over each wheel's points are then a separate loop in a
+# fixed order.
+N_TERMS = 12      # rows of the per-point term buffer (the columns of one wheel's sums)
+#: exp(-z) is taken as 0 beyond this z (it is below 1e-304 there: 1 - exp(-z) is 1 either
+#: way); up to it the branch-free exp_fast is exact to :func:`detmath.exp`'s bits
+_Z_MAX = 700.0
 
-    a = v_sx = v_x - omega*y - u (the same for all elements of a track), c = v_y + omega*x
-    (v_sy), e = v_y + omega*(x + x_e)/2, so j_x = t_c*a and j_y = t_c*e (MODEL.md 4). An element
-    carries dF = -tau*b*dx*(a, kappa*c)/|v_s| with tau = (c0 + p tan phi)(1 - exp(-j/K)); the
-    factor (c0 + p tan phi)*b is per wheel and kappa per track, so they are applied by the caller.
+
+@_helper(inline="always")
+def _point_terms(al, ar, vy, om, tc, xm, xp2, wp2, inv_k, literal, jac, pt):
+    """The shear-force terms of every contact point of both tracks (left first; see
+    :func:`_wheel_sums`) into pt[:, i]: rows 0-2 those of Fx, Fy, x*Fy (to be subtracted),
+    rows 3-11 those of their derivatives (to be added). One loop over both tracks: its length
+    is a multiple of more vector widths than one track's."""
+    half = xp2.size // 2
+    for i in range(xp2.size):
+        a = al if i < half else ar
+        x = xp2[i]
+        t = tc[i]
+        w = wp2[i]
+        xmi = xm[i]
+        c = vy + om * x
+        e = vy + om * xmi
+        q = abs(a) if literal else math.sqrt(a * a + e * e)
+        sv = math.sqrt(a * a + c * c)
+        tk = t * inv_k
+        z = tk * q
+        ee = dm.exp_fast(-min(z, _Z_MAX))
+        if z > _Z_MAX:
+            ee = 0.0
+        # 1 - exp(-z) without cancellation for small z (expm1 is several times slower)
+        g = z * (1.0 - z * (0.5 - z * (1.0 / 6.0))) if z < 1e-4 else 1.0 - ee
+        big = sv > _S_EPS
+        inv_s = 1.0 / sv if big else 0.0
+        hh = g * inv_s if big else tk      # lim g/|v_s| as v_s -> 0 with j = t_c*|v_s|
+        pt[0, i] = w * hh * a
+        pt[1, i] = w * hh * c
+        pt[2, i] = w * x * hh * c
+        if jac:
+            # h = g(q)/|v_s|; derivatives wrt a, c, e (then chained to v_y, omega)
+            dgq = tk * ee * inv_s
+            sa = 1.0 if a >= 0.0 else -1.0
+            pos = q > 0.0
+            qa = (sa if literal else a / q) if pos else 0.0
+            qe = (0.0 if literal else e / q) if pos else 0.0
+            hs3 = hh * inv_s * inv_s
+            ha = dgq * qa - hs3 * a
+            hc = -hs3 * c
+            he = dgq * qe
+            fxa = -(hh + a * ha)
+            fxc = -a * hc
+            fxe = -a * he
+            fya = -c * ha
+            fyc = -(hh + c * hc)
+            fye = -c * he
+            pt[3, i] = w * fxa
+            pt[4, i] = w * (fxc + fxe)
+            pt[5, i] = w * (x * fxc + xmi * fxe)
+            pt[6, i] = w * fya
+            pt[7, i] = w * (fyc + fye)
+            pt[8, i] = w * (x * fyc + xmi * fye)
+            pt[9, i] = w * x * fya
+            pt[10, i] = w * x * (fyc + fye)
+            pt[11, i] = w * x * (x * fyc + xmi * fye)
+
+
+@_helper()
+def _wheel_sums(al, ar, vy, om, tc, xm, xp2, wp2, nq, inv_k, literal, jac, out, pt):
+    """Shear-force sums per road wheel of both tracks, for a unit pressure coefficient.
+
+    a = v_sx = v_x - omega*y - u (the same for all elements of a track: al, ar), c = v_y +
+    omega*x (v_sy), e = v_y + omega*(x + x_e)/2, so j_x = t_c*a and j_y = t_c*e (MODEL.md 4).
+    An element carries dF = -tau*b*dx*(a, kappa*c)/|v_s| with tau = (c0 + p tan phi)(1 -
+    exp(-j/K)); the factor (c0 + p tan phi)*b is per wheel and kappa per track, so they are
+    applied by the caller. xp2, wp2, tc, xm hold the left track's points, then the right's.
 
     out[side, s, :] = [Fx, Fy, x*Fy] and, if jac, their derivatives
     [d/da, d/dv_y, d/domega at fixed a]
-    for Fx (3:6), Fy (6:9) and x*Fy (9:12).
+    for Fx (3:6), Fy (6:9) and x*Fy (9:12). pt (N_TERMS, 2 n q) is work space.
     """
+    _point_terms(al, ar, vy, om, tc, xm, xp2, wp2, inv_k, literal, jac, pt)
     nw = out.shape[1]
-    for s in range(nw):
-        fx = 0.0
-        fy = 0.0
-        fm = 0.0
-        j3 = j4 = j5 = j6 = j7 = j8 = j9 = j10 = j11 = 0.0
-        for i in range(s * nq, (s + 1) * nq):
-            x = xp[i]
-            t = tc[side, i]
-            w = wp[i]
-            c = vy + om * x
-            e = vy + om * xm[side, i]
-            q = abs(a) if literal else math.sqrt(a * a + e * e)
-            sv = math.sqrt(a * a + c * c)
-            tk = t * inv_k
-            z = tk * q
-            ee = dm.exp(-z)
-            # 1 - exp(-z) without cancellation for small z (expm1 is several times slower)
-            g = z * (1.0 - z * (0.5 - z * (1.0 / 6.0))) if z < 1e-4 else 1.0 - ee
-            if sv > _S_EPS:
-                inv_s = 1.0 / sv
-                hh = g * inv_s
-            else:
-                inv_s = 0.0
-                hh = tk           # lim g/|v_s| as v_s -> 0 with j = t_c*|v_s|
-            fx -= w * hh * a
-            fy -= w * hh * c
-            fm -= w * x * hh * c
-            if jac:
-                # h = g(q)/|v_s|; derivatives wrt a, c, e (then chained to v_y, omega)
-                dgq = tk * ee * inv_s
-                if q > 0.0:
-                    qa = (1.0 if a >= 0.0 else -1.0) if literal else a / q
-                    qe = 0.0 if literal else e / q
+    nk = N_TERMS if jac else 3
+    for side in range(2):
+        for s in range(nw):
+            o = (side * nw + s) * nq
+            for k in range(nk):
+                acc = 0.0
+                if k < 3:
+                    for i in range(o, o + nq):
+                        acc -= pt[k, i]
                 else:
-                    qa = 0.0
-                    qe = 0.0
-                hs3 = hh * inv_s * inv_s
-                ha = dgq * qa - hs3 * a
-                hc = -hs3 * c
-                he = dgq * qe
-                fxa = -(hh + a * ha)
-                fxc = -a * hc
-                fxe = -a * he
-                fya = -c * ha
-                fyc = -(hh + c * hc)
-                fye = -c * he
-                j3 += w * fxa
-                j4 += w * (fxc + fxe)
-                j5 += w * (x * fxc + xm[side, i] * fxe)
-                j6 += w * fya
-                j7 += w * (fyc + fye)
-                j8 += w * (x * fyc + xm[side, i] * fye)
-                j9 += w * x * fya
-                j10 += w * x * (fyc + fye)
-                j11 += w * x * (x * fyc + xm[side, i] * fye)
-        out[side, s, 0] = fx
-        out[side, s, 1] = fy
-        out[side, s, 2] = fm
-        if jac:
-            out[side, s, 3] = j3
-            out[side, s, 4] = j4
-            out[side, s, 5] = j5
-            out[side, s, 6] = j6
-            out[side, s, 7] = j7
-            out[side, s, 8] = j8
-            out[side, s, 9] = j9
-            out[side, s, 10] = j10
-            out[side, s, 11] = j11
+                    for i in range(o, o + nq):
+                        acc += pt[k, i]
+                out[side, s, k] = acc
 
 
 @_helper(inline="always")
@@ -687,11 +705,12 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
     solve). The error norm is the max over v_x, v_y, omega of |err_i| / (atol_i + rtol*|v_i|);
     inf if the step failed.
     """
-    prm, xw, xp, wp, tc, xm = geo
+    prm, xw, xp2, wp2, tc, xm = geo
     ul, ur = inp
     atol, rtol = tol
-    sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat, tens, kv = work
-    nq = xp.size // xw.size
+    (sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat, tens, kv,
+     pt) = work
+    nq = xp2.size // (2 * xw.size)
     inv_hg = 1.0 / (h * GAMMA)
     for i in range(3):
         for j in range(3):
@@ -713,7 +732,7 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
                 for j in range(st):
                     acc += ROS_A[st, j] * uu[j, i]
                 yi[i] = acc
-            _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, yi[0], yi[1], yi[2], False, sums)
+            _all_sums(prm, xp2, wp2, nq, tc, xm, ul, ur, yi[0], yi[1], yi[2], False, sums, pt)
             for i in range(4):
                 ld2[i] = ld[i]
             _consistent_derivs(prm, xw, sums, pc, nload, yi[0], yi[1], yi[2], False, fv, jm,
@@ -756,14 +775,11 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
 
 
 @_helper(inline="always")
-def _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, vx, vy, om, jac, sums):
+def _all_sums(prm, xp2, wp2, nq, tc, xm, ul, ur, vx, vy, om, jac, sums, pt):
     half_b = 0.5 * prm[I_B]
-    literal = prm[I_LITERAL] != 0.0
     # left: a = vx - om*(+B/2) - ul ; right: a = vx - om*(-B/2) - ur (mirror-exact)
-    _wheel_sums(vx - om * half_b - ul, vy, om, tc, xm, xp, wp, nq, prm[I_INV_K],
-                literal, jac, sums, 0)
-    _wheel_sums(vx - om * (-half_b) - ur, vy, om, tc, xm, xp, wp, nq, prm[I_INV_K],
-                literal, jac, sums, 1)
+    _wheel_sums(vx - om * half_b - ul, vx - om * (-half_b) - ur, vy, om, tc, xm, xp2, wp2, nq,
+                prm[I_INV_K], prm[I_LITERAL] != 0.0, jac, sums, pt)
 
 
 @njit(cache=True, error_model="numpy")
@@ -782,8 +798,10 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
     """
     nw = xw.size
     nq = xp.size // nw
-    tc = np.empty((2, xp.size))
-    xm = np.empty((2, xp.size))
+    xp2 = np.concatenate((xp, xp))    # both tracks' points in one loop (_point_terms)
+    wp2 = np.concatenate((wp, wp))
+    tc = np.empty(2 * xp.size)
+    xm = np.empty(2 * xp.size)
     sums = np.zeros((2, nw, N_SUMS))
     pc = np.empty((2, nw))
     nload = np.empty(2)
@@ -809,8 +827,10 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
     ld2 = np.empty(4)
     atol = np.array([prm[I_ATOL_V], prm[I_ATOL_V], prm[I_ATOL_W]])
     tol = (atol, prm[I_RTOL])
-    geo = (prm, xw, xp, wp, tc, xm)
-    work = (sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat4, tens, kv)
+    geo = (prm, xw, xp2, wp2, tc, xm)
+    pt = np.zeros((N_TERMS, 2 * xp.size))
+    work = (sums, pc, nload, fxt, dw, ld2, lu, piv, uu, yi, fv, fp, rhs, y1, lw, amat4, tens, kv,
+            pt)
     maxsub = int(prm[I_MAXSUB])
     half_l = 0.5 * prm[I_L]
     write = out.shape[0] > 0
@@ -831,7 +851,8 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
                 h = 0.5 * t_rem
             for i in range(6):
                 y0[i] = state[i]
-            _all_sums(prm, xp, wp, nq, tc, xm, ul, ur, y0[0], y0[1], y0[2], True, sums)
+            _all_sums(prm, xp2, wp2, nq, tc, xm, ul, ur, y0[0], y0[1], y0[2], True, sums,
+                      pt)
             for i in range(4):
                 ld[i] = state[S_AX + i]
             _consistent_derivs(prm, xw, sums, pc, nload, y0[0], y0[1], y0[2], True, f0, jm,
@@ -876,12 +897,13 @@ def dynamics_run(state, prm, xw, xp, wp, u_l, u_r, dt, out):
 @njit(cache=True, error_model="numpy")
 def _sums_at(prm, xp, wp, nw, ul, ur, vx, vy, om):
     """Per-wheel shear sums with their Jacobian columns at one state (for the test helpers)."""
-    tc = np.empty((2, xp.size))
-    xm = np.empty((2, xp.size))
+    tc = np.empty(2 * xp.size)
+    xm = np.empty(2 * xp.size)
     sums = np.zeros((2, nw, N_SUMS))
     _contact(ul, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 0)
     _contact(ur, xp, 0.5 * prm[I_L], prm[I_UMIN], tc, xm, 1)
-    _all_sums(prm, xp, wp, xp.size // nw, tc, xm, ul, ur, vx, vy, om, True, sums)
+    _all_sums(prm, np.concatenate((xp, xp)), np.concatenate((wp, wp)), xp.size // nw, tc, xm,
+              ul, ur, vx, vy, om, True, sums, np.zeros((N_TERMS, 2 * xp.size)))
     return sums
 
 
