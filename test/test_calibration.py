@@ -128,3 +128,29 @@ def test_scale_error_spread_leaves_out_runs_that_say_nothing():
     assert got[1] == pytest.approx(math.sqrt(3.0 * (4 + 9) * 1e-4 / 2))
     assert scale_error_sd([(nan, nan)]) == [0.0, 0.0]
     assert scale_error_sd([(0.9, 2.0)], predictive=False) == [0.9, 1.0]
+
+
+def test_jacobian_in_worker_processes_gives_the_same_fit_bit_for_bit(runs, sand):
+    """``jacobian_jobs``: the finite-difference columns evaluated in 2 worker processes, the
+    same fit to the last bit (values, sigma, correlations, evaluations counted) as in one."""
+    some = [runs[0], runs[3]]
+    one = calibrate(some, sand, max_evaluations=30)
+    two = calibrate(some, sand, max_evaluations=30, jacobian_jobs=2)
+    assert one.values.tobytes() == two.values.tobytes()
+    assert one.sigma.tobytes() == two.sigma.tobytes()
+    assert np.array_equal(one.correlation, two.correlation, equal_nan=True)
+    assert one.evaluations == two.evaluations and one.cost_after == two.cost_after
+    assert one.after == two.after and one.warnings == two.warnings
+
+
+@pytest.mark.parametrize("jobs", ["0", "-1", "65"])
+def test_calibrate_refuses_a_bad_jobs_count_with_one_line(cli_cmd, tmp_path, jobs):
+    """``calibrate --jobs N`` as ``evaluate``'s: 1 to 64 processes, else one line, exit 2,
+    before any bag is read."""
+    res = subprocess.run([*cli_cmd, "calibrate", str(tmp_path / "no_such_bag"), "--jobs", jobs,
+                          "--output", str(tmp_path / "o.yaml")], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 2, res.stderr
+    assert f"--jobs {jobs}" in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o.yaml").exists()

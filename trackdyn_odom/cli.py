@@ -647,6 +647,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             raise CliError(f"--fit {_one_line(repr(args.fit))}: no parameter names")
         _check_fit_names(fit)               # before the bags are read
     accept = _accept_shrink(args)
+    if args.jobs is not None and not 1 <= args.jobs <= MAX_JOBS:
+        raise CliError(f"--jobs {args.jobs}: must be at least 1 and at most {MAX_JOBS}")
     # a status line on a terminal (bags read, fits done, time left); each line of the report
     # is printed (and flushed) when it is known, so a pipe or a log follows the work too
     meter = Progress(f"{PROG} calibrate")
@@ -695,13 +697,18 @@ def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional
             meter.line(f"{PROG} calibrate: warning: {bag}: its ground truth moves "
                        f"{path_m:.2f} m: it does not move (it counts, as standstill, in the "
                        "fit and the noise)")
+    import os
     from concurrent.futures import ProcessPoolExecutor
 
     from .tools.fitting.crossval import calibrate_bags
 
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    jobs = args.jobs or os.cpu_count() or 1
+    # the fits (and scorings) in a pool of ``jobs`` processes; a fit that runs alone (the
+    # final one) evaluates its Jacobian's columns in ``jobs`` processes of its own
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
         fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
-                                         node_cfg, args.objective, pool.map, accept, meter)
+                                         node_cfg, args.objective,
+                                         pool.map if jobs > 1 else map, accept, meter, jobs)
     noise = noise_parameters(choices)
     gyro_lines = []
     if all(d.gyro is not None for d in datas):
@@ -824,6 +831,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore the first seconds of each bag (the model starts at rest)")
     p.add_argument("--keep-node", action="store_true",
                    help="also write the node parameters of --params into the output")
+    p.add_argument("--jobs", type=int, help="processes (default: the machine's cores)")
     _add_objective_arg(p)
     p.set_defaults(func=cmd_calibrate)
 

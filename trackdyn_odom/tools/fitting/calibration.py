@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterable, Optional, Sequence
 
 import numpy as np
 
@@ -354,14 +354,57 @@ def _start_value(base: Parameters, name: str) -> float:
     return float(value)
 
 
+class _Residuals:
+    """The fit's residual function of the parameter vector x, picklable (for the Jacobian's
+    worker processes): the scaled residuals of ``base`` with ``names`` set to x on ``runs``, or
+    ``wall`` (a constant of high cost) where the combination is invalid
+    (parameters._check_validity); the second value says which."""
+
+    def __init__(self, runs: Sequence[Run], base: Parameters, names: Sequence[str],
+                 rate_hz: float, model: str, goal: Objective) -> None:
+        self.runs, self.base, self.names = list(runs), base, list(names)
+        self.rate_hz, self.model, self.goal = rate_hz, model, goal
+        self.wall: Optional[np.ndarray] = None
+
+    def groups(self, p: Parameters) -> dict[str, np.ndarray]:
+        return residual_groups(p, self.runs, self.rate_hz, self.model, self.goal.window_s)
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
+        try:
+            p = self.base.replace(dict(zip(self.names, x)))
+        except ParameterError:
+            # a combination the model cannot represent inside the box: a wall of cost,
+            # which the trust region steps back from
+            if self.wall is None:
+                raise
+            return self.wall, True
+        return _scaled(self.groups(p), self.goal), False
+
+
+#: the residual function of the fit whose Jacobian a worker process evaluates (set once per
+#: worker by the pool's initializer: the runs are sent once, not with every column)
+_WORKER_RESIDUALS: list[_Residuals] = []
+
+
+def _init_jacobian_worker(res: _Residuals) -> None:
+    _WORKER_RESIDUALS[:] = [res]
+
+
+def _jacobian_column(x: np.ndarray) -> tuple[np.ndarray, bool]:
+    return _WORKER_RESIDUALS[0](x)
+
+
 def calibrate(runs: Sequence[Run], base: Parameters,
               fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0,
-              objective: str = "rates", max_evaluations: int = 200) -> FitResult:
+              objective: str = "rates", max_evaluations: int = 200,
+              jacobian_jobs: int = 1) -> FitResult:
     """Bounded least squares of the chosen parameters of one model; warnings for weak fits.
 
     The names decide the model: ``kinematic.*`` names fit the kinematic baseline (as
     configured by ``kinematic.model`` in ``base``), any others the dynamics model.
-    ``objective`` names the residuals minimised (:data:`OBJECTIVES`).
+    ``objective`` names the residuals minimised (:data:`OBJECTIVES`). ``jacobian_jobs`` > 1
+    evaluates the finite-difference Jacobian's columns in that many worker processes: the same
+    evaluations, so the same result bit for bit, in less time.
     """
     from scipy.optimize import least_squares
 
@@ -380,32 +423,39 @@ def calibrate(runs: Sequence[Run], base: Parameters,
                              f"{', '.join(OBJECTIVES)}")
     goal = OBJECTIVES[objective]
     count = [0]
-
-    def groups_of(p: Parameters) -> dict[str, np.ndarray]:
-        return residual_groups(p, runs, rate_hz, model, goal.window_s)
-
     outside = [0]
-    wall: list[np.ndarray] = []
+    resid = _Residuals(runs, base, names, rate_hz, model, goal)
 
     def fun(x: np.ndarray) -> np.ndarray:
         count[0] += 1
-        try:
-            p = base.replace(dict(zip(names, x)))
-        except ParameterError:
-            # a combination the model cannot represent (parameters._check_validity) inside
-            # the box: a wall of cost, which the trust region steps back from
-            if not wall:
-                raise
-            outside[0] += 1
-            return wall[0]
-        return _scaled(groups_of(p), goal)
+        r, out = resid(x)
+        outside[0] += out
+        return r
+
+    def groups_of(p: Parameters) -> dict[str, np.ndarray]:
+        return resid.groups(p)
 
     before = _rms(groups_of(base))
     r0 = fun(x0)
     cost_before = float(np.sum(r0 ** 2))
-    wall.append(np.full(r0.size, math.sqrt(100.0 * max(cost_before, 1.0) / max(1, r0.size))))
-    res = least_squares(fun, x0, bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
-                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=max_evaluations)
+    resid.wall = np.full(r0.size, math.sqrt(100.0 * max(cost_before, 1.0) / max(1, r0.size)))
+    options = dict(bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
+                   diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=max_evaluations)
+    if jacobian_jobs > 1 and len(names) > 1:
+        import concurrent.futures
+
+        with concurrent.futures.ProcessPoolExecutor(
+                min(jacobian_jobs, len(names)), initializer=_init_jacobian_worker,
+                initargs=(resid,)) as pool:
+            def columns(_f: Callable, xs: Iterable[np.ndarray]) -> list[np.ndarray]:
+                # scipy passes its wrapper of fun: the workers evaluate fun's residuals
+                got = list(pool.map(_jacobian_column, list(xs)))
+                count[0] += len(got)
+                outside[0] += sum(out for _, out in got)
+                return [r for r, _ in got]
+            res = least_squares(fun, x0, workers=columns, **options)
+    else:
+        res = least_squares(fun, x0, **options)
     fitted = base.replace(dict(zip(names, res.x)))
     after = _rms(groups_of(fitted))
     jac = res.jac

@@ -286,8 +286,11 @@ def choose(scores: dict[str, float], t_stats: dict[str, float]
 
 
 def _fit_job(args: tuple) -> FitResult:
-    runs, spec, objective, rate_hz = args
-    return calibrate(runs, spec.start, list(spec.names), rate_hz, objective)
+    """One fit; a fifth element > 1: its Jacobian's columns in that many processes (for a fit
+    that runs while the pool has nothing else to do)."""
+    runs, spec, objective, rate_hz = args[:4]
+    return calibrate(runs, spec.start, list(spec.names), rate_hz, objective,
+                     jacobian_jobs=args[4] if len(args) > 4 else 1)
 
 
 def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
@@ -295,7 +298,8 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
                    map_fn: MapFn = map,
                    objectives: Sequence[str] = OBJECTIVES,
                    accept_shrink: Optional[float] = None,
-                   meter: Optional[Progress] = None) -> dict[str, CVChoice]:
+                   meter: Optional[Progress] = None, processes: int = 1
+                   ) -> dict[str, CVChoice]:
     """Choose, fit and size the noise of each model by cross-validation over the folds.
 
     ``fit_folds[k]`` / ``eval_folds[k]``: fold k's runs prepared for fitting (settling time,
@@ -303,15 +307,17 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     the final fit. ``accept_shrink`` (the user's override): no cross-validation, each model
     fitted on ``fit_all`` with the first of ``objectives`` and shrunk by it towards its start,
     its noise sized in-sample. ``meter``: counts the work done (fits, scored folds, noise).
-    Returns each model's :class:`CVChoice`.
+    ``processes``: those behind ``map_fn``; the final fits (a few, one slow) each evaluate
+    their Jacobians in that many. Returns each model's :class:`CVChoice`.
     """
     meter = meter if meter is not None else Progress("", enabled=False)
     k_folds = len(fit_folds)
     if accept_shrink is not None:
         return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0], accept_shrink,
-                              True, meter)
+                              True, meter, processes)
     if k_folds < 2:
-        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0], meter=meter)
+        return _without_folds(fit_all, models, rate_hz, map_fn, objectives[0], meter=meter,
+                              processes=processes)
     jobs = []
     for name, spec in models.items():
         for k in range(k_folds):
@@ -325,19 +331,18 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     choices: dict[str, CVChoice] = {}
     final_jobs = []
     meter.start("scoring the held-out folds", len(models) * k_folds)
+    scored = _score_folds(models, fold_fits, eval_folds, objectives, rate_hz, map_fn, meter)
     for name, spec in models.items():
         errs: dict[str, list[np.ndarray]] = {"start": []}
         dists = []
         for k in range(k_folds):
-            e, d = fold_windows(spec.start, eval_folds[k], spec.kernel, rate_hz)
+            e, d = scored[(name, k, "start")]
             errs["start"].append(e)
             dists.append(d)
             for obj in objectives:
                 for s in SHRINKS:
-                    p = _shrunk(spec.start, fold_fits[(name, k, obj)], s)
                     errs.setdefault(f"{obj}@{s:g}", []).append(
-                        fold_windows(p, eval_folds[k], spec.kernel, rate_hz)[0])
-            meter.advance()
+                        scored[(name, k, f"{obj}@{s:g}")][0])
         dist = np.concatenate(dists)
         pooled = {label: np.concatenate(v) for label, v in errs.items()}
         scores = {label: window_score_pct(e, dist) for label, e in pooled.items()}
@@ -347,7 +352,7 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
         choices[name] = CVChoice(spec.kernel, chosen, shrink, scores, chosen is None, None,
                                  spec.start, t_stats=t_stats, windows=int(dist.size))
         if chosen is not None:
-            final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz)))
+            final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz, processes)))
     meter.start("fits on all train bags", len(final_jobs))
     for (name, _), res in zip(final_jobs, meter.count(map_fn(_fit_job,
                                                              [j[1] for j in final_jobs]))):
@@ -371,10 +376,36 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     return choices
 
 
+def _score_job(args: tuple) -> list[tuple[np.ndarray, np.ndarray]]:
+    params_list, runs, kernel, rate_hz = args
+    return [fold_windows(p, runs, kernel, rate_hz) for p in params_list]
+
+
+def _score_folds(models: dict[str, ModelSpec], fold_fits: dict[tuple[str, int, str], FitResult],
+                 eval_folds: Sequence[Sequence[Run]], objectives: Sequence[str], rate_hz: float,
+                 map_fn: MapFn, meter: Progress
+                 ) -> dict[tuple[str, int, str], tuple[np.ndarray, np.ndarray]]:
+    """:func:`fold_windows` of every model's start and shrunk fold fits on its held-out fold,
+    one job per model and fold through ``map_fn`` (in parallel where it is a pool's map);
+    keyed (model, fold, 'start' or 'objective@shrink')."""
+    keys, jobs = [], []
+    for name, spec in models.items():
+        for k in range(len(eval_folds)):
+            labels = ["start"] + [f"{obj}@{s:g}" for obj in objectives for s in SHRINKS]
+            params = [spec.start] + [_shrunk(spec.start, fold_fits[(name, k, obj)], s)
+                                     for obj in objectives for s in SHRINKS]
+            keys.append([(name, k, label) for label in labels])
+            jobs.append((params, eval_folds[k], spec.kernel, rate_hz))
+    out: dict[tuple[str, int, str], tuple[np.ndarray, np.ndarray]] = {}
+    for ks, results in zip(keys, meter.count(map_fn(_score_job, jobs))):
+        out.update(zip(ks, results))
+    return out
+
+
 def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
                    map_fn: MapFn, objective: str, shrink: float = 1.0,
-                   in_sample: bool = False, meter: Optional[Progress] = None
-                   ) -> dict[str, CVChoice]:
+                   in_sample: bool = False, meter: Optional[Progress] = None,
+                   processes: int = 1) -> dict[str, CVChoice]:
     """Too little data to cross-validate, or the user's ``--accept-fit`` (``in_sample``):
     each model fitted on all of it with ``objective`` and shrunk by ``shrink`` towards its
     start, its noise sized on the same data (in-sample), nothing refused (said in the
@@ -382,8 +413,8 @@ def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz
     names = list(models)
     meter = meter if meter is not None else Progress("", enabled=False)
     meter.start("fits on all train bags", len(names))
-    fits = list(meter.count(map_fn(_fit_job, [(list(fit_all), models[n], objective, rate_hz)
-                                              for n in names])))
+    fits = list(meter.count(map_fn(_fit_job, [(list(fit_all), models[n], objective, rate_hz,
+                                               processes) for n in names])))
     out = {}
     for name, fit in zip(names, fits):
         params = _shrunk(models[name].start, fit, shrink)
@@ -482,14 +513,15 @@ def calibrate_bags(datas: Sequence[BagData], base: Parameters,
                    fit: Optional[Sequence[str]] = None, rate_hz: float = 100.0,
                    settle_s: float = 5.0, settings: Optional[NodeSettings] = None,
                    objective: str = "auto", map_fn: MapFn = map,
-                   accept_shrink: Optional[float] = None, meter: Optional[Progress] = None
-                   ) -> tuple[Parameters, dict[str, CVChoice]]:
+                   accept_shrink: Optional[float] = None, meter: Optional[Progress] = None,
+                   jobs: int = 1) -> tuple[Parameters, dict[str, CVChoice]]:
     """What ``calibrate`` fits: the dynamics model (its ``fit`` names) and the configured
     kinematic baseline (the ``kinematic.*`` names), cross-validated over the train bags;
     ``fit`` None: :func:`calibration.default_fit`. ``objective`` 'auto' tries every one of
     :data:`OBJECTIVES` (with ``accept_shrink``, the override of :func:`cross_validate`: the
-    first, ``rates``); ``meter`` counts the work. Returns the parameters with each model's
-    chosen values, and the choices (keyed 'dynamics', 'kinematic')."""
+    first, ``rates``); ``meter`` counts the work; ``jobs``: the processes of ``map_fn``, which
+    the final fits' Jacobians use too. Returns the parameters with each model's chosen values,
+    and the choices (keyed 'dynamics', 'kinematic')."""
     names = list(default_fit(base) if fit is None else fit)
     specs = {kernel: ModelSpec(kernel, base, tuple(n for n in names if model_of(n) == kernel))
              for kernel in ("dynamics", "kinematic")}
@@ -503,7 +535,7 @@ def calibrate_bags(datas: Sequence[BagData], base: Parameters,
         fit_folds, eval_folds, fit_all = prepare_folds(datas, rate_hz, settle_s, settings,
                                                        map_fn, meter)
     choices = cross_validate(fit_folds, eval_folds, fit_all, specs, rate_hz, map_fn,
-                             objectives, accept_shrink, meter)
+                             objectives, accept_shrink, meter, jobs)
     merged = {n: choices[model_of(n)].params.get(n) for n in names}
     return base.replace(merged), choices
 
