@@ -226,6 +226,26 @@
     # is not learnt (diagnostic WARN). Unit: rad/s. Default: 0.1. Range: > 0, <= 1.
     imu_max_bias_radps: 0.1
 
+    # The terrain library: parameter files as `calibrate` writes them, one per terrain (its
+    # `terrain.*`, `kinematic.*` and twist noise; its `vehicle.*` must be the node's); a
+    # terrain is named by its file's stem; empty: the node's own values are the one terrain.
+    # Default: [].
+    # terrain_files: <computed: []>
+
+    # The active terrain of `terrain_files`; the one parameter writable at runtime (the
+    # models switch at the next step, the pose carries on). Default: the first of
+    # `terrain_files`.
+    # terrain: <computed: the first of `terrain_files`>
+
+    # What switches the terrain: `fixed` only the `terrain` parameter; `topic` also the
+    # names on `terrain_topic`; `auto` also the node itself, from the gyro on `imu_topic`
+    # (whatever `heading_source`). Default: fixed. Range: one of fixed, topic, auto.
+    terrain_select: fixed
+
+    # Std_msgs/String topic of terrain names (e.g. a terrain classifier's), with
+    # `terrain_select: topic`. Default: terrain.
+    terrain_topic: terrain
+
     vehicle:
       # Vehicle mass m. Unit: kg. Default: 13000.0. Range: >= 1, <= 1e+06.
       mass_kg: 13000.0

@@ -51,7 +51,7 @@ def _output_file(path: str) -> str:
 
 
 #: argparse attributes that name a command's input files or bags ('bag' is record's output)
-_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input")
+_INPUT_ATTRS = ("bag", "bags", "train", "test", "params", "truth_params", "input", "terrains")
 
 
 #: what ``demo --output DIR`` replaces in DIR, each as a whole
@@ -101,6 +101,101 @@ def _new_bag(path: str) -> None:
         raise CliError(f"{path} exists already (rosbag2 writes a new directory)")
     parent = Path(path).parent
     _output_dir(str(parent) if str(parent) else ".")
+
+
+def _add_terrain_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--terrains", nargs="+", metavar="FILE",
+                   help="a terrain library: parameter files as `calibrate` writes them, one per "
+                        "terrain (named by the file's stem; its vehicle.* must be --params'); "
+                        "the models run on the active one, as the node's terrain_files")
+    p.add_argument("--terrain", metavar="NAME",
+                   help="with --terrains: the (starting) terrain (default: the first)")
+    p.add_argument("--terrain-select", choices=("auto",),
+                   help="with --terrains: the odometry chooses the terrain itself from the "
+                        "bag's gyro (--imu-topic), as the node's terrain_select auto")
+    p.add_argument("--terrain-topic", metavar="TOPIC",
+                   help="with --terrains: switch to the names of this std_msgs/String topic "
+                        "of the bag at their log times, as the node's terrain_select topic")
+
+
+def _terrain_setup(args: argparse.Namespace, params, node_cfg):
+    """(make, node settings) for a replay with --terrains: ``make(cfg)`` a fresh
+    ReplayTerrain for one replay with settings ``cfg``; None without --terrains. Every
+    refusal is one line (CliError)."""
+    import dataclasses
+
+    from ..model.parameters import ParameterError
+    from ..model.terrain_auto import AutoTerrain
+    from ..model.terrains import TerrainSelector, TerrainSwitcher
+    from ..tools.io.bagio import BagError
+    from ..tools.io.terrainfile import load_library, read_terrain_topic
+    from ..tools.metrics.replay import ReplayTerrain
+
+    if not args.terrains:
+        for opt, value in (("--terrain", args.terrain), ("--terrain-select",
+                                                         args.terrain_select),
+                           ("--terrain-topic", args.terrain_topic)):
+            if value:
+                raise CliError(f"{opt} needs --terrains FILE [FILE ...] (the library)")
+        return None
+    if not (args.terrain or args.terrain_select or args.terrain_topic):
+        raise CliError("--terrains needs --terrain NAME, --terrain-select auto or "
+                       "--terrain-topic TOPIC (what chooses the terrain)")
+    if args.terrain_select and args.terrain_topic:
+        raise CliError("--terrain-select auto and --terrain-topic: one of them")
+    if getattr(args, "outage", None) is not None:
+        raise CliError("--terrains with --outage: not supported (give --params the terrain's "
+                       "file instead)")
+    try:
+        library = load_library(args.terrains, params)
+        if args.terrain:
+            library.get(args.terrain)
+    except ParameterError as exc:
+        raise CliError(str(exc)) from None
+    mode = "auto" if args.terrain_select else "topic" if args.terrain_topic else "fixed"
+    node_cfg = dataclasses.replace(node_cfg, terrain_select=mode,
+                                   terrain_files=tuple(str(f) for f in args.terrains),
+                                   terrain=args.terrain)
+    topics: dict[str, list] = {}
+
+    def make(cfg, bag: str):
+        if mode == "topic" and bag not in topics:
+            try:
+                topics[bag] = read_terrain_topic(bag, args.terrain_topic)
+            except BagError as exc:
+                raise CliError(str(exc)) from None
+        sel = TerrainSelector(library, args.terrain, mode)
+        auto = AutoTerrain(library, params, cfg, sel) if mode == "auto" else None
+        return ReplayTerrain(TerrainSwitcher(sel, params, cfg, auto), topics.get(bag, []))
+
+    return make, node_cfg
+
+
+def _replay_with(data, params, node_cfg, make, bag: str = ""):
+    """One replay of ``data`` (read from ``bag``): on the terrain library of ``make``
+    (:func:`_terrain_setup`) when given, else on ``params``; BagError becomes CliError."""
+    from ..tools.io.bagio import BagError
+    from ..tools.metrics.replay import replay
+
+    terrain = make(node_cfg, bag) if make is not None else None
+    run_params, run_cfg = (terrain.switcher.start_values() if terrain is not None
+                           else (params, node_cfg))
+    try:
+        return replay(data, run_params, node_cfg.rate_hz, node_cfg.input_timeout_s,
+                      node_cfg.max_track_speed_mps, run_cfg, terrain)
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _terrain_report(args: argparse.Namespace, data, result, terrain) -> dict:
+    """The JSON keys of a replay on a terrain library: the library, how it was switched and
+    the timeline of the active terrain (seconds from the bag's first sample)."""
+    from ..tools.metrics.replay import timeline_json
+
+    start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    sel = terrain.switcher.selector
+    return {"terrains": {name: str(f) for name, f in zip(sel.library.names, args.terrains)},
+            "terrain_select": sel.mode, "terrain_timeline": timeline_json(result, start)}
 
 
 def _write(path: str, text: str) -> None:
@@ -233,6 +328,8 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
                         "(default /imu/data)")
 
 
+#: most worker processes of evaluate (each holds its bags and a numba runtime)
+MAX_JOBS = 64
 #: longest --settle-s [s]
 MAX_SETTLE_S = 3600.0
 

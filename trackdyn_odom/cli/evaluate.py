@@ -3,18 +3,17 @@ from __future__ import annotations
 
 import argparse
 
-from .common import (MAX_SETTLE_S, PROG, CliError, _accept_shrink, _add_bag_input_args,
-                    _add_objective_arg, _add_params_args, _bounded, _check_held_out, load_params,
-                    _one_line, _output_dir, _output_file, _plots, _read_args, _truth_delay, _write)
+from .common import (MAX_JOBS, MAX_SETTLE_S, PROG, CliError, _accept_shrink,
+                    _add_bag_input_args, _add_objective_arg, _add_params_args, _add_terrain_args,
+                    _bounded, _check_held_out, load_params, _one_line, _output_dir, _output_file,
+                    _plots, _read_args, _read_bag, _replay_with, _terrain_report, _terrain_setup,
+                    _truth_delay, _write)
 
 HELP = "calibrate every model on train bags, compare them on test bags"
 DESCRIPTION = ("Fits the dynamics model, diff_drive_controller's kinematic model (tread and "
                "left/right multipliers) and ICR kinematics on the train bags with the same "
                "residuals, replays each test bag through them and the uncalibrated kinematic "
                "model, and prints one table of held-out errors.")
-
-#: most worker processes of evaluate (each holds its bags and a numba runtime)
-MAX_JOBS = 64
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "of the bag (e.g. 0.5), then withheld; fixed and adaptive models compared "
                         "over the rest")
     _add_objective_arg(parser)
+    _add_terrain_args(parser)
     _add_bag_input_args(parser)
 
 
@@ -65,6 +65,7 @@ def main(args: argparse.Namespace) -> int:
     if args.outage is not None and not 0.0 < args.outage < 1.0:
         raise CliError(f"--outage {args.outage:g}: a fraction of each test bag, in (0, 1)")
     _check_held_out(args.train, args.test)
+    setup = _terrain_setup(args, params, node_cfg)       # refusals before any work
     accept = _accept_shrink(args)
     opts = EvalOptions(accept_shrink=accept, rate_hz=node_cfg.rate_hz, settle_s=args.settle_s,
                        truth_delay_s=_truth_delay(args), dynamics_fit=fit,
@@ -85,8 +86,43 @@ def main(args: argparse.Namespace) -> int:
         rep["plots"] = [str(p) for p in _plots(write_plots, rep, args.plots)]
     out = public(rep)
     print(table(rep))
+    if setup is not None:
+        make, terrain_cfg = setup
+        out["terrain_library"] = _evaluate_terrains(args, params, terrain_cfg, make)
     if args.output:
         _write(args.output, json_text(out) + "\n")
         print(f"wrote {args.output}")
     return 0
+
+
+def _evaluate_terrains(args: argparse.Namespace, params, node_cfg, make) -> dict:
+    """evaluate's rows of the terrain library (calibrated beforehand, not by this run) on
+    each test bag: the models' metrics (and the gyro-aided rows where the bag has a gyro) and
+    the timeline, as ``replay --terrains`` gives them; prints one line per bag and model."""
+    import dataclasses
+
+    from ..tools.metrics.replay import metrics
+
+    out = {}
+    for bag in args.test:
+        data, _ = _read_bag(args, bag, params, node_cfg)
+        if data.truth is None:
+            continue
+        result = _replay_with(data, params, node_cfg, make, bag)
+        row = {"models": metrics(data, result)["models"]}
+        if data.gyro is not None:
+            imu = _replay_with(data, params, dataclasses.replace(node_cfg,
+                                                                 heading_source="imu"),
+                               make, bag)
+            row["models"].update({f"{k}_imu": v for k, v in
+                                  metrics(data, imu)["models"].items()})
+        row.update(_terrain_report(args, data, result, make(node_cfg, bag)))
+        out[bag] = row
+        switches = ", ".join(f"{e['name']} at {e['time_s']:g} s ({e['why']})"
+                             for e in row["terrain_timeline"])
+        for model, m in row["models"].items():
+            print(f"terrain library on {bag}: {model} mean position error "
+                  f"{m['mean_position_error_m']} m ({m['mean_position_error_pct']} % of "
+                  f"distance); terrains: {switches}")
+    return out
 

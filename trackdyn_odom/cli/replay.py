@@ -5,8 +5,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import (PROG, CliError, _add_bag_input_args, _add_params_args, load_params,
-                    _output_dir, _output_file, _plots, _read_bag, _write)
+from .common import (PROG, CliError, _add_bag_input_args, _add_params_args, _add_terrain_args,
+                    load_params, _output_dir, _output_file, _plots, _read_bag, _replay_with,
+                    _terrain_report, _terrain_setup, _write)
 
 HELP = "run both models offline over a bag and evaluate them"
 DESCRIPTION = ("Replay a bag's sprocket speeds through both models with the node's stepping "
@@ -27,12 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "'outage')")
     parser.add_argument("--adapt", action="store_true", help="with --outage: also the adaptive "
                         "models, re-fitted online on the reference before the outage")
+    _add_terrain_args(parser)
     _add_bag_input_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..tools.io.bagio import BagError
-    from ..tools.metrics.replay import input_warnings, replay, report, write_plots
+    from ..tools.metrics.replay import input_warnings, report, write_plots
     from ..tools.io.files import json_text
 
     outage = _outage_span(args)           # before the bag is read and replayed
@@ -41,27 +42,32 @@ def main(args: argparse.Namespace) -> int:
     if args.plots:
         _output_dir(args.plots)
     params, node_cfg = load_params(args)
+    setup = _terrain_setup(args, params, node_cfg)
+    make = None
+    if setup is not None:
+        make, node_cfg = setup
+    if make is not None:
+        make(node_cfg, args.bag)          # the terrain topic read (and refused) first
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    try:
-        result = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                        node_cfg.max_track_speed_mps, node_cfg)
-    except BagError as exc:
-        raise CliError(str(exc)) from None
+    result = _replay_with(data, params, node_cfg, make, args.bag)
     for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
                                node_cfg.input_timeout_s, node_cfg.rate_hz):
+        print(f"{PROG} replay: warning: {line}", file=sys.stderr)
+    for line in result.terrain_warnings or []:
         print(f"{PROG} replay: warning: {line}", file=sys.stderr)
     rep = report(data, result, str(args.params or "bundled sand.yaml"),
                  args.truth_topic if data.truth is not None else None, node_cfg.rate_hz)
     rep.update(delay)
+    if make is not None:
+        rep.update(_terrain_report(args, data, result, make(node_cfg, args.bag)))
     if data.gyro is not None and data.truth is not None and node_cfg.heading_source == "model":
         import dataclasses
 
         from ..tools.metrics.replay import metrics
 
         # the gyro-aided rows: the node's stepping with heading_source imu
-        imu = replay(data, params, node_cfg.rate_hz, node_cfg.input_timeout_s,
-                     node_cfg.max_track_speed_mps,
-                     dataclasses.replace(node_cfg, heading_source="imu"))
+        imu = _replay_with(data, params, dataclasses.replace(node_cfg, heading_source="imu"),
+                           make, args.bag)
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
     if outage is not None:
