@@ -328,7 +328,7 @@ def _add_bag_input_args(p: argparse.ArgumentParser) -> None:
                         "(default /imu/data)")
 
 
-#: most worker processes of evaluate (each holds its bags and a numba runtime)
+#: most worker processes of evaluate and calibrate (each holds its bags and a numba runtime)
 MAX_JOBS = 64
 #: longest --settle-s [s]
 MAX_SETTLE_S = 3600.0

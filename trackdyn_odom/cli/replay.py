@@ -11,8 +11,7 @@ from .common import (PROG, CliError, _add_bag_input_args, _add_params_args, _add
 
 HELP = "run both models offline over a bag and evaluate them"
 DESCRIPTION = ("Replay a bag's sprocket speeds through both models with the node's stepping "
-               "code; "
-               "with ground truth, report the paper's metrics.")
+               "code; with ground truth, report the paper's metrics.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
