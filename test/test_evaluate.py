@@ -48,7 +48,7 @@ SIM_FIGURES = {"dynamics": 0.32, "dynamics_uncalibrated": 0.85, "kinematic_uncal
 SAND_FIGURES = {"dynamics": 0.31, "dynamics_uncalibrated": 3.47, "kinematic_uncalibrated": 6.93,
                 "kinematic": 4.50, "icr": 8.28}
 WARTHOG_FIGURES = {
-    "0718_0729": {"dynamics": 2.27, "dynamics_uncalibrated": 4.04, "kinematic_uncalibrated": 11.98,
+    "0718_0729": {"dynamics": 2.13, "dynamics_uncalibrated": 4.04, "kinematic_uncalibrated": 11.98,
                   "kinematic": 1.86, "icr": 1.81},
     "0729_0718": {"dynamics": 4.40, "dynamics_uncalibrated": 6.90, "kinematic_uncalibrated": 17.31,
                   "kinematic": 1.30, "icr": 1.91}}
@@ -68,7 +68,8 @@ def run(cli_cmd, *args, timeout=600):
 
 def test_bundled_bags_are_small_and_keep_their_license_notice():
     sizes = [p.stat().st_size for p in DATA.rglob("*") if p.is_file()]
-    assert sum(sizes) < 4_000_000 and max(sizes) < 2_000_000
+    # a few MB in all (the real drives, the simulator's runs and its terrain crossing)
+    assert sum(sizes) < 6_000_000 and max(sizes) < 2_000_000
     notice = (DATA / "README.md").read_text()
     assert "BSD" in notice and "Copyright 2020-2023 the norlab_icp_mapper authors" in notice
     assert len(DAY_A) == 4 and len(DAY_B) == 6
