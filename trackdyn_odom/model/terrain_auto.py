@@ -15,8 +15,26 @@ a drive:
   its validity counts as one 3-σ miss per step, not quadratically).
 * **Correlated errors.** A model's error is correlated over ``twist_error_correlation_s`` τ
   (the calibration measures it), so 100 steps per second are not 100 independent samples:
-  each step's log-likelihood ratio is weighted by dt / (2 τ), the share of one independent
-  sample it holds (the same 2 τ σ² the covariance uses for the error's density).
+  each step's log-likelihood ratio is weighted by dt / (2 τ_a), the share of one independent
+  sample it holds (the same 2 τ σ² the covariance uses for the error's density). The τ is the
+  *active* terrain's, for every rival: the threshold below bounds the false switches while
+  the active terrain is the right one, and then the ratio's noise is the active model's error
+  (a rival's residual is that error plus the two models' deterministic difference), correlated
+  over τ_a. A rival's own τ decides how fast a true change shows, not how often a false one
+  does, so it does not slow the evidence: a crossing onto a ground whose model has slow
+  errors is found at its first turn, not seconds into it. The weight and the threshold use
+  the same τ.
+* **Same predictions are no evidence.** A calibration knows its terrain's yaw rate only to
+  within its drive-long scale error s (``twist_scale_error[1]``, the held-out folds' spread).
+  Under "terrain i" the true rate is ω_i (1 + ε_i) with ε_i ~ N(0, s_i²), one ε for the
+  whole drive. Where two terrains' predictions differ by less than
+  :data:`SAME_PREDICTION_Z` × √((s_a ω_a)² + (s_j ω_j)²), the two calibrations predict the
+  same rate at the 95 % level (the level at which the calibration sizes its noise), and
+  the step adds nothing to j's evidence against a. Summing such steps would count one
+  unknown, fully correlated scale error once per 2 τ, and would reward whichever file
+  claims the smaller noise: two calibrations of one ground would switch on the first long
+  drive. Two grounds still show their difference at every change of the driving, where the
+  models part by far more than their scale errors.
 * **The gyro's bias** (what the standstill estimate has not removed) is common to all
   terrains but would shift each ratio by (ω_a − ω_j) b / σ². Each terrain's residual is
   taken about its own running mean over ``imu_bias_time_constant_s`` (the time over which the
@@ -26,7 +44,7 @@ a drive:
   the means have settled; a terrain that is wrong shows as innovations at every change of
   the driving, before its mean can absorb them.
 * **Significance.** CUSUM's false-alarm run length is at least e^h independent samples
-  (Lorden 1971): h = ln(:data:`FALSE_SWITCH_HOURS` h / (2 τ)), one false switch per 10 hours
+  (Lorden 1971): h = ln(:data:`FALSE_SWITCH_HOURS` h / (2 τ_a)), one false switch per 10 hours
   of driving between terrains the models cannot tell apart (9.8 for τ = 1 s).
 * **Hysteresis and dwell.** After a switch every CUSUM restarts from 0 (the new terrain must
   be beaten by a full h again) and no switch comes within :data:`DWELL_S` of the last one.
@@ -52,6 +70,9 @@ FALSE_SWITCH_HOURS = 10.0
 DWELL_S = 5.0
 #: residuals beyond this many σ count linearly (Huber)
 HUBER_K = 3.0
+#: two terrains' yaw rates within this many σ of their combined scale errors are the same
+#: prediction (two-sided 95 %, the coverage `calibrate` sizes the twist noise for)
+SAME_PREDICTION_Z = 1.96
 
 
 def _huber(z: float) -> float:
@@ -102,7 +123,9 @@ class AutoTerrain:
         a = self.names.index(self.selector.active)
         n = len(self._models)
         var, scale_var, mean, ev = self._var, self._scale_var, self._mean, self.evidence
-        weight = [self.dt_s / (2.0 * max(tau, self._tau_s[a])) for tau in self._tau_s]
+        # the false-switch bound is under the active terrain: its error's correlation time
+        weight = self.dt_s / (2.0 * self._tau_s[a])
+        z2 = SAME_PREDICTION_Z * SAME_PREDICTION_Z
         alpha = self._alpha
         used = 0
         for k, fresh in enumerate(ok):
@@ -118,8 +141,12 @@ class AutoTerrain:
                 v = var[i] + scale_var[i] * rates[i][k] * rates[i][k]
                 ll[i] = -_huber(e / math.sqrt(v)) - 0.5 * math.log(v)
             # Page's CUSUM of each terrain's log-likelihood ratio to the active one's
+            wa = rates[a][k]
             for i in range(n):
-                ev[i] = max(0.0, ev[i] + weight[i] * (ll[i] - ll[a]))
+                d = rates[i][k] - wa
+                if d * d <= z2 * (scale_var[i] * rates[i][k] ** 2 + scale_var[a] * wa * wa):
+                    continue        # the same prediction within the calibrations' scale errors
+                ev[i] = max(0.0, ev[i] + weight * (ll[i] - ll[a]))
         if not used:
             return
         ev[a] = 0.0
