@@ -81,7 +81,37 @@ def test_auto_finds_the_crossing_from_the_gyro(cli_cmd, tmp_path):
                       "--terrain-select", "auto")
     names = [(e["name"], e["why"]) for e in rep["terrain_timeline"]]
     assert names == [("slick", "start"), ("grip", "auto")]
-    assert 20.0 <= rep["terrain_timeline"][1]["time_s"] <= 30.0
+    # the drive turns as it crosses: the models part at once by far more than their scale
+    # errors, so the switch comes within the turn's first second, not after seconds of the
+    # wrong terrain's heading error
+    topic = replay_json(cli_cmd, tmp_path, CUT, "--params", VEHICLE, "--terrains", SLICK,
+                        GRIP, "--terrain-topic", "/terrain", name="topic.json")
+    truth = topic["terrain_timeline"][1]["time_s"]
+    assert 0.0 <= rep["terrain_timeline"][1]["time_s"] - truth <= 1.0, (rep, truth)
+
+
+@pytest.mark.heavy
+def test_auto_keeps_one_of_two_calibrations_of_one_ground(cli_cmd, tmp_path):
+    """marmotte's snow calibrated twice (run 1, run 2): the two files' terrain values differ
+    (friction angle, K), their yaw rates do not beyond their scale errors. On held-out
+    run3_part1 the one with the smaller claimed noise fits the gyro better but is twice as
+    bad in position: `auto` from the first stays on it (target: at most 1.03x the fixed
+    terrain)."""
+    mb = DATA / "marmotte_boreal"
+    vehicle = str(REPO / "config" / "marmotte.yaml")
+    snow_a, snow_b = str(tmp_path / "snow_a.yaml"), str(tmp_path / "snow_b.yaml")
+    run(cli_cmd, "calibrate", str(mb / "marmotte_boreal_run1_part1"),
+        str(mb / "marmotte_boreal_run1_part2"), "--params", vehicle, "--output", snow_a)
+    run(cli_cmd, "calibrate", str(mb / "marmotte_boreal_run2_part1"), "--params", vehicle,
+        "--output", snow_b)
+    bag = mb / "marmotte_boreal_run3_part1"
+    lib = ["--params", snow_a, "--terrains", snow_a, snow_b]
+    auto = replay_json(cli_cmd, tmp_path, bag, *lib, "--terrain-select", "auto")
+    fixed = replay_json(cli_cmd, tmp_path, bag, *lib, "--terrain", "snow_a", name="f.json")
+    assert [e["name"] for e in auto["terrain_timeline"]] == ["snow_a"], auto
+    err = {k: r["models"]["dynamics"]["mean_position_error_m"] for k, r in
+           (("auto", auto), ("fixed", fixed))}
+    assert err["auto"] <= 1.03 * err["fixed"], err
 
 
 @pytest.mark.parametrize("args,words", [
