@@ -19,6 +19,7 @@ one core.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,7 @@ from ...model.parameters import NodeSettings, Parameters
 from ..adaptation.adapt import AdaptSettings, outage_report
 from ..fitting.crossval import calibrate_bags
 from ..fitting.latency import resolve_truth_delay, shift_truth
-from ..io.bagio import NS, BagData, read_bag
+from ..io.bagio import NS, BagData, BagError, read_bag
 from ..io.paramfile import load
 from ..io.resources import config_path
 from ..io.splice import splice
@@ -81,7 +82,10 @@ LONG_DRIVES: dict[str, LongDrive] = {
 }
 
 
+@functools.lru_cache(maxsize=None)
 def _read(data_dir: Path, name: str) -> BagData:
+    """One bag of a drive, read once per process (each is a train bag of one drive and a
+    test bag of another)."""
     return read_bag(data_dir / name)
 
 
@@ -149,6 +153,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="comma-separated names of " + ", ".join(LONG_DRIVES))
     args = p.parse_args(argv)
     names = [n.strip() for n in args.drives.split(",") if n.strip()]
+    if not names:
+        print(f"long_drives: --drives {args.drives!r} names no drive (choose from "
+              f"{', '.join(LONG_DRIVES)})", file=sys.stderr)
+        return 2
     unknown = [n for n in names if n not in LONG_DRIVES]
     if unknown:
         print(f"long_drives: unknown drive(s) {', '.join(unknown)}", file=sys.stderr)
@@ -158,15 +166,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if missing:
         print(f"long_drives: {args.data}: no bag {missing[0]}", file=sys.stderr)
         return 2
+    try:
+        # every bag read (and so checked) before any line of the table
+        for b in dict.fromkeys(b for n in names for b in LONG_DRIVES[n].train
+                               + LONG_DRIVES[n].test):
+            _read(args.data, b)
+    except BagError as exc:
+        print(f"long_drives: {exc}", file=sys.stderr)
+        return 2
     print("outage error (mean position error over the outage, the drive's second half) [m];"
           " ratio = adaptive / fixed; acc/fits = updates accepted / decided", flush=True)
     print(HEADER, flush=True)
-    for name in names:
-        drive = LONG_DRIVES[name]
-        params = calibrated(drive, args.data)
-        for lag in LAGS_S:
-            print(format_row(long_drive_row(name, drive_data(drive, args.data, lag), params,
-                                            lag)), flush=True)
+    try:
+        for name in names:
+            drive = LONG_DRIVES[name]
+            params = calibrated(drive, args.data)
+            for lag in LAGS_S:
+                print(format_row(long_drive_row(name, drive_data(drive, args.data, lag), params,
+                                                lag)), flush=True)
+    except BagError as exc:            # a bag that reads but cannot be replayed or spliced
+        print(f"long_drives: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

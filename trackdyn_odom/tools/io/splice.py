@@ -27,7 +27,11 @@ import numpy as np
 
 from .bagio import NS, BagData, BagError, Samples, Truth
 
-__all__ = ["splice"]
+__all__ = ["MAX_GAP_S", "splice"]
+
+#: the longest silence between two spliced drives [s]: one day (the drives of one day are
+#: spliced; a longer gap would also push int64 nanosecond stamps towards their limit)
+MAX_GAP_S = 86400.0
 
 
 def _first_last(data: BagData) -> tuple[int, int]:
@@ -46,19 +50,22 @@ def splice(bags: Sequence[BagData], gap_s: float = 1.0, name: Optional[str] = No
     Parameters
     ----------
     bags : drives of one vehicle and day, each with ground truth (or none of them with it).
-    gap_s : silence between two drives [s], >= 0 (no message in it).
+    gap_s : silence between two drives [s], 0 to :data:`MAX_GAP_S` (no message in it). With
+        a gap of 0 the next drive's first stamp is the last one so far: a stream's sample at
+        a stamp it already holds is dropped, so every stream's stamps stay strictly
+        increasing.
     name : the spliced drive's path in reports (default: the bags' names joined by ``+``).
 
     Returns
     -------
     BagData on the first bag's clock; truth re-anchored so that poses are continuous.
-    Raises BagError (one line) for no bags, a negative gap, or a mix of bags with and without
-    truth or gyro.
+    Raises BagError (one line) for no bags, a gap outside 0 to :data:`MAX_GAP_S`, or a mix
+    of bags with and without truth or gyro.
     """
     if not bags:
         raise BagError("splice: no bags")
-    if not (math.isfinite(gap_s) and gap_s >= 0.0):
-        raise BagError(f"splice: gap {gap_s!r} s: must be >= 0")
+    if not (math.isfinite(gap_s) and 0.0 <= gap_s <= MAX_GAP_S):
+        raise BagError(f"splice: gap {gap_s!r} s: must be >= 0 and <= {MAX_GAP_S:g}")
     with_truth = {b.truth is not None for b in bags}
     with_gyro = {b.gyro is not None for b in bags}
     if len(with_truth) > 1 or len(with_gyro) > 1:
@@ -69,16 +76,23 @@ def splice(bags: Sequence[BagData], gap_s: float = 1.0, name: Optional[str] = No
     end: Optional[int] = None
     pose: Optional[tuple[float, float, float]] = None       # last truth pose so far
     dropped = skipped = 0
+    #: each stream's last stamp so far: a sample at or before it is not added again
+    last_ns: dict[str, int] = {}
+
+    def fresh(key: str, t_ns: np.ndarray) -> np.ndarray:
+        keep = t_ns > last_ns[key] if key in last_ns else np.ones(t_ns.size, dtype=bool)
+        if keep.any():
+            last_ns[key] = int(t_ns[keep][-1])
+        return keep
+
     for b in bags:
         first, last = _first_last(b)
         shift = 0 if end is None else end + gap_ns - first
-        parts["lt"].append(b.left.t_ns + shift)
-        parts["lu"].append(b.left.u_mps)
-        parts["rt"].append(b.right.t_ns + shift)
-        parts["ru"].append(b.right.u_mps)
-        if b.gyro is not None:
-            parts["gt"].append(b.gyro.t_ns + shift)
-            parts["gw"].append(b.gyro.u_mps)
+        for key, stream in (("l", b.left), ("r", b.right), ("g", b.gyro)):
+            if stream is not None:
+                keep = fresh(key, stream.t_ns + shift)
+                parts[key + "t"].append(stream.t_ns[keep] + shift)
+                parts[key + ("w" if key == "g" else "u")].append(stream.u_mps[keep])
         if b.truth is not None:
             tr = b.truth
             yaw = np.unwrap(tr.yaw_rad)
@@ -90,11 +104,12 @@ def splice(bags: Sequence[BagData], gap_s: float = 1.0, name: Optional[str] = No
                 dx, dy = x - x[0], y - y[0]
                 x, y = pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy
                 yaw = yaw + rot
-            parts["tt"].append(tr.t_ns + shift)
-            parts["tx"].append(x)
-            parts["ty"].append(y)
-            parts["tyaw"].append(yaw)
-            parts["tw"].append(tr.yaw_rate_radps())
+            keep = fresh("t", tr.t_ns + shift)
+            parts["tt"].append(tr.t_ns[keep] + shift)
+            parts["tx"].append(x[keep])
+            parts["ty"].append(y[keep])
+            parts["tyaw"].append(yaw[keep])
+            parts["tw"].append(tr.yaw_rate_radps()[keep])
             pose = (float(x[-1]), float(y[-1]), float(yaw[-1]))
             dropped += tr.dropped_jumps
         skipped += b.skipped_messages
