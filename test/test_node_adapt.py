@@ -32,6 +32,9 @@ class Drive:
         self.t_s = 0.0
         self.reference = True
         self.offset_m = (0.0, 0.0)          # added to the reference's position (a datum change)
+        self.scale = 1.0                    # times the reference's position (other units)
+        self.lag_s = 0.0                    # the reference publishes the pose this much later
+        self._poses: list[tuple[float, float, float]] = []
 
     def run(self, seconds: float) -> None:
         h = self.h
@@ -43,11 +46,13 @@ class Drive:
             h.set_clock(int(round(self.t_s * 1e9)))
             if k % 2 == 0:
                 h.send(ul, ur)
-            if self.reference and k % 10 == 0:
-                x, y, th = self.truth.pose
+            self._poses.append(self.truth.pose)
+            lagged = int(round(self.lag_s * 100))
+            if self.reference and k % 10 == 0 and len(self._poses) > lagged:
+                x, y, th = self._poses[-1 - lagged]
                 msg = Odometry()
-                msg.pose.pose.position.x = x + self.offset_m[0]
-                msg.pose.pose.position.y = y + self.offset_m[1]
+                msg.pose.pose.position.x = self.scale * x + self.offset_m[0]
+                msg.pose.pose.position.y = self.scale * y + self.offset_m[1]
                 msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = (
                     math.sin(th / 2), math.cos(th / 2))
                 self.ref.publish(msg)
@@ -190,5 +195,42 @@ def test_a_reference_that_jumps_and_stays_becomes_a_new_frame(context, sand):
         drive.run(1.5)
         level, message = _status(drive, lambda lv, m: "adaptation frozen" in m)
         assert level == DiagnosticStatus.WARN and "no fresh reference" in message
+    finally:
+        h.close()
+
+
+@pytest.mark.parametrize("fault", ["lag 2 s", "scale x2"])
+def test_an_unusable_reference_freezes_the_node_adaptation_with_a_warn(context, sand, fault):
+    """A reference 2 s late was reported as ``reference_lag_s 0.000`` and fitted; one in
+    other units (x2) was fitted too. The worker now finds both unusable: a WARN naming the lag
+    or the ratio, ``reference_lag_s`` the lag found, and no update accepted."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    h = SimHarness(context, {"adapt": True, "adapt_window_s": 20.0, "adapt_period_s": 2.0},
+                   name="refcheck_tester")
+    word = "lags the wheel speeds by 2.0 s" if fault == "lag 2 s" else "ratio "
+    try:
+        drive = Drive(h, sand)
+        if fault == "lag 2 s":
+            drive.lag_s = 2.0
+        else:
+            drive.scale = 2.0
+        adapt = h.node._adapt
+        deadline = time.monotonic() + 240.0          # the worker process starts once
+        while adapt.adapter.fault is None and time.monotonic() < deadline:
+            drive.run(2.0)
+        assert adapt.adapter.fault is not None and word in adapt.adapter.fault
+        level, message = _status(drive, lambda lv, m: word in m)
+        assert level == DiagnosticStatus.WARN and "adaptation frozen" in message
+        values = h.diagnostics_when(lambda d: d.get("adapt_state", "").startswith("frozen"))
+        if fault == "lag 2 s":
+            lag = values["reference_lag_s"]
+            assert float(lag.split()[0]) == pytest.approx(2.0, abs=0.05) and "beyond" in lag
+        else:
+            assert float(values["reference_lag_s"]) < 1.0
+        drive.run(10.0)
+        assert adapt.adapter.accepted == {"dynamics": 0, "kinematic": 0}
+        assert adapt.adapter.rejected == {"dynamics": 0, "kinematic": 0}
+        assert adapt.adapter.pending == {"dynamics": None, "kinematic": None}
     finally:
         h.close()

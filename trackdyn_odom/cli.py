@@ -334,10 +334,13 @@ def _outage(args: argparse.Namespace, span, data, params, node_cfg) -> dict:
     if data.truth is None:
         raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
     try:
-        return outage_report(data, params, node_cfg.rate_hz, AdaptSettings.from_node(node_cfg),
-                             span[0], span[1], args.adapt)
+        out = outage_report(data, params, node_cfg.rate_hz, AdaptSettings.from_node(node_cfg),
+                            span[0], span[1], args.adapt)
     except (ValueError, BagError) as exc:
         raise CliError(str(exc)) from None
+    for line in out.get("adaptation", {}).get("warnings", []):   # the node's WARN, offline
+        print(f"{PROG} replay: warning: {line}", file=sys.stderr)
+    return out
 
 
 def _write(path: str, text: str) -> None:

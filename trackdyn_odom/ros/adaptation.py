@@ -6,8 +6,11 @@ GNSS/INS driver or a lidar localiser; pose in any fixed frame) and keeps the win
 that it shares no DDS threads with the node, and the numba kernels never hold the node's
 GIL): the stepping timer only hands over a window and, when a result is back, switches
 accepted sets in at the next step boundary. A reference older than ``reference_timeout_s``
-freezes the adaptation (no new fits; the values in use stay; a WARN on /diagnostics). A
-reference that jumps and stays is taken as a new frame after
+freezes the adaptation (no new fits; the values in use stay; a WARN on /diagnostics), and
+so does a reference the worker finds unusable (lagging more than ``max_lag_s`` of
+:class:`~trackdyn_odom.tools.adaptation.adapt.AdaptSettings`, or a path longer than any
+calibration explains: other units), until a window is usable again. A reference that jumps
+and stays is taken as a new frame after
 :data:`~trackdyn_odom.tools.adaptation.adapt.NEW_FRAME_REFERENCES` consistent poses (logged).
 With ``adapt_reference: gyro`` the window's reference is the gyro alone (good readings,
 bias-corrected, from the gyro input): adaptation goes on through a GNSS outage and freezes
@@ -144,12 +147,18 @@ class OnlineAdaptation:
     # -- diagnostics, service, shutdown ------------------------------------------------------
     def warnings(self, now_ns: int) -> list[str]:
         """The diagnostics' WARN lines: a frozen adaptation (the user asked for it and it
-        does not run)."""
-        return [f"adaptation frozen: {self.frozen_reason}"] if self.frozen else []
+        does not run): no fresh reference, or a reference the last period could not use (a
+        lag beyond what it measures, a path in other units: the worker's verdict)."""
+        out = [f"adaptation frozen: {self.frozen_reason}"] if self.frozen else []
+        if self.adapter.fault is not None:
+            out.append(self.adapter.fault)
+        return out
 
     def diagnostics(self, now_ns: int) -> dict[str, str]:
-        out = {"adapt_state": f"frozen ({self.frozen_reason})" if self.frozen else "adapting",
-               "adapt_reference": self._cfg.adapt_reference}
+        fault = self.adapter.fault
+        state = f"frozen ({self.frozen_reason})" if self.frozen else \
+            f"frozen ({fault.removeprefix('adaptation frozen: ')})" if fault else "adapting"
+        out = {"adapt_state": state, "adapt_reference": self._cfg.adapt_reference}
         for model in self.adapter.params:
             last = self.adapter.last[model]
             since = self.adapter.last_accept_ns[model]
@@ -166,7 +175,10 @@ class OnlineAdaptation:
         buffer = self.adapter.buffer
         out["reference_rejected"] = str(buffer.rejected_reference)
         if self._cfg.adapt_reference == "pose":
-            out["reference_lag_s"] = f"{self.adapter.lag_s:.3f}"
+            beyond = self.adapter.lag_beyond_s
+            out["reference_lag_s"] = f"{self.adapter.lag_s:.3f}" if beyond is None else \
+                (f"{beyond:.3f} (beyond the {self.adapter.settings.max_lag_s:g} s the "
+                 "adaptation removes: frozen)")
         out["reference_frame_changes"] = str(buffer.frame_changes)
         if buffer.last_frame_change is not None:
             t, jump = buffer.last_frame_change

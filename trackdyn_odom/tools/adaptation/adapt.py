@@ -47,11 +47,13 @@ from ..io.bagio import BagData, BagError, Samples, Truth, teleport
 from ..fitting.calibration import (BOUNDS, DEFAULT_FIT, KINEMATIC_FIT, FitResult, Run, calibrate,
                                    model_at_truth, objective_cost, prepare, run_model, run_rows,
                                    scaled_residuals)
+from ..fitting.latency import GRID_HZ as LAG_GRID_HZ
 from ..fitting.latency import estimate_truth_delay_s, shift_truth
 from ..metrics.replay import path_length
 
 __all__ = ["AdaptSettings", "Adapter", "NEW_FRAME_REFERENCES", "Outcome", "WindowBuffer",
-           "confirm", "outage_replay", "outage_metrics", "outage_report", "parse_outage",
+           "confirm", "distance_ratio", "frozen_warnings", "lag_beyond_s", "outage_replay",
+           "outage_metrics", "outage_report", "parse_outage", "reference_fault",
            "reference_lag_s", "refit", "refit_models", "significance"]
 
 
@@ -86,6 +88,13 @@ class AdaptSettings:
     remove_lag: bool = True
     max_lag_s: float = 1.0
     lag_history: int = 12
+    #: a pose reference's path may be at most this many times the tracks' travel: the largest
+    #: speed multiplier a calibration can take (its fit range); a longer path is no slip but
+    #: a reference in other units, and freezes the adaptation
+    max_distance_ratio: float = BOUNDS["kinematic.left_speed_multiplier"][1]
+    #: the track travel [m] below which that ratio is not judged (position noise lengthens a
+    #: short path: 2 cm of noise at 1 Hz adds about 2 m a minute)
+    min_ratio_travel_m: float = 10.0
     #: the least relative cost drop, on the held-out part and on the later reference, that
     #: counts as better: the harmful walks on long drives were 0.1-5 % steps, a changed
     #: terrain is a 50-90 % drop (set from those, not tuned on a drive; README, long drives)
@@ -126,6 +135,11 @@ class Outcome:
     confirmation: Optional["Outcome"] = None
     #: no fit this period: the last candidate still waits for later reference
     waiting: bool = False
+    #: no fit and no confirmation this period: the reference cannot be used as it is (a lag
+    #: beyond what the adaptation measures, or a path in other units); ``reason`` says why
+    frozen: bool = False
+    #: a lag found beyond ``max_lag_s`` [s] (the adaptation frozen), or None
+    lag_beyond_s: Optional[float] = None
 
 
 #: consistent reference poses in a row, each a jump from the window's reference, after which
@@ -256,15 +270,62 @@ def _fit_names(model: str, params: Parameters, settings: AdaptSettings) -> list[
     return list(settings.kinematic_fit or KINEMATIC_FIT[params.kinematic.model])
 
 
+def _track_travel_m(window: BagData) -> float:
+    """The distance the tracks' mean speed travels over the window [m] (20 Hz, held)."""
+    t = np.arange(window.start_ns, window.end_ns, NS // 20, dtype=np.int64)
+    held = [s.u_mps[np.clip(np.searchsorted(s.t_ns, t, side="right") - 1, 0, None)]
+            for s in (window.left, window.right)]
+    return float(np.sum(np.abs(0.5 * (held[0] + held[1]))) * 0.05)
+
+
+def distance_ratio(window: BagData) -> tuple[float, float]:
+    """(the reference's path over the window, one pose a second [m]; the tracks' travel
+    [m]). One pose a second: at 5-10 Hz the position noise alone lengthens a path by a
+    third (marmotte), at 1 Hz by a few per cent."""
+    truth = window.truth
+    assert truth is not None
+    seconds = np.arange(int(truth.t_ns[0]), int(truth.t_ns[-1]) + 1, NS, dtype=np.int64)
+    k = np.unique(np.clip(np.searchsorted(truth.t_ns, seconds), 0, truth.t_ns.size - 1))
+    return path_length(truth.x_m[k], truth.y_m[k]), _track_travel_m(window)
+
+
+def reference_fault(window: BagData, params: Parameters, rate_hz: float,
+                    settings: AdaptSettings, lag_s: Optional[float]
+                    ) -> tuple[Optional[str], Optional[float]]:
+    """Why a pose reference cannot be used at all, or None, and a lag found beyond
+    ``max_lag_s`` [s] (or None).
+
+    Two faults freeze the adaptation (no fit, no confirmation; said once per period):
+
+    * its path one pose a second is more than ``max_distance_ratio`` times the tracks'
+      travel: slip makes a tracked vehicle go *less* far than its tracks, and no calibration
+      can make it go this much further: a reference in other units (ft, a scaled map);
+    * it lags the wheel speeds by more than ``max_lag_s``, which the adaptation removes: the
+      yaw rate correlates best at a larger lag (:func:`lag_beyond_s`, searched only when the
+      window's estimate ``lag_s`` is undetermined or at its bound).
+    """
+    ref_m, travel_m = distance_ratio(window)
+    if travel_m >= settings.min_ratio_travel_m and \
+            ref_m > settings.max_distance_ratio * travel_m:
+        return (f"reference path {ref_m:.1f} m against {travel_m:.1f} m of track travel: "
+                f"ratio {ref_m / travel_m:.2f}, more than the {settings.max_distance_ratio:g} "
+                "any calibration explains, not a plausible slip (a reference in other "
+                "units?)"), None
+    if settings.remove_lag and (lag_s is None or
+                                lag_s >= settings.max_lag_s - 1.0 / LAG_GRID_HZ):
+        beyond = lag_beyond_s(window, params, rate_hz, settings.max_lag_s)
+        if beyond is not None:
+            return (f"the reference lags the wheel speeds by {beyond:.1f} s, more than the "
+                    f"{settings.max_lag_s:g} s the adaptation measures and removes"), beyond
+    return None, None
+
+
 def _plausible(window: BagData, params: Parameters) -> Optional[str]:
     """Why the window's reference cannot be what these wheel speeds did, or None."""
     truth = window.truth
     assert truth is not None
     ref_m = path_length(truth.x_m, truth.y_m)
-    t = np.arange(window.start_ns, window.end_ns, NS // 20, dtype=np.int64)
-    held = [s.u_mps[np.clip(np.searchsorted(s.t_ns, t, side="right") - 1, 0, None)]
-            for s in (window.left, window.right)]
-    wheel_m = float(np.sum(np.abs(0.5 * (held[0] + held[1]))) * 0.05)
+    wheel_m = _track_travel_m(window)
     if wheel_m < 1.0 and ref_m < 1.0:
         return "the vehicle hardly moved"
     if not (0.4 * wheel_m <= ref_m <= 2.5 * wheel_m + 1.0):
@@ -420,6 +481,38 @@ def reference_lag_s(window: BagData, params: Parameters, rate_hz: float,
     yaw rate does not, so what is left is the reference's latency (plus the model's error in
     that response).
     """
+    with_rate = _with_model_rate(window, params, rate_hz)
+    if with_rate is None:
+        return None
+    return estimate_truth_delay_s(with_rate, max_delay_s=max_lag_s, reference="gyro")
+
+
+def lag_beyond_s(window: BagData, params: Parameters, rate_hz: float,
+                 max_lag_s: float = 1.0) -> Optional[float]:
+    """The reference's lag [s] if it is beyond ``max_lag_s``, else None: the search of
+    :func:`reference_lag_s` over the longest lag one window can show (a quarter of it, which
+    the estimator needs to align four lags of data); None also where the best alignment lies
+    within ``max_lag_s`` or the window cannot tell."""
+    truth = window.truth
+    if truth is None or truth.t_ns.size < 2:
+        return None
+    # the span that holds both the reference and the wheel speeds
+    span_ns = min(int(truth.t_ns[-1]), int(window.left.t_ns[-1]), int(window.right.t_ns[-1])) \
+        - max(int(truth.t_ns[0]), int(window.left.t_ns[0]), int(window.right.t_ns[0]))
+    wide_s = 0.25 * span_ns / NS - 2.0 / LAG_GRID_HZ
+    if wide_s <= max_lag_s:
+        return None
+    with_rate = _with_model_rate(window, params, rate_hz)
+    if with_rate is None:
+        return None
+    lag = estimate_truth_delay_s(with_rate, max_delay_s=wide_s, reference="gyro")
+    return lag if lag is not None and lag > max_lag_s else None
+
+
+def _with_model_rate(window: BagData, params: Parameters, rate_hz: float
+                     ) -> Optional[BagData]:
+    """The window with the dynamics model's yaw rate as its gyro (on the wheel speeds'
+    clock), or None if the window cannot be run."""
     try:
         run = prepare(window, rate_hz, settle_s=0.0)
     except BagError:
@@ -431,8 +524,7 @@ def reference_lag_s(window: BagData, params: Parameters, rate_hz: float,
     # row k is the state after the step that ends at step starts[k] + 1
     t_ns = run.t_start_ns + (run.starts[:-1] + 1) * dt_ns
     model_rate = Samples(t_ns[fresh].astype(np.int64), rows[fresh, 5])
-    return estimate_truth_delay_s(dataclasses.replace(window, gyro=model_rate),
-                                  max_delay_s=max_lag_s, reference="gyro")
+    return dataclasses.replace(window, gyro=model_rate)
 
 
 def confirm(window: BagData, pending: Outcome, current: Parameters, anchor: Parameters,
@@ -499,10 +591,17 @@ def refit_models(window: BagData, params: dict[str, Parameters], rate_hz: float,
     """
     lag: Optional[float] = None
     removed = 0.0
+    # the dynamics model's yaw rate (of the dynamics set; a Parameters holds both)
+    dyn = params.get("dynamics") or next(iter(params.values()), None)
+    if settings.remove_lag and settings.reference == "pose" and dyn is not None:
+        lag = reference_lag_s(window, dyn, rate_hz, settings.max_lag_s)
+    if settings.reference != "gyro" and dyn is not None:
+        fault, beyond = reference_fault(window, dyn, rate_hz, settings,
+                                        lag if settings.reference == "pose" else 0.0)
+        if fault is not None:
+            return {m: Outcome(m, False, f"adaptation frozen: {fault}", p, frozen=True,
+                               lag_beyond_s=beyond) for m, p in params.items()}
     if settings.remove_lag and settings.reference == "pose" and params:
-        # the dynamics model's yaw rate (of the dynamics set; a Parameters holds both)
-        lag = reference_lag_s(window, params.get("dynamics") or next(iter(params.values())),
-                              rate_hz, settings.max_lag_s)
         recent = [*lags_s, lag] if lag is not None else list(lags_s)
         removed = float(np.median(recent)) if recent else 0.0
         window = shift_truth(window, removed)
@@ -548,6 +647,10 @@ class Adapter:
         self.pending: dict[str, Optional[Outcome]] = {m: None for m in models}
         #: the recent windows' estimates of the reference's lag [s]
         self.lags_s: deque = deque(maxlen=max(1, settings.lag_history))
+        #: why the last period could not use the reference (:func:`reference_fault`), or None
+        self.fault: Optional[str] = None
+        #: the lag found beyond ``max_lag_s`` in the last period [s], or None
+        self.lag_beyond_s: Optional[float] = None
 
     def due(self, now_ns: int) -> bool:
         """A fit is due: a period has passed and the window holds enough reference."""
@@ -590,7 +693,17 @@ class Adapter:
 
     def apply(self, outcomes: dict[str, Outcome], now_ns: int) -> None:
         """Take one period's outcomes (:func:`refit_models`): confirmed candidates switch in,
-        new candidates wait, rejections are counted."""
+        new candidates wait, rejections are counted. A frozen period (:func:`reference_fault`)
+        changes nothing but :attr:`fault`; the candidate waiting is dropped (the reference it
+        would be confirmed on is not usable)."""
+        if outcomes:
+            frozen = next((o for o in outcomes.values() if o.frozen), None)
+            self.fault = frozen.reason if frozen is not None else None
+            self.lag_beyond_s = frozen.lag_beyond_s if frozen is not None else None
+            if frozen is not None:
+                for m in outcomes:
+                    self.pending[m] = None
+                return
         lag = next((o.lag_s for o in outcomes.values() if o.lag_s is not None), None)
         if lag is not None:
             self.lags_s.append(lag)
@@ -737,7 +850,8 @@ def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
                         models[m].set_parameters(out.params)
                     log.append({"t_s": round((now - first) / NS, 2), "model": m,
                                 "stage": stage, "accepted": out.accepted,
-                                "pending": out.pending, "reason": out.reason,
+                                "pending": out.pending, "frozen": out.frozen,
+                                "reason": out.reason,
                                 "cost_before": _num(out.cost_before),
                                 "cost_after": _num(out.cost_after),
                                 "lag_removed_s": round(res.lag_removed_s, 3),
@@ -839,10 +953,27 @@ def outage_report(data: BagData, params: Parameters, rate_hz: float, settings: A
         out["adaptation"] = {
             m: {"accepted": sum(1 for e in log if e["model"] == m and e["accepted"]),
                 "rejected": sum(1 for e in log if e["model"] == m and not e["accepted"]
-                                and not e["pending"]),
+                                and not e["pending"] and not e["frozen"]),
+                "frozen": sum(1 for e in log if e["model"] == m and e["frozen"]),
                 "values": next((e["values"] for e in reversed(log)
                                 if e["model"] == m and e["accepted"]), {})}
             for m in ("dynamics", "kinematic", "dynamics_imu")
             if m != "dynamics_imu" or "dynamics_imu_adaptive" in replayed["rows"]}
+        out["adaptation"]["warnings"] = frozen_warnings(log)
         out["adaptation"]["log"] = log
     return out
+
+
+def frozen_warnings(log: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per kind of frozen period in an adaptation log (offline, the node's
+    diagnostics WARN): the first one's reason, when, and how many periods."""
+    periods: dict[tuple[str, float], str] = {}
+    for e in log:
+        if e.get("frozen"):
+            # every model of a period has the same reason; the gyro-only run has its own
+            periods.setdefault((e["model"] == "dynamics_imu", e["t_s"]), e["reason"])
+    kinds: dict[str, list[tuple[float, str]]] = {}
+    for (_, t_s), reason in sorted(periods.items(), key=lambda kv: kv[0][1]):
+        kinds.setdefault("lag" if " lags " in reason else "ratio", []).append((t_s, reason))
+    return [f"{es[0][1]} (first at {es[0][0]:.1f} s, {len(es)} period"
+            f"{'s' if len(es) != 1 else ''})" for es in kinds.values()]
