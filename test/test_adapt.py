@@ -50,8 +50,11 @@ def test_adaptation_follows_a_terrain_change(switch_bag):
     k = [e for e in log if e["accepted"]][-1]["values"]
     assert k["terrain.lateral_shear_ratio"] == pytest.approx(0.8, rel=0.1)
     m = outage_metrics(rep, outage)["models"]
-    assert m["dynamics_adaptive"]["mean_error_m"] < 0.2 * m["dynamics"]["mean_error_m"]
-    assert m["kinematic_adaptive"]["mean_error_m"] < m["kinematic"]["mean_error_m"]
+    # it still pays through the 60 s outage, though the set relaxes back towards the
+    # (now wrong) calibration with the window's 30 s: 0.65x and 0.56x, against 0.2x or less
+    # for the dynamics model without the relaxation
+    assert m["dynamics_adaptive"]["mean_error_m"] < 0.8 * m["dynamics"]["mean_error_m"]
+    assert m["kinematic_adaptive"]["mean_error_m"] < 0.8 * m["kinematic"]["mean_error_m"]
     # no fit after the outage started: the reference is withheld, the values frozen
     assert all(e["t_s"] < 120.0 for e in rep["log"])
 
@@ -395,3 +398,44 @@ def test_default_adaptation_does_no_harm_on_a_long_spliced_drive(name):
         assert row["length_s"] >= 180.0
         for k in ("dynamics", "kinematic"):
             assert row[k]["ratio"] <= 1.05, row
+
+
+def test_without_reference_the_sets_relax_towards_the_calibration(sand):
+    """An accepted set is evidence about the window it was judged on; with no reference it
+    ages: every fitted value goes back towards the calibrated one as exp(-age / window_s),
+    from the last reference on, once a period; the reference back, it goes on from there."""
+    from trackdyn_odom.tools.adaptation.adapt import Outcome
+
+    s = AdaptSettings(window_s=60.0, period_s=5.0)
+    assert s.relax_s == 60.0
+    adapter = Adapter(sand, 100.0, s)
+    name = "terrain.lateral_shear_ratio"
+    cal = sand.get(name)
+    moved = sand.replace({name: cal - 0.3})
+    for k in range(200):                               # 20 s of reference at 10 Hz
+        adapter.buffer.add_reference(k * NS // 10, 0.1 * k, 0.0, 0.0)
+    last = 199 * NS // 10
+    assert adapter.relax(last) == {}                   # nothing accepted: nothing to relax
+    adapter.apply({"dynamics": Outcome("dynamics", True, "accepted", moved)}, last)
+    assert adapter.relax(last + 5 * NS) == {}          # within a period of the reference
+    for age in (10.0, 60.0, 300.0):
+        out = adapter.relax(last + int(age * NS))
+        assert set(out) == {"dynamics"} and adapter.params["dynamics"] is out["dynamics"]
+        assert out["dynamics"].get(name) == pytest.approx(cal - 0.3 * math.exp(-age / 60.0))
+        # only the fitted values move; the kinematic set was never updated
+        assert adapter.params["kinematic"] == sand
+        assert adapter.relax_weight == pytest.approx(math.exp(-age / 60.0))
+    # the reference is back: the relaxed set is where the adaptation goes on from
+    t = last + int(300 * NS)
+    for k in range(20):
+        adapter.buffer.add_reference(t + k * NS // 10, 0.0, 0.0, 0.0)
+    now = t + 19 * NS // 10
+    at = adapter.params["dynamics"].get(name)
+    assert adapter.relax(now) == {} and adapter.relax_weight is None
+    out = adapter.relax(now + int(30 * NS))            # a second outage: from the new value
+    assert out["dynamics"].get(name) == pytest.approx(cal + (at - cal) * math.exp(-0.5))
+    # never relaxing is a setting
+    never = Adapter(sand, 100.0, AdaptSettings(relax_time_s=math.inf))
+    never.buffer.add_reference(0, 0.0, 0.0, 0.0)
+    never.apply({"dynamics": Outcome("dynamics", True, "accepted", moved)}, 0)
+    assert never.relax(600 * NS) == {} and never.params["dynamics"] == moved

@@ -94,11 +94,19 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         while h.node._adapt._future is not None and time.monotonic() < deadline:
             drive.run(0.5)
         counts = (dict(adapter.accepted), dict(adapter.rejected))
-        kappa = adapter.params["dynamics"].terrain.lateral_shear_ratio
         drive.run(15.0)
         assert h.node._adapt.frozen
         assert (dict(adapter.accepted), dict(adapter.rejected)) == counts
-        assert adapter.params["dynamics"].terrain.lateral_shear_ratio == kappa
+        # no new fit, and the set in use relaxes towards the calibrated one (window 30 s)
+        left = adapter.referenced["dynamics"].terrain.lateral_shear_ratio
+        cal = adapter.anchor["dynamics"].terrain.lateral_shear_ratio
+        w = adapter.relax_weight
+        assert w is not None and math.exp(-40.0 / 30.0) < w < math.exp(-15.0 / 30.0), w
+        kappa = adapter.params["dynamics"].terrain.lateral_shear_ratio
+        assert left != cal and kappa == pytest.approx(cal + w * (left - cal))
+        assert h.node.stepper.dynamics.params.terrain.lateral_shear_ratio == kappa
+        values = h.diagnostics_when(lambda d: "adapt_relaxing" in d)
+        assert "of the update left" in values["adapt_relaxing"]
         # ~/save_parameters writes the current set as a complete parameter file
         client = h.tester.create_client(Trigger, "/trackdyn_odom/save_parameters")
         assert client.wait_for_service(timeout_sec=10.0)

@@ -63,6 +63,7 @@ class OnlineAdaptation:
         self._pool: Optional[ProcessPoolExecutor] = None
         self.frozen = True
         self.frozen_reason = "no reference received yet"
+        self._next_relax_ns = 0
         self._frame_changes = 0
         self._uses_pose = cfg.adapt_reference in ("pose", "both")
         self._uses_gyro = cfg.adapt_reference in ("gyro", "both")
@@ -113,6 +114,14 @@ class OnlineAdaptation:
                         target = self._stepper.dynamics if model == "dynamics" \
                             else self._stepper.kinematic
                         target.set_parameters(out.params)
+        if now_ns >= self._next_relax_ns:
+            # without a reference the sets in use relax towards the calibration, once a
+            # period (Adapter.relax, as the offline twin)
+            self._next_relax_ns = now_ns + int(self.adapter.settings.period_s * NS)
+            for model, relaxed in self.adapter.relax(now_ns).items():
+                target = self._stepper.dynamics if model == "dynamics" \
+                    else self._stepper.kinematic
+                target.set_parameters(relaxed)
         timeout_ns = int(self._cfg.reference_timeout_s * NS)
         gyro_timeout_ns = int(self._cfg.imu_timeout_s * NS)
         # a stale reference, or a stale (or bad: refused readings are not fed) gyro, freezes
@@ -172,6 +181,9 @@ class OnlineAdaptation:
             for name, value in self.adapter.params[model].to_flat().items():
                 if name in (last.values if last is not None else {}):
                     out[name] = f"{value:.6g}"
+        if self.adapter.relax_weight is not None:
+            out["adapt_relaxing"] = (f"towards the calibrated sets, "
+                                     f"{self.adapter.relax_weight:.2f} of the update left")
         buffer = self.adapter.buffer
         out["reference_rejected"] = str(buffer.rejected_reference)
         if self._cfg.adapt_reference == "pose":

@@ -95,6 +95,11 @@ class AdaptSettings:
     #: the track travel [m] below which that ratio is not judged (position noise lengthens a
     #: short path: 2 cm of noise at 1 Hz adds about 2 m a minute)
     min_ratio_travel_m: float = 10.0
+    #: the time constant [s] with which, while no reference comes, each set in use relaxes
+    #: back towards the calibrated set (exponentially, from the last reference on; None:
+    #: ``window_s``, the span of reference an accepted set was judged on and so the time over
+    #: which its evidence is recent; ``math.inf``: never)
+    relax_time_s: Optional[float] = None
     #: the least relative cost drop, on the held-out part and on the later reference, that
     #: counts as better: the harmful walks on long drives were 0.1-5 % steps, a changed
     #: terrain is a 50-90 % drop (set from those, not tuned on a drive; README, long drives)
@@ -105,6 +110,11 @@ class AdaptSettings:
         """The settings the node parameters give (the node and the offline twin alike)."""
         return cls(window_s=cfg.adapt_window_s, period_s=cfg.adapt_period_s,
                    max_speed_mps=cfg.max_track_speed_mps, reference=cfg.adapt_reference)
+
+    @property
+    def relax_s(self) -> float:
+        """:attr:`relax_time_s`, its default resolved [s]."""
+        return self.window_s if self.relax_time_s is None else self.relax_time_s
 
     @property
     def fit_objective(self) -> str:
@@ -168,10 +178,26 @@ class WindowBuffer:
         self.frame_changes = 0
         #: (time [ns], jump [m]) of the last new frame taken, or None
         self.last_frame_change: Optional[tuple[int, float]] = None
+        #: the times [ns] of the last pose and the last gyro reading accepted (None: none yet)
+        self.last_pose_ns: Optional[int] = None
+        self.last_gyro_ns: Optional[int] = None
+
+    @property
+    def last_reference_ns(self) -> Optional[int]:
+        """When the reference the fits use last came [ns]: the pose's, the gyro's, or with
+        ``both`` the older of the two; None before any."""
+        if self.reference == "gyro":
+            return self.last_gyro_ns
+        if self.reference == "both":
+            if self.last_pose_ns is None or self.last_gyro_ns is None:
+                return None
+            return min(self.last_pose_ns, self.last_gyro_ns)
+        return self.last_pose_ns
 
     def add_gyro(self, t_ns: int, w_radps: float) -> None:
         if math.isfinite(w_radps) and (not self._gyro or int(t_ns) > self._gyro[-1][0]):
             self._gyro.append((int(t_ns), float(w_radps)))
+            self.last_gyro_ns = int(t_ns)
             self._trim(int(t_ns))
 
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> None:
@@ -212,6 +238,7 @@ class WindowBuffer:
                 self.last_frame_change = (t_ns, jump_m)
         self._jumped.clear()
         self._ref.append(pose)
+        self.last_pose_ns = t_ns
         self._trim(t_ns)
         return True
 
@@ -647,6 +674,11 @@ class Adapter:
         self.pending: dict[str, Optional[Outcome]] = {m: None for m in models}
         #: the recent windows' estimates of the reference's lag [s]
         self.lags_s: deque = deque(maxlen=max(1, settings.lag_history))
+        #: each model's set as the last reference left it: what :meth:`relax` relaxes from
+        self.referenced = dict(self.params)
+        self._relaxing = False
+        #: while relaxing, the weight left on the sets the last reference left (1 -> 0)
+        self.relax_weight: Optional[float] = None
         #: why the last period could not use the reference (:func:`reference_fault`), or None
         self.fault: Optional[str] = None
         #: the lag found beyond ``max_lag_s`` in the last period [s], or None
@@ -691,6 +723,47 @@ class Adapter:
             return only
         return dyn.replace({f"kinematic.{k}": v for k, v in vars(kin.kinematic).items()})
 
+    def relax(self, now_ns: int) -> dict[str, Parameters]:
+        """Without a reference, each set in use relaxes towards the calibrated one: every fitted
+        value is ``cal + (v - cal) * exp(-age / relax_s)``, ``v`` the value the last reference
+        left and ``age`` the time since that reference [s]. An update is evidence about the
+        terrain of the window it was judged on; with no reference that evidence only ages,
+        and the calibration (many drives) is the better guess for what comes (an update that
+        paid for minutes before an outage can harm in it: the README, long drives). Called
+        once a period by the node and the offline twin alike; returns the sets that changed,
+        to be switched in. Within a period of the last reference nothing relaxes; once the
+        reference is back, the relaxed set is where the adaptation goes on from."""
+        last = self.buffer.last_reference_ns
+        if last is None:
+            return {}
+        age_s = (now_ns - last) / NS
+        if age_s <= self.settings.period_s:
+            if self._relaxing:                      # the reference is back: go on from here
+                self.referenced = dict(self.params)
+                self._relaxing = False
+                self.relax_weight = None
+            return {}
+        if not self._relaxing:
+            self.referenced = dict(self.params)
+            self._relaxing = True
+        tau = self.settings.relax_s
+        w = math.exp(-age_s / tau) if tau > 0 else 0.0
+        self.relax_weight = w
+        changed = {}
+        for m, ref in self.referenced.items():
+            cal = self.anchor[m]
+            if ref == cal:
+                continue
+            names = _fit_names(m, cal, self.settings)
+            try:
+                new = cal.replace({n: _value(cal, n) + w * (_value(ref, n) - _value(cal, n))
+                                   for n in names if _value(ref, n) != _value(cal, n)})
+            except ValueError:      # a blend the model cannot represent: the calibration
+                new = cal
+            if new != self.params[m]:
+                self.params[m] = changed[m] = new
+        return changed
+
     def apply(self, outcomes: dict[str, Outcome], now_ns: int) -> None:
         """Take one period's outcomes (:func:`refit_models`): confirmed candidates switch in,
         new candidates wait, rejections are counted. A frozen period (:func:`reference_fault`)
@@ -714,6 +787,8 @@ class Adapter:
                 self.last[m] = o
                 if o.accepted:
                     self.params[m] = o.params
+                    if self._relaxing:             # a fit handed over before the outage
+                        self.referenced[m] = o.params
                     self.accepted[m] += 1
                     self.last_accept_ns[m] = now_ns
                     self.pending[m] = None
@@ -842,6 +917,8 @@ def _adaptive_run(data: BagData, fixed: Parameters, run: Run, rate_hz: float,
                 # a gap, not one per period it spans)
                 t_fit += period_ns * ((now - t_fit) // period_ns + 1)
                 outcomes = {}
+            for m, relaxed in adapter.relax(now).items():
+                models[m].set_parameters(relaxed)
             for m, res in outcomes.items():
                 for stage, out in (("confirm", res.confirmation), ("fit", res)):
                     if out is None or out.waiting:
