@@ -378,10 +378,10 @@ def test_a_candidate_is_switched_in_only_if_later_reference_confirms_it(switch_b
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
     "warthog_0729",
-    # the README's known limit (issue 22, blocked there): one confirmed kinematic update,
-    # 1.07x as read and 1.15x with the lag; about 10 minutes on 2 cores
-    pytest.param("marmotte_run3", marks=pytest.mark.xfail(
-        strict=True, reason="kinematic adaptation harms on marmotte_run3 (README)")),
+    # one confirmed kinematic update that pays before the outage and harmed in it (1.07x as
+    # read, 1.15x with the lag) until the sets relaxed towards the calibration without a
+    # reference: 1.00/1.01x and 0.95/1.04x (doc/adaptation_harm.md); ~20 min on 2 cores
+    "marmotte_run3",
 ])
 def test_default_adaptation_does_no_harm_on_a_long_spliced_drive(name):
     """Issue 22 item 3: a drive of 3.5-7 minutes spliced from one day's bags, calibrated by
