@@ -26,6 +26,7 @@ import sys
 import tempfile
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Optional
 
@@ -190,7 +191,11 @@ def _run_demo(out: Path, work: Path, rate: float, train: Optional[str], test: Op
         warm_up_kernels()          # a cold cache compiles here, and says so, once
     print(f"1/3 calibrating both models on {train_bag.name} ({base_file.name} as the start)...")
     train_data = read_bag(train_bag)
-    fitted, choices = calibrate_bags([train_data], base)       # what `calibrate` does
+    # what `calibrate` does, with its default of one process per core
+    jobs = os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        fitted, choices = calibrate_bags([train_data], base,
+                                         map_fn=pool.map if jobs > 1 else map, jobs=jobs)
     calibrated = work / "calibrated.yaml"
     report = calibration_report([train_data], choices)
     noise = noise_parameters(choices)
