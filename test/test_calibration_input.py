@@ -15,7 +15,7 @@ import pytest
 
 from trackdyn_odom.model.parameters import Parameters
 from trackdyn_odom.tools.fitting.calibration import KINEMATIC_FIT
-from trackdyn_odom.tools.io.bagio import NS, BagWriter, iter_raw, typestore
+from trackdyn_odom.tools.io.bagio import NS, iter_raw
 from trackdyn_odom.tools.simulation.scenario_bags import write_scenario_bag
 from trackdyn_odom.tools.simulation.scenarios import DRIVES
 
@@ -35,19 +35,9 @@ def drive_bag(path: Path, start_s: float, end_s: float, drive: str = "general") 
 def copy_bag(src: Path, dst: Path, edit: Callable[[int, int, object], bool]) -> Path:
     """A copy of a bag with ``edit(k, t_ns, msg)`` applied to its k-th truth message (it may
     change the message; False drops it)."""
-    ts = typestore()
-    k = 0
-    with BagWriter(dst) as w:
-        for topic, msgtype, t, raw in iter_raw(src):
-            if topic == TRUTH_TOPIC:
-                msg = ts.deserialize_cdr(raw, msgtype)
-                keep = edit(k, t, msg)
-                k += 1
-                if not keep:
-                    continue
-                raw = bytes(ts.serialize_cdr(msg, msgtype))
-            w.write_raw(topic, msgtype, t, raw)
-    return dst
+    from test_safeguards import rewrite_topic
+
+    return rewrite_topic(src, dst, TRUTH_TOPIC, edit)
 
 
 def run(cli_cmd: list[str], *args, timeout_s: float = 600.0) -> subprocess.CompletedProcess:

@@ -23,13 +23,20 @@ IMU_TOPIC = "/imu/data"
 def rewrite_gyro(src: Path, dst: Path, edit: Callable[[int, int, object], bool]) -> Path:
     """A copy of a bag with ``edit(k, t_ns, msg)`` applied to its k-th IMU message (it may
     change the message; False drops it)."""
+    return rewrite_topic(src, dst, IMU_TOPIC, edit)
+
+
+def rewrite_topic(src: Path, dst: Path, name: str,
+                  edit: Callable[[int, int, object], bool]) -> Path:
+    """A copy of a bag with ``edit(k, t_ns, msg)`` applied to the k-th message of topic
+    ``name`` (it may change the message; False drops it)."""
     from trackdyn_odom.tools.io.bagio import typestore
 
     ts = typestore()
     k = 0
     with BagWriter(dst) as w:
         for topic, msgtype, t, raw in iter_raw(src):
-            if topic == IMU_TOPIC:
+            if topic == name:
                 msg = ts.deserialize_cdr(raw, msgtype)
                 keep = edit(k, t, msg)
                 k += 1

@@ -50,6 +50,17 @@ class ReplayTerrain:
     messages: list[tuple[int, str]] = field(default_factory=list)
 
 
+def _record(stepper: FixedRateStepper, rows_t: list[Optional[int]],
+            dyn: list[tuple[float, ...]], kin: list[tuple[float, ...]],
+            dyn_cov: list[np.ndarray], kin_cov: list[np.ndarray]) -> None:
+    """One output row of a replay: the stepper's time, both models' states and covariances."""
+    rows_t.append(stepper.time_ns)
+    dyn.append(stepper.state_of("dynamics"))
+    kin.append(stepper.state_of("kinematic"))
+    dyn_cov.append(stepper.dynamics_cov.matrix.copy())
+    kin_cov.append(stepper.kinematic_cov.matrix.copy())
+
+
 def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
            input_timeout_s: float = 0.5, max_track_speed_mps: float = 30.0,
            settings: Optional[NodeSettings] = None,
@@ -84,7 +95,11 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
         query = data.truth.t_ns
     else:
         query = _query_grid(t, NS // 10, int(round(input_timeout_s * NS)))
-    rows_t, dyn, kin, dyn_cov, kin_cov = [], [], [], [], []
+    rows_t: list[Optional[int]] = []
+    dyn: list[tuple[float, ...]] = []
+    kin: list[tuple[float, ...]] = []
+    dyn_cov: list[np.ndarray] = []
+    kin_cov: list[np.ndarray] = []
     j = 0
     steps = stale = 0
     for q in query:
@@ -103,11 +118,7 @@ def replay(data: BagData, params: Parameters, rate_hz: float = 100.0,
         res = stepper.advance_to(int(q))
         steps += res.steps
         stale += res.stale_steps
-        rows_t.append(stepper.time_ns)
-        dyn.append(stepper.state_of("dynamics"))
-        kin.append(stepper.state_of("kinematic"))
-        dyn_cov.append(stepper.dynamics_cov.matrix.copy())
-        kin_cov.append(stepper.kinematic_cov.matrix.copy())
+        _record(stepper, rows_t, dyn, kin, dyn_cov, kin_cov)
     if steps == 0:
         raise BagError(f"{data.path}: no model step had fresh samples of both tracks (each "
                        f"within input_timeout_s = {input_timeout_s:g} s)")
@@ -144,7 +155,11 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
     stops += [(int(q), 2, None) for q in query]
     stops.sort(key=lambda s: (s[0], s[1]))
     warnings: list[str] = []
-    rows_t, dyn, kin, dyn_cov, kin_cov = [], [], [], [], []
+    rows_t: list[Optional[int]] = []
+    dyn: list[tuple[float, ...]] = []
+    kin: list[tuple[float, ...]] = []
+    dyn_cov: list[np.ndarray] = []
+    kin_cov: list[np.ndarray] = []
     j = g = 0
     steps = stale = 0
     for when, kind, payload in stops:
@@ -169,11 +184,7 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
                                 f" s is not in the library ({sel.library.listing()}): ignored")
             switcher.apply(stepper)
         elif kind == 2:
-            rows_t.append(stepper.time_ns)
-            dyn.append(stepper.state_of("dynamics"))
-            kin.append(stepper.state_of("kinematic"))
-            dyn_cov.append(stepper.dynamics_cov.matrix.copy())
-            kin_cov.append(stepper.kinematic_cov.matrix.copy())
+            _record(stepper, rows_t, dyn, kin, dyn_cov, kin_cov)
     if steps == 0:
         raise BagError(f"{data.path}: no model step had fresh samples of both tracks (each "
                        f"within input_timeout_s = {input_timeout_s:g} s)")
