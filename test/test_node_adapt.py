@@ -101,7 +101,9 @@ def test_node_adapts_saves_a_loadable_file_and_freezes_without_reference(context
         left = adapter.referenced["dynamics"].terrain.lateral_shear_ratio
         cal = adapter.anchor["dynamics"].terrain.lateral_shear_ratio
         w = adapter.relax_weight
-        assert w is not None and math.exp(-40.0 / 30.0) < w < math.exp(-15.0 / 30.0), w
+        # at least 3 + 15 s without reference; the relaxation is applied once a period (5 s),
+        # so the weight in use is that of an age of at least 18 - 5 s
+        assert w is not None and math.exp(-40.0 / 30.0) < w <= math.exp(-13.0 / 30.0), w
         kappa = adapter.params["dynamics"].terrain.lateral_shear_ratio
         assert left != cal and kappa == pytest.approx(cal + w * (left - cal))
         assert h.node.stepper.dynamics.params.terrain.lateral_shear_ratio == kappa
