@@ -468,16 +468,18 @@ def test_play_refuses_unknown_topics_and_skips_garbage(cli_cmd, tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_play_and_record_stop_on_a_signal_with_status_0(cli_cmd, tmp_path, sig):
+def test_play_and_record_stop_on_a_signal_with_status_0(cli_cmd, tmp_path, context, sig):
     """Before: a traceback (publisher's context is invalid) and exit 1."""
     bag = write_bag(tmp_path / "long", seconds=60.0, truth=False)
     rec_bag = tmp_path / "recorded"
-    player = subprocess.Popen([*cli_cmd, "play", str(bag)], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE)
     recorder = subprocess.Popen([*cli_cmd, "record", str(rec_bag), "--topics",
                                  "left_sprocket_speed:std_msgs/msg/Float64"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(6.0)
+    # the player starts once the recorder has subscribed; signalled after 5 s of its /clock,
+    # however long the two took to start on a loaded machine
+    player = subprocess.Popen([*cli_cmd, "play", str(bag), "--wait-for", "left_sprocket_speed"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert _clock_ticks(context, 200, timeout_s=120.0) >= 200
     for p in (player, recorder):
         p.send_signal(sig)
     outs = []
@@ -491,6 +493,33 @@ def test_play_and_record_stop_on_a_signal_with_status_0(cli_cmd, tmp_path, sig):
     recorded = sum(1 for _ in iter_raw(rec_bag))
     assert recorded > 50 and f"recorded {recorded} messages" in outs[1]
     assert leftovers(tmp_path) == []
+
+
+def _clock_ticks(context, count: int, timeout_s: float) -> int:
+    """Wait until ``count`` /clock messages have arrived (or ``timeout_s``); how many did."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    node = rclpy.create_node("clock_probe", context=context)
+    got = [0]
+
+    def tick(_msg: Clock) -> None:
+        got[0] += 1
+
+    node.create_subscription(Clock, "/clock", tick,
+                             QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while got[0] < count and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    return got[0]
 
 
 def test_record_of_an_unknown_type_leaves_no_bag(cli_cmd, tmp_path):

@@ -13,6 +13,9 @@ from roshelpers import SimHarness, pose_of
 NS = 1_000_000_000
 YEAR_NS = 365 * 24 * 3600 * NS
 EPOCH_NS = 1_721_335_345_470_057_245          # a real bag's first stamp (2024-07-18)
+#: the longest timer cycle allowed: one that steps through a gap takes seconds (an hour's
+#: 360 000 steps: 3.3 s), one that does not a few ms idle and under 0.1 s at a load of 8
+MAX_CYCLE_S = 0.5
 
 
 def drive_straight(h: SimHarness, t0_s: float, seconds: float, u=(1.0, 1.2), hz=50.0,
@@ -43,9 +46,9 @@ def test_a_year_forward_jump_is_one_stale_interval(harness, reset):
     elapsed = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert 0.0 < h.node.max_cycle_s < 0.05, h.node.max_cycle_s     # measured, and short
+    assert 0.0 < h.node.max_cycle_s < MAX_CYCLE_S, h.node.max_cycle_s   # measured, short
     assert peak < 2_000_000, peak                 # no per-step list or array (was 3.3 GB/100 h)
-    assert elapsed < 1.0
+    assert elapsed < 5.0
     jumped = h.got.odom[-1]
     assert jumped.header.stamp.sec == (2 * NS + YEAR_NS) // NS
     assert h.node.jumps == 1
@@ -61,7 +64,7 @@ def test_a_year_forward_jump_is_one_stale_interval(harness, reset):
     assert len(after) >= 95
     assert stale_messages(after[5:]) == 0
     assert after[-1].pose.pose.position.x > jumped.pose.pose.position.x + 0.8
-    assert h.node.max_cycle_s < 0.05
+    assert h.node.max_cycle_s < MAX_CYCLE_S
 
 
 def test_backward_jump_without_reset_keeps_the_pose(harness):
@@ -89,7 +92,7 @@ def test_samples_before_the_first_clock_then_an_epoch_clock(harness):
     h.settle()
     last = h.got.odom[-1]
     assert last.header.stamp.sec * NS + last.header.stamp.nanosec > EPOCH_NS
-    assert h.node.max_cycle_s < 0.05
+    assert h.node.max_cycle_s < MAX_CYCLE_S
     assert last.twist.twist.linear.x > 0.9 and stale_messages(h.got.odom[-20:]) == 0
 
 
@@ -156,7 +159,7 @@ def test_a_forward_jump_right_after_a_sample_is_a_jump(harness, reset, timeout_s
     h.set_clock(int((2.0 + jump_s) * NS))           # /clock leaps ahead
     h.settle()
     assert h.node.jumps == 1
-    assert h.node.max_cycle_s < 0.05, h.node.max_cycle_s       # no steps in the gap
+    assert h.node.max_cycle_s < MAX_CYCLE_S, h.node.max_cycle_s       # no steps in the gap
     after = pose_of(h.got.odom[-1])
     if reset:
         assert after == (0.0, 0.0, 0.0)

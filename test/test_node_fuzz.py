@@ -133,7 +133,8 @@ def test_random_streams_never_break_the_node(context, seed, joints):
         assert len(h.got.odom) - n0 >= 40, context_text
         bad = [m for m in msgs if not finite(m)]
         assert not bad, context_text
-        assert 0.0 < h.node.max_cycle_s < 0.05, (h.node.max_cycle_s, context_text)
+        # bounded work per cycle: a fuzzed clock that made it step through a gap takes seconds
+        assert 0.0 < h.node.max_cycle_s < 0.5, (h.node.max_cycle_s, context_text)
         assert h.node.stepper.pending_samples < 20_000
     finally:
         h.close()
