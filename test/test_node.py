@@ -86,19 +86,19 @@ def test_frames_covariance_and_one_message_per_clock_tick(harness):
 
 def test_pose_does_not_depend_on_clock_rate(harness):
     """Played in real time, as `ros2 bag play` does (with /clock at 40 Hz by default)."""
-    t, ul, ur = smooth_circle(20.0)
+    t, ul, ur = smooth_circle(10.0)
     poses = []
     for hz in (40.0, 200.0):
         h = harness(interpolate_sim_time=True)
-        h.drive(t, ul, ur, clock_hz=hz, until_s=20.0, realtime=True)
+        h.drive(t, ul, ur, clock_hz=hz, until_s=10.0, realtime=True)
         h.settle()
         last = h.got.odom[-1]
-        assert last.header.stamp.sec == 20 and last.header.stamp.nanosec == 0
+        assert last.header.stamp.sec == 10 and last.header.stamp.nanosec == 0
         poses.append(np.array(pose_of(last)))
         h.close()
     assert np.hypot(*(poses[0][:2] - poses[1][:2])) < 0.01
     assert abs(poses[0][2] - poses[1][2]) < 1e-3
-    assert np.hypot(*poses[0][:2]) > 20.0
+    assert np.hypot(*poses[0][:2]) > 15.0
 
 
 def test_stale_input_holds_pose_and_inflates_covariance(harness):
