@@ -149,11 +149,21 @@
     adapt: false
 
     # Nav_msgs/Odometry position reference (GNSS/INS, lidar localisation; pose in any fixed
-    # frame), with `adapt`. Default: reference/odom.
+    # frame), with `adapt` or `terrain_select: auto`. Default: reference/odom.
     reference_topic: reference/odom
 
-    # An older reference freezes the adaptation. Unit: s. Default: 1.0. Range: > 0, <= 3600.
+    # An older reference freezes the adaptation; with `terrain_select: auto` a longer gap
+    # starts a new window. Unit: s. Default: 1.0. Range: > 0, <= 3600.
     reference_timeout_s: 1.0
+
+    # Variance of the reference's position (each axis), with `terrain_select: auto`: part of
+    # the variance of its motion over a window. Unit: m². Default: 0.0025. Range: > 0, <=
+    # 1e+06.
+    reference_position_variance: 0.0025
+
+    # Variance of the reference's heading, with `terrain_select: auto`: part of the variance
+    # of its motion over a window. Unit: rad². Default: 0.0003. Range: > 0, <= 1e+06.
+    reference_yaw_variance: 0.0003
 
     # Data each online fit sees. Unit: s. Default: 60.0. Range: >= 10, <= 600.
     adapt_window_s: 60.0
@@ -239,7 +249,8 @@
 
     # What switches the terrain: `fixed` only the `terrain` parameter; `topic` also the
     # names on `terrain_topic`; `auto` also the node itself, from the gyro on `imu_topic`
-    # (whatever `heading_source`). Default: fixed. Range: one of fixed, topic, auto.
+    # (whatever `heading_source`) and the motion of the reference on `reference_topic` over
+    # windows. Default: fixed. Range: one of fixed, topic, auto.
     terrain_select: fixed
 
     # Std_msgs/String topic of terrain names (e.g. a terrain classifier's), with

@@ -90,6 +90,70 @@ def test_auto_finds_the_crossing_from_the_gyro(cli_cmd, tmp_path):
     assert 0.0 <= rep["terrain_timeline"][1]["time_s"] - truth <= 1.0, (rep, truth)
 
 
+@pytest.mark.parametrize("outage_s,expect", [(35, [("slick", "start"), ("grip", "auto")]),
+                                              (15, [("slick", "start")])])
+def test_auto_from_the_reference_without_a_gyro_switches_and_holds_in_an_outage(
+        cli_cmd, tmp_path, outage_s, expect):
+    """No gyro (a topic the bag lacks); the truth before --outage is the reference. The
+    ground changes 20 s into the cut: with the reference until 35 s the choice finds it within
+    the first windows on grip; with the reference gone at 15 s nothing gives evidence and the
+    choice holds."""
+    rep = replay_json(cli_cmd, tmp_path, CUT, "--params", VEHICLE, "--terrains", SLICK, GRIP,
+                      "--terrain-select", "auto", "--outage", str(outage_s),
+                      "--imu-topic", "/no_gyro")
+    assert [(e["name"], e["why"]) for e in rep["terrain_timeline"]] == expect, rep
+    assert rep["terrain_reference_until_s"] == outage_s
+    if len(expect) > 1:
+        assert 20.0 <= rep["terrain_timeline"][1]["time_s"] <= 22.0, rep["terrain_timeline"]
+
+
+@pytest.mark.parametrize("fault", ["lag 2 s", "scale x2"])
+def test_an_unusable_reference_gives_the_choice_no_evidence_and_says_why(fault):
+    """The adaptation's checks judge the reference: lagging 2 s (beyond the 1 s they measure
+    and remove) or in other units (twice the path), it gives no evidence; the choice stays on
+    slick through the crossing, and the replay says why."""
+    import dataclasses
+
+    from trackdyn_odom.model.parameters import NodeSettings
+    from trackdyn_odom.model.terrain_auto import AutoTerrain
+    from trackdyn_odom.model.terrains import TerrainSelector, TerrainSwitcher
+    from trackdyn_odom.tools.adaptation.reference import ReferenceCheck
+    from trackdyn_odom.tools.fitting.latency import shift_truth
+    from trackdyn_odom.tools.io.bagio import read_bag
+    from trackdyn_odom.tools.io.paramfile import load
+    from trackdyn_odom.tools.io.terrainfile import load_library
+    from trackdyn_odom.tools.metrics.replay import ReplayTerrain, replay
+
+    params, _ = load(VEHICLE)
+    data = read_bag(CUT, imu_topic=None)
+    tr = data.truth
+    if fault == "scale x2":
+        bad = dataclasses.replace(tr, x_m=2.0 * tr.x_m, y_m=2.0 * tr.y_m)
+    else:
+        bad = shift_truth(data, -2.0).truth
+    library = load_library([SLICK, GRIP], params)
+    cfg = NodeSettings(terrain_files=(SLICK, GRIP), terrain_select="auto")
+
+    def run(truth):
+        sel = TerrainSelector(library, None, "auto")
+        switcher = TerrainSwitcher(sel, params, cfg, AutoTerrain(library, params, cfg, sel))
+        terrain = ReplayTerrain(switcher, reference=(truth.t_ns, truth.x_m, truth.y_m,
+                                                     truth.yaw_rad), check=ReferenceCheck(cfg))
+        run_params, run_cfg = switcher.start_values()
+        return replay(data, run_params, cfg.rate_hz, settings=run_cfg, terrain=terrain), \
+            switcher.auto
+
+    good, _ = run(tr)                      # the same drive with its truth: it switches
+    assert [s.name for s in good.terrain_timeline] == ["slick", "grip"]
+    result, auto = run(bad)
+    assert [s.name for s in result.terrain_timeline] == ["slick"]
+    assert auto.reference_windows == 0 and auto.evidence == [0.0, 0.0]
+    words = "lags the wheel speeds by" if fault == "lag 2 s" else "any calibration explains"
+    assert any("no evidence" in w and words in w for w in result.terrain_warnings), \
+        result.terrain_warnings
+    assert auto.diagnostics()["terrain_reference"].startswith("no evidence: ")
+
+
 @pytest.mark.heavy
 def test_auto_keeps_one_of_two_calibrations_of_one_ground(cli_cmd, tmp_path):
     """marmotte's snow calibrated twice (run 1, run 2): the two files' terrain values differ
@@ -137,4 +201,4 @@ def test_evaluate_takes_the_terrain_options_and_refuses_them_alone(cli_cmd, tmp_
     assert "--terrain needs --terrains" in proc.stderr and "Traceback" not in proc.stderr
     proc = run(cli_cmd, "evaluate", "--train", train, "--test", CUT, "--params", VEHICLE,
                "--terrains", SLICK, GRIP, "--terrain", "grip", "--outage", "0.5", expect=2)
-    assert "not supported" in proc.stderr and "Traceback" not in proc.stderr
+    assert "needs --terrain-select auto" in proc.stderr and "Traceback" not in proc.stderr

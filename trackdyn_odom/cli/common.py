@@ -112,7 +112,8 @@ def _add_terrain_args(p: argparse.ArgumentParser) -> None:
                    help="with --terrains: the (starting) terrain (default: the first)")
     p.add_argument("--terrain-select", choices=("auto",),
                    help="with --terrains: the odometry chooses the terrain itself from the "
-                        "bag's gyro (--imu-topic), as the node's terrain_select auto")
+                        "bag's gyro (--imu-topic) and, with --outage, from the truth before "
+                        "the outage as its reference, as the node's terrain_select auto")
     p.add_argument("--terrain-topic", metavar="TOPIC",
                    help="with --terrains: switch to the names of this std_msgs/String topic "
                         "of the bag at their log times, as the node's terrain_select topic")
@@ -143,9 +144,12 @@ def _terrain_setup(args: argparse.Namespace, params, node_cfg):
                        "--terrain-topic TOPIC (what chooses the terrain)")
     if args.terrain_select and args.terrain_topic:
         raise CliError("--terrain-select auto and --terrain-topic: one of them")
-    if getattr(args, "outage", None) is not None:
-        raise CliError("--terrains with --outage: not supported (give --params the terrain's "
-                       "file instead)")
+    if getattr(args, "adapt", False):
+        raise CliError("--adapt with --terrains: not both (an online fit would replace the "
+                       "library's terrain values)")
+    if getattr(args, "outage", None) is not None and not args.terrain_select:
+        raise CliError("--terrains with --outage needs --terrain-select auto (the truth before "
+                       "the outage is the automatic choice's reference)")
     try:
         library = load_library(args.terrains, params)
         if args.terrain:
@@ -171,13 +175,50 @@ def _terrain_setup(args: argparse.Namespace, params, node_cfg):
     return make, node_cfg
 
 
-def _replay_with(data, params, node_cfg, make, bag: str = ""):
+def _terrain_reference(terrain, data, until_s, cfg) -> None:
+    """With the automatic choice and a reference span (``until_s``: seconds from the bag's
+    first sample, the start of the outage; None: no reference), the bag's truth before it
+    becomes ``terrain``'s reference, judged by the adaptation's checks."""
+    import numpy as np
+
+    from ..tools.adaptation.reference import ReferenceCheck
+    from ..tools.io.bagio import NS
+
+    tr = data.truth
+    if until_s is None or terrain.switcher.auto is None or tr is None:
+        return
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    k = tr.t_ns < first + int(round(until_s * NS))
+    terrain.reference = (tr.t_ns[k], tr.x_m[k], tr.y_m[k], np.asarray(tr.yaw_rad)[k])
+    terrain.check = ReferenceCheck(cfg)
+
+
+def _reference_until_s(args: argparse.Namespace, data) -> Optional[float]:
+    """Where the reference of the automatic choice ends [s from the first sample]: replay's
+    ``--outage START_S[:END_S]`` start, evaluate's ``--outage FRACTION`` of the bag; None
+    without --outage."""
+    outage = getattr(args, "outage", None)
+    if outage is None:
+        return None
+    if isinstance(outage, str):
+        from ..tools.adaptation.adapt import parse_outage
+
+        return parse_outage(outage)[0]
+    first = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    return float(outage) * (data.end_ns - first) / 1e9
+
+
+def _replay_with(data, params, node_cfg, make, bag: str = "",
+                 reference_until_s: Optional[float] = None):
     """One replay of ``data`` (read from ``bag``): on the terrain library of ``make``
-    (:func:`_terrain_setup`) when given, else on ``params``; BagError becomes CliError."""
+    (:func:`_terrain_setup`) when given, else on ``params``; with the automatic choice the
+    truth before ``reference_until_s`` is its reference. BagError becomes CliError."""
     from ..tools.io.bagio import BagError
     from ..tools.metrics.replay import replay
 
     terrain = make(node_cfg, bag) if make is not None else None
+    if terrain is not None:
+        _terrain_reference(terrain, data, reference_until_s, node_cfg)
     run_params, run_cfg = (terrain.switcher.start_values() if terrain is not None
                            else (params, node_cfg))
     try:
@@ -194,8 +235,12 @@ def _terrain_report(args: argparse.Namespace, data, result, terrain) -> dict:
 
     start = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
     sel = terrain.switcher.selector
-    return {"terrains": {name: str(f) for name, f in zip(sel.library.names, args.terrains)},
-            "terrain_select": sel.mode, "terrain_timeline": timeline_json(result, start)}
+    out = {"terrains": {name: str(f) for name, f in zip(sel.library.names, args.terrains)},
+           "terrain_select": sel.mode, "terrain_timeline": timeline_json(result, start)}
+    if sel.mode == "auto":
+        until = _reference_until_s(args, data)
+        out["terrain_reference_until_s"] = None if until is None else round(until, 3)
+    return out
 
 
 def _write(path: str, text: str) -> None:

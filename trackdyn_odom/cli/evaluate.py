@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from .common import (MAX_JOBS, MAX_SETTLE_S, PROG, CliError, _accept_shrink,
                     _add_bag_input_args, _add_objective_arg, _add_params_args, _add_terrain_args,
                     _bounded, _check_held_out, load_params, _one_line, _output_dir, _output_file,
-                    _plots, _read_args, _read_bag, _replay_with, _terrain_report, _terrain_setup,
-                    _truth_delay, _write)
+                    _plots, _read_args, _read_bag, _reference_until_s, _replay_with,
+                    _terrain_report, _terrain_setup, _truth_delay, _write)
 
 HELP = "calibrate every model on train bags, compare them on test bags"
 DESCRIPTION = ("Fits the dynamics model, diff_drive_controller's kinematic model (tread and "
@@ -30,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--outage", type=float, metavar="FRACTION", help="also the GNSS-outage "
                         "protocol per test bag: the truth is the reference for the first FRACTION "
                         "of the bag (e.g. 0.5), then withheld; fixed and adaptive models compared "
-                        "over the rest")
+                        "over the rest; with --terrains --terrain-select auto also the "
+                        "automatic choice's reference")
     _add_objective_arg(parser)
     _add_terrain_args(parser)
     _add_bag_input_args(parser)
@@ -108,12 +110,15 @@ def _evaluate_terrains(args: argparse.Namespace, params, node_cfg, make) -> dict
         data, _ = _read_bag(args, bag, params, node_cfg)
         if data.truth is None:
             continue
-        result = _replay_with(data, params, node_cfg, make, bag)
+        until_s = _reference_until_s(args, data)
+        result = _replay_with(data, params, node_cfg, make, bag, until_s)
         row = {"models": metrics(data, result)["models"]}
+        for line in result.terrain_warnings or []:
+            print(f"{PROG} evaluate: warning: {bag}: {line}", file=sys.stderr)
         if data.gyro is not None:
             imu = _replay_with(data, params, dataclasses.replace(node_cfg,
                                                                  heading_source="imu"),
-                               make, bag)
+                               make, bag, until_s)
             row["models"].update({f"{k}_imu": v for k, v in
                                   metrics(data, imu)["models"].items()})
         row.update(_terrain_report(args, data, result, make(node_cfg, bag)))

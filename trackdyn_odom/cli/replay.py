@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="GNSS-outage protocol: the truth is the reference until START_S "
                              "(seconds from the first sample), then withheld; errors over the "
                              "outage, every model re-anchored on the truth pose at START_S (JSON "
-                             "'outage')")
+                             "'outage'); with --terrains --terrain-select auto the truth before "
+                             "START_S is the automatic choice's reference")
     parser.add_argument("--adapt", action="store_true", help="with --outage: also the adaptive "
                         "models, re-fitted online on the reference before the outage")
     _add_terrain_args(parser)
@@ -48,7 +49,10 @@ def main(args: argparse.Namespace) -> int:
     if make is not None:
         make(node_cfg, args.bag)          # the terrain topic read (and refused) first
     data, delay = _read_bag(args, args.bag, params, node_cfg, progress=True)
-    result = _replay_with(data, params, node_cfg, make, args.bag)
+    if outage is not None and data.truth is None:
+        raise CliError(f"{args.bag}: no ground truth: --outage needs a reference")
+    until_s = outage[0] if outage is not None else None
+    result = _replay_with(data, params, node_cfg, make, args.bag, until_s)
     for line in input_warnings(data, result, node_cfg.max_track_speed_mps,
                                node_cfg.input_timeout_s, node_cfg.rate_hz):
         print(f"{PROG} replay: warning: {line}", file=sys.stderr)
@@ -66,10 +70,11 @@ def main(args: argparse.Namespace) -> int:
 
         # the gyro-aided rows: the node's stepping with heading_source imu
         imu = _replay_with(data, params, dataclasses.replace(node_cfg, heading_source="imu"),
-                           make, args.bag)
+                           make, args.bag, until_s)
         for name, row in metrics(data, imu)["models"].items():
             rep["models"][f"{name}_imu"] = row
-    if outage is not None:
+    if outage is not None and make is None:
+        # with a library the outage is the end of the automatic choice's reference
         rep["outage"] = _outage(args, outage, data, params, node_cfg)
     if args.plots:
         # the legends name the values the models ran with: the parameter file's

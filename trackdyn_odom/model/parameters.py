@@ -448,9 +448,17 @@ class NodeSettings(_Checked):
                      "`reference_topic` (the odometry itself is never moved by the reference)")
     reference_topic: str = _p("reference/odom", "–", "nav_msgs/Odometry position reference "
                               "(GNSS/INS, lidar localisation; pose in any fixed frame), with "
-                              "`adapt`", topic=True)
-    reference_timeout_s: float = _p(1.0, "s", "an older reference freezes the adaptation",
-                                    gt=0.0, le=3600.0)
+                              "`adapt` or `terrain_select: auto`", topic=True)
+    reference_timeout_s: float = _p(1.0, "s", "an older reference freezes the adaptation; "
+                                    "with `terrain_select: auto` a longer gap starts a new "
+                                    "window", gt=0.0, le=3600.0)
+    reference_position_variance: float = _p(
+        0.0025, "m²", "variance of the reference's position (each axis), with "
+        "`terrain_select: auto`: part of the variance of its motion over a window",
+        gt=0.0, le=1.0e6)
+    reference_yaw_variance: float = _p(
+        3.0e-4, "rad²", "variance of the reference's heading, with `terrain_select: auto`: "
+        "part of the variance of its motion over a window", gt=0.0, le=1.0e6)
     adapt_window_s: float = _p(60.0, "s", "data each online fit sees", ge=10.0, le=600.0)
     adapt_period_s: float = _p(5.0, "s", "time between online fits", ge=1.0, le=3600.0)
     adapt_output_path: str = _p("trackdyn_odom_adapted.yaml", "–", "where `~/save_parameters` "
@@ -511,7 +519,8 @@ class NodeSettings(_Checked):
     terrain_select: str = _p("fixed", "–", "what switches the terrain: `fixed` only the "
                              "`terrain` parameter; `topic` also the names on `terrain_topic`; "
                              "`auto` also the node itself, from the gyro on "
-                             "`imu_topic` (whatever `heading_source`)",
+                             "`imu_topic` (whatever `heading_source`) and the motion of the "
+                             "reference on `reference_topic` over windows",
                              choices=("fixed", "topic", "auto"))
     terrain_topic: str = _p("terrain", "–", "std_msgs/String topic of terrain names (e.g. a "
                             "terrain classifier's), with `terrain_select: topic`", topic=True)

@@ -44,10 +44,15 @@ class ReplayResult:
 @dataclass
 class ReplayTerrain:
     """A terrain library in a replay: what switches (``switcher``, with ``auto`` the automatic
-    choice) and the terrain topic's messages (log time ns, name) in time order."""
+    choice) and the terrain topic's messages (log time ns, name) in time order. With
+    ``auto``, ``reference`` is a pose reference (t_ns, x_m, y_m, yaw_rad arrays, time order:
+    the truth before ``--outage``), fed as the node's ``reference_topic``, and ``check`` the
+    adaptation's checks of it (:class:`~..adaptation.reference.ReferenceCheck`)."""
 
     switcher: TerrainSwitcher
     messages: list[tuple[int, str]] = field(default_factory=list)
+    reference: Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = None
+    check: Optional[Any] = None
 
 
 def _record(stepper: FixedRateStepper, rows_t: list[Optional[int]],
@@ -133,7 +138,8 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
                     max_track_speed_mps: float, settings: Optional[NodeSettings],
                     terrain: ReplayTerrain) -> ReplayResult:
     """:func:`replay` with a terrain library: the same feeding, with stops at the terrain
-    messages and (with the automatic choice) at every publish-timer period."""
+    messages, (with the automatic choice) at every publish-timer period and at every
+    reference pose, which reaches the choice after the steps up to it, as in the node."""
     cfg = settings if settings is not None else NodeSettings()
     stepper = FixedRateStepper(params, rate_hz, input_timeout_s, cfg)
     switcher = terrain.switcher
@@ -153,6 +159,10 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
         period = int(round(NS / cfg.publish_hz))
         stops += [(int(x), 1, None) for x in range(int(t[0]), int(t[-1]) + period, period)]
     stops += [(int(q), 2, None) for q in query]
+    auto, check = switcher.auto, terrain.check
+    ref = terrain.reference if auto is not None else None
+    if ref is not None:
+        stops += [(int(ref[0][k]), 3, k) for k in range(ref[0].size)]
     stops.sort(key=lambda s: (s[0], s[1]))
     warnings: list[str] = []
     rows_t: list[Optional[int]] = []
@@ -171,6 +181,8 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
                 res = stepper.advance_to(int(t[j]))
                 steps, stale = steps + res.steps, stale + res.stale_steps
             stepper.add_sample(int(t[j]), int(side[j]), float(u[j]))
+            if check is not None:
+                check.add_sample(int(t[j]), int(side[j]), float(u[j]))
             j += 1
         while g < g_t.size and g_t[g] <= when:
             stepper.add_gyro(int(g_t[g]), float(g_w[g]))
@@ -178,6 +190,20 @@ def _replay_terrain(data: BagData, params: Parameters, rate_hz: float, input_tim
         switcher.apply(stepper)                 # a request of the last period, at its boundary
         res = stepper.advance_to(when)
         steps, stale = steps + res.steps, stale + res.stale_steps
+        if auto is not None and stepper.time_ns is not None:
+            auto.mark(stepper.time_ns)
+        if kind == 3 and ref is not None and auto is not None:
+            k = int(payload)
+            pose = (float(ref[1][k]), float(ref[2][k]), float(ref[3][k]))
+            if check is None or check.add_reference(when, *pose):
+                auto.observe_reference(when, *pose)
+        elif kind == 1 and check is not None and auto is not None and \
+                check.check(when, switcher.start_values()[0]):
+            if check.fault is not None and check.fault != auto.reference_fault:
+                # the node's diagnostics line, offline
+                warnings.append(f"the reference gives the automatic terrain choice no "
+                                f"evidence from {(when - int(t[0])) / NS:.3f} s: {check.fault}")
+            auto.reference_verdict(check.fault, check.lag_s)
         if kind == 0:
             if sel.on_message(str(payload)) == "unknown":
                 warnings.append(f"terrain {str(payload)[:80]!r} at {(when - int(t[0])) / NS:.3f}"
