@@ -242,3 +242,54 @@ def test_auto_finds_the_crossing_in_the_node_from_the_gyro_pose_continuous(harne
     vals = h.diagnostics_when(lambda v: v.get("terrain") == "grip")
     assert {"terrain_evidence_slick", "terrain_evidence_grip",
             "terrain_evidence_threshold"} <= set(vals)
+
+
+@pytest.mark.parametrize("reference", ["truth", "scale x2"])
+def test_auto_takes_the_reference_topic_in_the_node_and_refuses_an_unusable_one(harness,
+                                                                               reference):
+    """No gyro: the bag's truth published on reference_topic (nav_msgs/Odometry, as the
+    adaptation takes it, without ``adapt``) switches the node on the crossing; the same
+    truth in other units (twice the path) is judged unusable by the adaptation's checks and
+    gives no evidence: the choice holds and /diagnostics says why."""
+    from nav_msgs.msg import Odometry
+
+    slick, grip = str(REPO / "config" / "slick.yaml"), str(REPO / "config" / "grip.yaml")
+    h = harness(terrain_files=[slick, grip], terrain_select="auto", **vehicle_overrides())
+    ref = h.tester.create_publisher(Odometry, "reference/odom", 10)
+    h.wait_for(lambda: ref.get_subscription_count() > 0, what="reference discovery")
+    data = read_bag(CUT)
+    t0 = min(int(data.left.t_ns[0]), int(data.right.t_ns[0]))
+    end_ns = 24 * NS                       # the ground changes 20 s into the cut
+    scale = 2.0 if reference == "scale x2" else 1.0
+    events = [(int(t - t0), 0, (float(ul), float(ur))) for t, ul, ur in
+              zip(data.left.t_ns, data.left.u_mps, data.right.u_mps) if t - t0 < end_ns]
+    tr = data.truth
+    events += [(int(t - t0), 1, (scale * x, scale * y, yaw))
+               for t, x, y, yaw in zip(tr.t_ns, tr.x_m, tr.y_m, tr.yaw_rad) if t - t0 < end_ns]
+    terrain = h.node.terrain
+    for t_ns, kind, value in sorted(events):
+        h.set_clock(t_ns + 10_000_000)
+        if kind == 0:
+            h.send(*value)
+            continue
+        n = terrain.references
+        msg = Odometry()
+        msg.pose.pose.position.x, msg.pose.pose.position.y = value[0], value[1]
+        msg.pose.pose.orientation.z = math.sin(0.5 * value[2])
+        msg.pose.pose.orientation.w = math.cos(0.5 * value[2])
+        ref.publish(msg)
+        h.spin_until(lambda: terrain.references > n, what="reference")
+    h.set_clock(end_ns + 20_000_000)
+    h.settle()
+    timeline = h.node.terrain.selector.timeline
+    if reference == "truth":
+        assert [(s.name, s.why) for s in timeline] == [("slick", "start"), ("grip", "auto")]
+        assert 20.0 <= timeline[1].t_ns / NS <= 22.0
+        vals = h.diagnostics_when(lambda v: v.get("terrain") == "grip")
+        assert vals["terrain_reference"].startswith("usable"), vals
+    else:
+        assert [s.name for s in timeline] == ["slick"]
+        vals = h.diagnostics_when(lambda v: "any calibration explains" in
+                                  v.get("terrain_reference", ""))
+        assert vals["terrain_reference"].startswith("no evidence: reference path"), vals
+        assert vals["terrain_evidence_grip"] == "0.00"

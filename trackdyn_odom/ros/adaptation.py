@@ -38,10 +38,10 @@ from ..tools.adaptation.adapt import (NEW_FRAME_REFERENCES, AdaptSettings, Adapt
 from ..tools.io.bagio import quaternion_yaw
 from ..tools.io.paramfile import write_parameter_file
 
-__all__ = ["OnlineAdaptation"]
+__all__ = ["OnlineAdaptation", "reference_yaw"]
 
 
-def _yaw(q) -> float:
+def reference_yaw(q) -> float:
     """The reference's yaw, by the bag reader's rule (normalised; a zero quaternion gives
     NaN, which the window rejects)."""
     return float(quaternion_yaw(np.array([[q.x, q.y, q.z, q.w]], dtype=float))[0][0])
@@ -87,7 +87,7 @@ class OnlineAdaptation:
         t_ns = self._now_ns()      # the samples' clock: a reference's own stamps may differ
         p = msg.pose.pose
         buffer = self.adapter.buffer
-        if buffer.add_reference(t_ns, p.position.x, p.position.y, _yaw(p.orientation)):
+        if buffer.add_reference(t_ns, p.position.x, p.position.y, reference_yaw(p.orientation)):
             self._last_ref_ns = t_ns
         if buffer.frame_changes != self._frame_changes and buffer.last_frame_change:
             self._frame_changes = buffer.frame_changes

@@ -75,6 +75,9 @@ class OdometryNode(Node):
         if cfg.adapt:
             self._adapt = OnlineAdaptation(self, self.params, cfg, self.stepper,
                                            self.clock.now_ns)
+        lib, sel = library if library is not None else (None, None)
+        self.terrain = NodeTerrain(self, base_params, cfg, self.stepper, lib, sel,
+                                   now_ns=self.clock.now_ns)
         self.stats = InputStats(self.get_logger())
         self.inputs: list[NodeInput] = [self._track_speed_input()]
         if cfg.heading_source == "imu" or cfg.terrain_select == "auto":
@@ -82,8 +85,6 @@ class OdometryNode(Node):
                                         self._adapt.on_gyro if self._adapt else None))
         self._gyro_used = False
         self.outputs = OdometryOutputs(self, run_cfg)
-        self.terrain = NodeTerrain(self, base_params, cfg, self.stepper,
-                                   *(library if library is not None else (None, None)))
         self.cycle = CycleStats()
         self.health = Diagnostics(self, cfg, self._health_tasks())
         self._warn_unused_qos_overrides(given)
@@ -170,7 +171,8 @@ class OdometryNode(Node):
         sink = TrackSpeedSink(self.stepper, self.clock, self.stats,
                               (cfg.left_sign * scale, cfg.right_sign * scale),
                               cfg.max_track_speed_mps,
-                              self._adapt.on_sample if self._adapt is not None else None)
+                              self._adapt.on_sample if self._adapt is not None
+                              else self.terrain.on_sample)
         return track_speed_input(self, cfg, sink, self.clock, self.stats, radius,
                                  self.stepper.input_timeout_ns)
 
@@ -228,6 +230,7 @@ class OdometryNode(Node):
             entry = self.terrain.selector.entry          # type: ignore[union-attr]
             self.outputs.set_twist_noise(entry.settings(self.cfg))
         res = self._advance(now)
+        self.terrain.after_steps(now)
         if res.steps:
             self.cycle.stepped(res.steps, time.perf_counter() - t_start)
         self._log_changes(now, res)

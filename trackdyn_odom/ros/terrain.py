@@ -10,7 +10,13 @@
 * ``terrain_select: topic``: std_msgs/String names on ``terrain_topic`` switch it; an unknown
   name is a WARN once per name and is ignored.
 * ``terrain_select: auto``: :class:`~trackdyn_odom.model.terrain_auto.AutoTerrain` compares
-  every terrain's model with the gyro and asks for a switch (the same code as the replay's).
+  every terrain's model with the gyro and with the motion of the reference on
+  ``reference_topic`` (nav_msgs/Odometry, as the adaptation takes it; subscribed without
+  ``adapt``) over windows, and asks for a switch (the same code as the replay's). The
+  reference is judged by the adaptation's checks
+  (:class:`~trackdyn_odom.tools.adaptation.reference.ReferenceCheck`, run on the stepping
+  timer once an ``adapt_period_s``): one judged unusable gives no evidence, with a WARN line
+  and ``terrain_reference`` on /diagnostics saying why.
 
 Which terrain is active and the switches themselves are the pure
 :class:`~trackdyn_odom.model.terrains.TerrainSelector` and
@@ -18,22 +24,29 @@ Which terrain is active and the switches themselves are the pure
 """
 from __future__ import annotations
 
-from typing import Optional
+from collections import deque
+from typing import Callable, Optional
 
+from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from std_msgs.msg import String
 
 from ..model.parameters import NodeSettings, ParameterError, Parameters
 from ..model.stepping import NS, FixedRateStepper
 from ..model.terrain_auto import AutoTerrain
 from ..model.terrains import Switch, TerrainLibrary, TerrainSelector, TerrainSwitcher
+from ..tools.adaptation.reference import ReferenceCheck
 from ..tools.io.terrainfile import load_library
+from .adaptation import reference_yaw
 from .health import HealthTask, Report
 from .inputs import input_qos
 
 #: ROS-defined parameters rclpy declares writable; refused here like every other one
+#: reference poses waiting for the stepping timer, at most (a flood is bounded)
+MAX_QUEUED_REFERENCES = 1000
 RUNTIME_REFUSED = {"use_sim_time": "use_sim_time is read-only at runtime: set it at start-up "
                    "(switching the clock under a running node would reset its pose)"}
 
@@ -54,7 +67,9 @@ class NodeTerrain:
 
     def __init__(self, node: Node, params: Parameters, cfg: NodeSettings,
                  stepper: FixedRateStepper, library: Optional[TerrainLibrary],
-                 selector: Optional[TerrainSelector]) -> None:
+                 selector: Optional[TerrainSelector],
+                 now_ns: Optional[Callable[[], int]] = None) -> None:
+        """``now_ns``: the samples' clock, which stamps the reference poses on arrival."""
         self._node = node
         self._log = node.get_logger()
         self._base_params = params
@@ -65,6 +80,11 @@ class NodeTerrain:
         self.auto: Optional[AutoTerrain] = None
         self._own_set = False
         self._switcher: Optional[TerrainSwitcher] = None
+        self._check: Optional[ReferenceCheck] = None
+        self._now_ns: Callable[[], int] = lambda: 0
+        self._refs: deque = deque(maxlen=MAX_QUEUED_REFERENCES)
+        self.references = 0              # reference poses taken
+        self.last_reference_ns: Optional[int] = None
         if selector is not None and library is not None:
             if cfg.terrain_select == "topic":
                 node.create_subscription(String, cfg.terrain_topic, self._on_topic,
@@ -72,6 +92,12 @@ class NodeTerrain:
             if cfg.terrain_select == "auto":
                 self.auto = AutoTerrain(library, params, cfg, selector)
                 stepper.observer = self.auto.observe
+                if now_ns is not None:
+                    self._check = ReferenceCheck(cfg)
+                    self._now_ns = now_ns
+                    node.create_subscription(Odometry, cfg.reference_topic, self._on_reference,
+                                             10, qos_overriding_options=QoSOverridingOptions
+                                             .with_default_policies())
             self._switcher = TerrainSwitcher(selector, params, cfg, self.auto)
 
     def accept_runtime_changes(self) -> None:
@@ -87,8 +113,8 @@ class NodeTerrain:
         if self.selector is None or self.library is None:
             return ""
         how = {"fixed": "the terrain parameter", "topic": f"the terrain parameter and "
-               f"{self._base_cfg.terrain_topic}", "auto": "the terrain parameter and the gyro "
-               "(auto)"}[self.selector.mode]
+               f"{self._base_cfg.terrain_topic}", "auto": "the terrain parameter, the gyro and "
+               f"the reference on {self._base_cfg.reference_topic} (auto)"}[self.selector.mode]
         return (f"terrain {self.selector.active} of {len(self.library)} ("
                 f"{self.library.listing()}), switched by {how}")
 
@@ -128,6 +154,42 @@ class NodeTerrain:
             self._log.warning(f"terrain {msg.data[:80]!r} on {self._base_cfg.terrain_topic} is "
                               f"not in the library ({self.selector.library.listing()}): "
                               "ignored (said once per name)")
+
+    @property
+    def on_sample(self) -> Optional[Callable[[int, int, float], None]]:
+        """Where the track-speed samples go besides the stepper (the reference checks'
+        window), or None."""
+        return self._check.add_sample if self._check is not None else None
+
+    def _on_reference(self, msg: Odometry) -> None:
+        assert self._check is not None
+        t_ns = self._now_ns()      # the samples' clock: a reference's own stamps may differ
+        p = msg.pose.pose
+        x, y, yaw = p.position.x, p.position.y, reference_yaw(p.orientation)
+        if self._check.add_reference(t_ns, x, y, yaw):
+            self._refs.append((t_ns, x, y, yaw))
+            self.references += 1
+            self.last_reference_ns = t_ns
+
+    def after_steps(self, now_ns: int) -> None:
+        """After the stepping timer's advance: the models' poses for the reference's windows,
+        the reference poses that came since, and (once a period) the reference's checks."""
+        auto = self.auto
+        if auto is None:
+            return
+        t_ns = self._stepper.time_ns
+        if t_ns is not None:
+            auto.mark(t_ns)
+        while self._refs:
+            auto.observe_reference(*self._refs.popleft())
+        check, switcher = self._check, self._switcher
+        if check is None or switcher is None or \
+                not check.check(now_ns, switcher.start_values()[0]):
+            return
+        if check.fault is not None and check.fault != auto.reference_fault:
+            self._log.warning(f"the reference on {self._base_cfg.reference_topic} gives the "
+                              f"automatic terrain choice no evidence: {check.fault}")
+        auto.reference_verdict(check.fault, check.lag_s)
 
     def _set_own_parameter(self, name: str) -> None:
         """The ``terrain`` parameter says the active terrain (after a topic or auto switch)."""
@@ -177,3 +239,7 @@ class TerrainTask(HealthTask):
         auto = self._terrain.auto
         if auto is not None:
             report.values.update(auto.diagnostics())
+            last = self._terrain.last_reference_ns
+            report.values["terrain_references"] = str(self._terrain.references)
+            report.values["terrain_reference_age_s"] = "never" if last is None else \
+                f"{(report.now_ns - last) / NS:.1f}"
