@@ -178,3 +178,42 @@ def test_a_hostile_terrain_topic_is_remembered_in_bounded_memory(two):
     assert len(sel._unknown_seen) == MAX_UNKNOWN_NAMES
     assert max(len(n) for n in sel._unknown_seen) <= MAX_NAME_CHARS
     assert sel.active == "slick" and sel.pending is None
+
+
+@pytest.mark.parametrize("verdict", [None, "the reference lags the wheel speeds by 2.0 s"])
+def test_auto_scores_the_references_motion_over_windows_and_a_refused_one_gives_nothing(
+        two, verdict):
+    """No gyro; the reference is the grip model's own pose (what a grip ground does) while
+    the library starts on slick, turning: each 2 τ window's motion is the evidence, and the
+    choice asks for grip. A reference the checks refused gives no window and no evidence."""
+    from trackdyn_odom.model.models import DynamicsModel
+    from trackdyn_odom.model.terrain_auto import AutoTerrain, integrated_noise
+
+    base, _ = load(VEHICLE)
+    lib = load_library(two, base)
+    cfg = NodeSettings(terrain_files=tuple(map(str, two)), terrain_select="auto")
+    sel = TerrainSelector(lib, None, "auto")
+    auto = AutoTerrain(lib, base, cfg, sel)
+    auto.reference_verdict(verdict, 0.0)
+    ground = DynamicsModel(lib.get("grip").parameters(base), cfg.rate_hz)
+    dt_ns = int(NS / cfg.rate_hz)
+    for k in range(int(20 * cfg.rate_hz)):
+        ul, ur = np.array([0.6]), np.array([1.2 if (k // 300) % 2 else 0.9])
+        auto.observe(ul, ur, None, None)
+        ground.run_trusted(ul, ur)
+        t_ns = (k + 1) * dt_ns
+        auto.mark(t_ns)
+        if k % 5 == 4:                                   # a 20 Hz reference
+            auto.observe_reference(t_ns, *ground.pose)
+        if sel.pending is not None:
+            break
+    if verdict is None:
+        assert sel.pending == ("grip", "auto") and auto.reference_windows >= 1
+        assert auto.diagnostics()["terrain_reference_window_s"] == "2.00"   # 2 τ, τ = 1 s
+    else:
+        assert sel.pending is None and auto.reference_windows == 0
+        assert auto.evidence == [0.0, 0.0]
+        assert auto.diagnostics()["terrain_reference"] == f"no evidence: {verdict}"
+    # the integrated correlated noise tends to 2 τ σ² W for W >> τ
+    assert integrated_noise(0.01, 1.0, 1000.0) == pytest.approx(2 * 1.0 * 0.01 * 1000.0,
+                                                               rel=2e-3)

@@ -71,10 +71,12 @@ boundaries by :meth:`AutoTerrain.mark`, and read at the reference's time less it
   variance σ², integrates over W to 2 σ² τ_i (W − τ_i (1 − e^(−W/τ_i))) (≈ 2 τ σ² W for
   W ≫ τ) for v_x → dx, v_y → dy and ω → dθ; the heading error's share of dy (a heading error
   growing over the window, along the path L) adds L² var(dθ) / 3 to dy, with the covariance
-  L var(dθ) / 2 between dy and dθ. Its drive-long scale error adds (s_v dx)², (s_v dy)²,
-  (s_ω dθ)². The reference's own noise (``reference_position_variance``,
-  ``reference_yaw_variance``, at both ends) adds 2 σ_p² to dx and dy, 2 σ_ψ² to dθ, and its
-  start heading's error turns the displacement: |d|² σ_ψ² on dy.
+  L var(dθ) / 2 between dy and dθ. Its drive-long scale errors add, each fully correlated
+  over the components, s_v (dx, dy, 0) (the speed's) and s_ω (0, dx dθ / 2, dθ) (the yaw
+  rate's, which turns the path by a heading error growing over the window). The reference's
+  own noise (``reference_position_variance``, ``reference_yaw_variance``, at both ends) adds
+  2 σ_p² to dx and dy, 2 σ_ψ² to dθ, and its start heading's error turns the displacement:
+  |d|² σ_ψ² on dy.
 * **Same predictions are no evidence**, per component as for the gyro: a component counts for
   rival j only where j's and the active terrain's predictions differ by more than
   :data:`SAME_PREDICTION_Z` × their combined scale errors; the likelihood is the Gaussian of the
@@ -124,11 +126,11 @@ def _huber(z: float) -> float:
     return 0.5 * z * z if a <= HUBER_K else HUBER_K * a - 0.5 * HUBER_K * HUBER_K
 
 
-def _increment(p0: Sequence[float], p1: Sequence[float]) -> np.ndarray:
+def _increment(p0: Sequence[float], p1: Sequence[float]) -> list[float]:
     """(dx, dy, dθ) from pose p0 to pose p1 (x, y, θ), the displacement in p0's frame."""
     c, s = math.cos(p0[2]), math.sin(p0[2])
-    ex, ey = p1[0] - p0[0], p1[1] - p0[1]
-    return np.array([c * ex + s * ey, -s * ex + c * ey, p1[2] - p0[2]])
+    ex, ey = float(p1[0] - p0[0]), float(p1[1] - p0[1])
+    return [c * ex + s * ey, -s * ex + c * ey, float(p1[2] - p0[2])]
 
 
 def integrated_noise(var: float, tau_s: float, window_s: float) -> float:
@@ -138,11 +140,29 @@ def integrated_noise(var: float, tau_s: float, window_s: float) -> float:
     return 2.0 * var * tau_s * (window_s - tau_s * (1.0 - math.exp(-window_s / tau_s)))
 
 
-def _gauss_ll(r: np.ndarray, cov: np.ndarray) -> float:
-    """The log-likelihood of residual ``r`` under N(0, cov), in Huber's form beyond
-    :data:`HUBER_K` σ of the Mahalanobis distance."""
-    q = float(r @ np.linalg.solve(cov, r))
-    return -_huber(math.sqrt(max(q, 0.0))) - 0.5 * math.log(float(np.linalg.det(cov)))
+def _gauss_ll(r: list[float], cov: list[list[float]], use: list[int]) -> float:
+    """The log-likelihood of residual ``r`` under N(0, cov), on the components ``use``, in
+    Huber's form beyond :data:`HUBER_K` σ of the Mahalanobis distance (a Cholesky
+    factorisation in plain floats: at most 3 × 3, at every reference pose)."""
+    m = len(use)
+    low = [[0.0] * m for _ in range(m)]
+    logdet = 0.0
+    for i in range(m):
+        for j in range(i + 1):
+            v = cov[use[i]][use[j]] - sum(low[i][k] * low[j][k] for k in range(j))
+            if i == j:
+                if not v > 0.0:
+                    return -math.inf
+                low[i][i] = math.sqrt(v)
+                logdet += 2.0 * math.log(low[i][i])
+            else:
+                low[i][j] = v / low[j][j]
+    q = 0.0
+    z = [0.0] * m
+    for i in range(m):                      # forward substitution: z = L⁻¹ r
+        z[i] = (r[use[i]] - sum(low[i][k] * z[k] for k in range(i))) / low[i][i]
+        q += z[i] * z[i]
+    return -_huber(math.sqrt(q)) - 0.5 * logdet
 
 
 class AutoTerrain:
@@ -340,34 +360,36 @@ class AutoTerrain:
         ref = _increment(ref0, ref1)
         # the reference's heading change, unwrapped near the active model's
         ref[2] = pred[a][2] + math.remainder(ref[2] - pred[a][2], 2.0 * math.pi)
+        pv, yv = self._ref_pos_var, self._ref_yaw_var
         covs, scale = [], []
         for i in range(n):
             dx, dy, dth = pred[i]
-            vx, vy, vw = (integrated_noise(v, float(self._tau_s[i]), span_s)
-                          for v in self._twist_var[i])
+            tau = float(self._tau_s[i])
+            vx, vy, vw = (integrated_noise(v, tau, span_s) for v in self._twist_var[i])
             s_v, s_w = self._scale[i]
-            sc = np.array([(s_v * dx) ** 2, (s_v * dy) ** 2, (s_w * dth) ** 2])
-            c = np.diag([vx + 2.0 * self._ref_pos_var,
-                         vy + dx * dx * vw / 3.0 + 2.0 * self._ref_pos_var
-                         + (dx * dx + dy * dy) * self._ref_yaw_var,
-                         vw + 2.0 * self._ref_yaw_var]) + np.diag(sc)
-            c[1, 2] = c[2, 1] = 0.5 * dx * vw
-            covs.append(c)
-            scale.append(sc)
+            # the drive-long scale errors, each fully correlated over the components: the
+            # speed's scales the displacement, the yaw rate's the heading change and, through
+            # the heading it turns along the path, dy
+            g_v = (s_v * dx, s_v * dy, 0.0)
+            g_w = (0.0, s_w * 0.5 * dx * dth, s_w * dth)
+            base = ((vx + 2.0 * pv, 0.0, 0.0),
+                    (0.0, vy + dx * dx * vw / 3.0 + 2.0 * pv + (dx * dx + dy * dy) * yv,
+                     0.5 * dx * vw),
+                    (0.0, 0.5 * dx * vw, vw + 2.0 * yv))
+            covs.append([[base[r][c] + g_v[r] * g_v[c] + g_w[r] * g_w[c] for c in range(3)]
+                         for r in range(3)])
+            scale.append([g_v[c] * g_v[c] + g_w[c] * g_w[c] for c in range(3)])
         z2 = SAME_PREDICTION_Z * SAME_PREDICTION_Z
         out: list[Optional[float]] = [None] * n
+        res = [[ref[c] - pred[i][c] for c in range(3)] for i in range(n)]
         for j in range(n):
             if j == a:
                 continue
-            d = pred[j] - pred[a]
-            use = d * d > z2 * (scale[j] + scale[a])
-            if gyro:
-                use[1:] = False          # the gyro has scored the heading already
-            if not use.any():
+            use = [c for c in ((0,) if gyro else (0, 1, 2))    # with the gyro: dx alone
+                   if (pred[j][c] - pred[a][c]) ** 2 > z2 * (scale[j][c] + scale[a][c])]
+            if not use:
                 continue                 # the same prediction within the scale errors
-            ll_j = _gauss_ll((ref - pred[j])[use], covs[j][np.ix_(use, use)])
-            ll_a = _gauss_ll((ref - pred[a])[use], covs[a][np.ix_(use, use)])
-            out[j] = ll_j - ll_a
+            out[j] = _gauss_ll(res[j], covs[j], use) - _gauss_ll(res[a], covs[a], use)
         return out
 
     def switched(self, switch: Switch) -> None:
