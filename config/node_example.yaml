@@ -157,12 +157,13 @@
     reference_timeout_s: 1.0
 
     # Variance of the reference's position (each axis), with `terrain_select: auto`: part of
-    # the variance of its motion over a window. Unit: m². Default: 0.0025. Range: > 0, <=
-    # 1e+06.
+    # the variance of its motion over a window (default: 5 cm, a GNSS/INS or lidar
+    # localisation). Unit: m². Default: 0.0025. Range: > 0, <= 1e+06.
     reference_position_variance: 0.0025
 
     # Variance of the reference's heading, with `terrain_select: auto`: part of the variance
-    # of its motion over a window. Unit: rad². Default: 0.0003. Range: > 0, <= 1e+06.
+    # of its motion over a window (default: 1°). Unit: rad². Default: 0.0003. Range: > 0, <=
+    # 1e+06.
     reference_yaw_variance: 0.0003
 
     # Data each online fit sees. Unit: s. Default: 60.0. Range: >= 10, <= 600.

@@ -454,11 +454,12 @@ class NodeSettings(_Checked):
                                     "window", gt=0.0, le=3600.0)
     reference_position_variance: float = _p(
         0.0025, "m²", "variance of the reference's position (each axis), with "
-        "`terrain_select: auto`: part of the variance of its motion over a window",
+        "`terrain_select: auto`: part of the variance of its motion over a window (default: "
+        "5 cm, a GNSS/INS or lidar localisation)",
         gt=0.0, le=1.0e6)
     reference_yaw_variance: float = _p(
         3.0e-4, "rad²", "variance of the reference's heading, with `terrain_select: auto`: "
-        "part of the variance of its motion over a window", gt=0.0, le=1.0e6)
+        "part of the variance of its motion over a window (default: 1°)", gt=0.0, le=1.0e6)
     adapt_window_s: float = _p(60.0, "s", "data each online fit sees", ge=10.0, le=600.0)
     adapt_period_s: float = _p(5.0, "s", "time between online fits", ge=1.0, le=3600.0)
     adapt_output_path: str = _p("trackdyn_odom_adapted.yaml", "–", "where `~/save_parameters` "

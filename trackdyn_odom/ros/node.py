@@ -16,8 +16,8 @@ Topics (REP-103/105; pose in ``odom_frame``, twist in ``base_frame``):
   ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status named after the node);
 * service ``~/reset`` (std_srvs/Trigger): both models back to the origin, at rest;
 * with a terrain library (``terrain_files``): the ``terrain`` parameter writable at runtime,
-  ``terrain_topic`` (std_msgs/String) with ``terrain_select: topic``, and ``imu_topic`` with
-  ``terrain_select: auto`` (:mod:`.terrain`).
+  ``terrain_topic`` (std_msgs/String) with ``terrain_select: topic``, and ``imu_topic`` and
+  ``reference_topic`` with ``terrain_select: auto`` (:mod:`.terrain`).
 """
 from __future__ import annotations
 
