@@ -268,6 +268,9 @@ def test_auto_takes_the_reference_topic_in_the_node_and_refuses_an_unusable_one(
                for t, x, y, yaw in zip(tr.t_ns, tr.x_m, tr.y_m, tr.yaw_rad) if t - t0 < end_ns]
     terrain = h.node.terrain
     for t_ns, kind, value in sorted(events):
+        # the reference checks run in a worker process: on simulated time running faster
+        # than the wall clock, each judgement is awaited before time goes on
+        h.spin_until(lambda: terrain.check_ready, timeout_s=60.0, what="reference check")
         h.set_clock(t_ns + 10_000_000)
         if kind == 0:
             h.send(*value)

@@ -317,4 +317,5 @@ class OdometryNode(Node):
     def destroy_node(self) -> None:
         if self._adapt is not None:
             self._adapt.close()           # the fit worker process goes with the node
+        self.terrain.close()
         super().destroy_node()

@@ -14,9 +14,9 @@
   ``reference_topic`` (nav_msgs/Odometry, as the adaptation takes it; subscribed without
   ``adapt``) over windows, and asks for a switch (the same code as the replay's). The
   reference is judged by the adaptation's checks
-  (:class:`~trackdyn_odom.tools.adaptation.reference.ReferenceCheck`, run on the stepping
-  timer once an ``adapt_period_s``): one judged unusable gives no evidence, with a WARN line
-  and ``terrain_reference`` on /diagnostics saying why.
+  (:class:`~trackdyn_odom.tools.adaptation.reference.ReferenceCheck`, once an
+  ``adapt_period_s``, judged in a worker process): one judged unusable gives no evidence,
+  with a WARN line and ``terrain_reference`` on /diagnostics saying why.
 
 Which terrain is active and the switches themselves are the pure
 :class:`~trackdyn_odom.model.terrains.TerrainSelector` and
@@ -24,7 +24,9 @@ Which terrain is active and the switches themselves are the pure
 """
 from __future__ import annotations
 
+import multiprocessing
 from collections import deque
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Callable, Optional
 
 from nav_msgs.msg import Odometry
@@ -38,7 +40,7 @@ from ..model.parameters import NodeSettings, ParameterError, Parameters
 from ..model.stepping import NS, FixedRateStepper
 from ..model.terrain_auto import AutoTerrain
 from ..model.terrains import Switch, TerrainLibrary, TerrainSelector, TerrainSwitcher
-from ..tools.adaptation.reference import ReferenceCheck
+from ..tools.adaptation.reference import ReferenceCheck, judge
 from ..tools.io.terrainfile import load_library
 from .adaptation import reference_yaw
 from .health import HealthTask, Report
@@ -83,6 +85,8 @@ class NodeTerrain:
         self._check: Optional[ReferenceCheck] = None
         self._now_ns: Callable[[], int] = lambda: 0
         self._refs: deque = deque(maxlen=MAX_QUEUED_REFERENCES)
+        self._pool: Optional[ProcessPoolExecutor] = None
+        self._future: Optional[Future] = None
         self.references = 0              # reference poses taken
         self.last_reference_ns: Optional[int] = None
         if selector is not None and library is not None:
@@ -183,13 +187,42 @@ class NodeTerrain:
         while self._refs:
             auto.observe_reference(*self._refs.popleft())
         check, switcher = self._check, self._switcher
-        if check is None or switcher is None or \
-                not check.check(now_ns, switcher.start_values()[0]):
+        if check is None or switcher is None:
             return
-        if check.fault is not None and check.fault != auto.reference_fault:
-            self._log.warning(f"the reference on {self._base_cfg.reference_topic} gives the "
-                              f"automatic terrain choice no evidence: {check.fault}")
-        auto.reference_verdict(check.fault, check.lag_s)
+        if self._future is not None:
+            if not self._future.done():
+                return
+            future, self._future = self._future, None
+            try:
+                check.apply(future.result())
+            except Exception as exc:         # a failed worker: the last verdict stands
+                self._log.warning(f"reference check failed: {exc}")
+                return
+            if check.fault is not None and check.fault != auto.reference_fault:
+                self._log.warning(f"the reference on {self._base_cfg.reference_topic} gives "
+                                  f"the automatic terrain choice no evidence: {check.fault}")
+            auto.reference_verdict(check.fault, check.lag_s)
+        window = check.take_window(now_ns)
+        if window is None:
+            return
+        if self._pool is None:
+            # spawned: no DDS threads shared with the node, and the model run over the
+            # window never holds the node's GIL (as the adaptation's fits)
+            self._pool = ProcessPoolExecutor(max_workers=1,
+                                             mp_context=multiprocessing.get_context("spawn"))
+        self._future = self._pool.submit(judge, window, switcher.start_values()[0],
+                                         check.rate_hz, check.settings)
+
+    @property
+    def check_ready(self) -> bool:
+        """No judgement of the reference is running in the worker (or it has finished)."""
+        return self._future is None or self._future.done()
+
+    def close(self) -> None:
+        """The reference checks' worker process goes with the node."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
     def _set_own_parameter(self, name: str) -> None:
         """The ``terrain`` parameter says the active terrain (after a topic or auto switch)."""

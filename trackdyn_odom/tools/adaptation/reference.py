@@ -9,7 +9,8 @@ the adaptation's own checks on it (:func:`.adapt.reference_lag_s`, :func:`.adapt
 a lag beyond the ``max_lag_s`` it measures and removes, a path longer than any calibration
 explains). Its verdict (a fault, or the median lag of the recent windows, which the choice
 removes from the reference's times) is handed to the choice. The node and the offline replay
-run this same class.
+run this same class; the node runs :func:`judge` (a model run over the window, 0.1-0.2 s)
+in a worker process, as the adaptation its fits, so that the stepping timer never waits.
 """
 from __future__ import annotations
 
@@ -20,9 +21,10 @@ import numpy as np
 
 from ...model.parameters import NodeSettings, Parameters
 from ...model.stepping import NS
+from ..io.bagio import BagData
 from .adapt import AdaptSettings, WindowBuffer, reference_fault, reference_lag_s
 
-__all__ = ["ReferenceCheck"]
+__all__ = ["ReferenceCheck", "judge"]
 
 
 class ReferenceCheck:
@@ -51,25 +53,44 @@ class ReferenceCheck:
         """A reference pose; False where the window refuses it (non-finite, a teleport)."""
         return self.buffer.add_reference(t_ns, x_m, y_m, yaw_rad)
 
-    def check(self, now_ns: int, params: Parameters) -> bool:
-        """Run the checks when a period has passed and the window holds enough reference
-        (``params``: the active terrain's, whose yaw rate the lag is measured against);
-        True when they ran (:attr:`fault` and :attr:`lag_s` are then new)."""
+    def take_window(self, now_ns: int) -> Optional[BagData]:
+        """The window to judge now: when a period has passed and it holds enough reference;
+        else None (the last verdict stands)."""
         if self._next_ns is None:
             self._next_ns = int(now_ns) + int(self.settings.period_s * NS)
-            return False
+            return None
         if now_ns < self._next_ns:
-            return False
+            return None
         self._next_ns = int(now_ns) + int(self.settings.period_s * NS)
         if self.buffer.reference_span_s() < self.settings.min_window_s:
-            return False               # too little reference: the last verdict stands
-        window = self.buffer.bagdata()
-        if window is None:
-            return False
-        lag = reference_lag_s(window, params, self.rate_hz, self.settings.max_lag_s)
-        fault, _ = reference_fault(window, params, self.rate_hz, self.settings, lag)
+            return None               # too little reference: the last verdict stands
+        return self.buffer.bagdata()
+
+    def apply(self, verdict: tuple[Optional[str], Optional[float]]) -> None:
+        """A judgement of :func:`judge`: (fault or None, the window's lag or None)."""
+        fault, lag = verdict
         if fault is None and lag is not None:
             self.lags_s.append(lag)
         self.fault = fault
         self.checks += 1
+
+    def check(self, now_ns: int, params: Parameters) -> bool:
+        """Judge the window now if it is due (``params``: the active terrain's, whose yaw
+        rate the lag is measured against), synchronously; True when it was judged
+        (:attr:`fault` and :attr:`lag_s` are then new). The node runs :func:`judge` in a
+        worker process instead (it runs a model over the window)."""
+        window = self.take_window(now_ns)
+        if window is None:
+            return False
+        self.apply(judge(window, params, self.rate_hz, self.settings))
         return True
+
+
+def judge(window: BagData, params: Parameters, rate_hz: float, settings: AdaptSettings
+          ) -> tuple[Optional[str], Optional[float]]:
+    """The adaptation's checks of one window's reference: (why it cannot be used or None,
+    the window's lag estimate [s] or None). A module-level function: the node runs it in a
+    worker process."""
+    lag = reference_lag_s(window, params, rate_hz, settings.max_lag_s)
+    fault, _ = reference_fault(window, params, rate_hz, settings, lag)
+    return fault, lag
