@@ -11,11 +11,16 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
-__all__ = ["imu_subscriber_floor", "node_load"]
+__all__ = ["bare_node_main", "imu_subscriber_floor", "node_against_bare", "node_load"]
+
+#: the environment variable that hands the bare node the node's last /diagnostics status
+#: (JSON: name, hardware_id, level, message and the key/value pairs), so that it publishes one
+#: of the same size
+BARE_DIAGNOSTICS_ENV = "TRACKDYN_BENCH_BARE_DIAGNOSTICS"
 
 #: a process that does nothing but receive sensor_msgs/Imu on imu/data with rclpy's
 #: EventsExecutor (the node's), best effort: the floor of any Python node taking a gyro
@@ -116,6 +121,90 @@ def _tree_cpu_s(pid: int) -> float:
     return total
 
 
+def bare_node_main() -> None:
+    """A bare rclpy node with the node's subscriptions, timers, services and publications
+    that computes nothing: the floor of the node's CPU (``python -c`` of this function).
+
+    Default settings as the node's: both sprocket-speed subscriptions (their QoS, no event
+    handlers), the stepping timer at ``publish_rate_hz`` publishing ``odom`` and
+    ``odom_kinematic`` (nav_msgs/Odometry, the same frames) at every call, the 1 Hz steady
+    timer publishing one /diagnostics status (the node's, from :data:`BARE_DIAGNOSTICS_ENV`),
+    ``~/reset``, and the node's executor."""
+    import json
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from nav_msgs.msg import Odometry
+    from rclpy.clock import Clock, ClockType
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+
+    from ..inputs import _subscription_options, input_qos
+    from ..node import _executor
+    from ..publishing import publisher_options
+    from ..shutdown import StopRequest
+    from ...model.parameters import NodeSettings
+
+    stop = StopRequest.install()
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    cfg = NodeSettings()
+    node = rclpy.create_node("trackdyn_bench_bare",
+                             automatically_declare_parameters_from_overrides=True)
+    for topic in ("left_sprocket_speed", "right_sprocket_speed"):
+        node.create_subscription(Float64, topic, lambda msg: None, input_qos(cfg),
+                                 **_subscription_options())
+    msgs = []
+    for _ in range(2):
+        msg = Odometry()
+        msg.header.frame_id, msg.child_frame_id = cfg.odom_frame, cfg.base_frame
+        msgs.append(msg)
+    pubs = [node.create_publisher(Odometry, topic, 10, **publisher_options())
+            for topic in ("odom", "odom_kinematic")]
+    diag_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10, **publisher_options())
+    given = json.loads(os.environ.get(BARE_DIAGNOSTICS_ENV, "{}"))
+    status = DiagnosticStatus(name=given.get("name", ""), hardware_id=given.get("hardware_id", ""),
+                              level=bytes([given.get("level", 0)]),
+                              message=given.get("message", ""),
+                              values=[KeyValue(key=k, value=v) for k, v in given.get("values", [])])
+    diag = DiagnosticArray(status=[status])
+    clock = node.get_clock()
+
+    def on_timer() -> None:
+        sec, nanosec = divmod(clock.now().nanoseconds, 1_000_000_000)
+        for msg, pub in zip(msgs, pubs):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+            pub.publish(msg)
+
+    def on_diagnostics() -> None:
+        diag.header.stamp = clock.now().to_msg()
+        diag_pub.publish(diag)
+
+    node.create_service(Trigger, "~/reset", lambda request, response: response)
+    node.create_timer(1.0 / cfg.publish_hz, on_timer)
+    node.create_timer(cfg.diagnostics_period_s, on_diagnostics,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+    executor = _executor()
+    executor.add_node(node)
+    try:
+        while rclpy.ok() and not stop.requested:
+            executor.spin_once(timeout_sec=0.2)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _diagnostics_json(msg) -> str:
+    """The first status of a DiagnosticArray as :data:`BARE_DIAGNOSTICS_ENV` holds it."""
+    import json
+
+    st = msg.status[0]
+    return json.dumps({"name": st.name, "hardware_id": st.hardware_id,
+                       "level": st.level[0] if isinstance(st.level, bytes) else int(st.level),
+                       "message": st.message,
+                       "values": [(kv.key, kv.value) for kv in st.values]})
+
+
 def node_load(seconds: float = 20.0, input_hz: float = 50.0,
               adapt: bool = False, gyro_hz: float = 0.0) -> dict[str, Any]:
     """CPU of the node process and input-to-odometry latency, 100 Hz, both inputs at 50 Hz.
@@ -128,19 +217,87 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
     ``gyro_hz`` > 0 the node takes its heading from a gyro (``heading_source: imu``) on
     ``imu/data``, published at that rate.
     """
+    m = _measure(seconds, input_hz, adapt, gyro_hz)
+    return _node_report(m["setup"], [m])
+
+
+def node_against_bare(seconds: float = 20.0, rounds: int = 2,
+                      input_hz: float = 50.0) -> dict[str, Any]:
+    """:func:`node_load` and, alternately in ``rounds`` rounds of ``seconds / rounds`` each,
+    the same for :func:`bare_node_main` (fed and measured the same way): the node's CPU, the
+    bare node's, and their ratio (what the node costs beyond rclpy's own handling of the same
+    topics and timers)."""
+    part = seconds / rounds
+    nodes: list[dict[str, Any]] = []
+    bares: list[dict[str, Any]] = []
+    diagnostics: list[Any] = []
+    for _ in range(rounds):
+        nodes.append(_measure(part, input_hz, diagnostics=diagnostics))
+        env = {BARE_DIAGNOSTICS_ENV: _diagnostics_json(diagnostics[-1])} if diagnostics else {}
+        bares.append(_measure(part, input_hz, bare_env=env))
+    out = _node_report(nodes[0]["setup"], nodes)
+    out["node_cpu_percent_per_round"] = [_percent(m) for m in nodes]
+    bare_pct = _percent_of(bares)
+    out["bare_rclpy_node"] = {
+        "setup": "a bare rclpy node (the node's executor) with the same subscriptions, timers, "
+                 "service and publications (odom, odom_kinematic at every timer call, its "
+                 "/diagnostics status at 1 Hz), computing nothing; fed the same way, "
+                 f"alternately with the node, {rounds} rounds of {part:g} s each",
+        "cpu_percent_of_one_core": bare_pct,
+        "cpu_percent_per_round": [_percent(m) for m in bares],
+        "odom_rate_hz": round(sum(m["received"] for m in bares)
+                              / sum(m["wall_s"] for m in bares), 1)}
+    out["ratio_to_bare"] = round(out["node_cpu_percent_of_one_core"] / bare_pct, 3) \
+        if bare_pct > 0 else None
+    return out
+
+
+def _percent(m: dict[str, Any]) -> float:
+    return round(100.0 * m["cpu_s"] / m["wall_s"], 2)
+
+
+def _percent_of(ms: list[dict[str, Any]]) -> float:
+    return round(100.0 * sum(m["cpu_s"] for m in ms) / sum(m["wall_s"] for m in ms), 2)
+
+
+def _node_report(setup: str, ms: list[dict[str, Any]]) -> dict[str, Any]:
+    wall = sum(m["wall_s"] for m in ms)
+    lat = np.sort(np.concatenate([m["latencies"] for m in ms])) * 1000.0
+    return {
+        "setup": setup,
+        "node_cpu_percent_of_one_core": _percent_of(ms),
+        "odom_rate_hz": round(sum(m["received"] for m in ms) / wall, 1),
+        "input_to_odom_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),
+                                     "p99": round(float(np.percentile(lat, 99)), 2),
+                                     "max": round(float(lat.max()), 2), "samples": int(lat.size)},
+    }
+
+
+def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
+             gyro_hz: float = 0.0, bare_env: Optional[dict[str, str]] = None,
+             diagnostics: Optional[list] = None) -> dict[str, Any]:
+    """One process fed and measured: the node (or, with ``bare_env``, :func:`bare_node_main`
+    with that environment). Returns its CPU and wall time [s], the latencies [s], the odometry
+    messages received and the setup line; the last /diagnostics message received is appended
+    to ``diagnostics``."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Float64
 
     domain = 150 + os.getpid() % 80
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
-    ros_args = (["-p", "adapt:=true"] if adapt else []) + \
-        (["-p", "heading_source:=imu"] if gyro_hz > 0 else [])
-    if ros_args:
-        cmd += ["--ros-args", *ros_args]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **(bare_env or {}))
+    if bare_env is not None:
+        cmd = [sys.executable, "-c",
+               "from trackdyn_odom.ros.tools.bench import bare_node_main; bare_node_main()"]
+    else:
+        cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
+        ros_args = (["-p", "adapt:=true"] if adapt else []) + \
+            (["-p", "heading_source:=imu"] if gyro_hz > 0 else [])
+        if ros_args:
+            cmd += ["--ros-args", *ros_args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     ctx = rclpy.Context()
@@ -157,6 +314,12 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
         pending.clear()
 
     node.create_subscription(Odometry, "odom", on_odom, 50)
+    if diagnostics is not None:
+        def on_diagnostics(msg: Any) -> None:
+            if msg.status:
+                diagnostics[:] = [msg]
+
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
     left = node.create_publisher(Float64, "left_sprocket_speed", 10)
     right = node.create_publisher(Float64, "right_sprocket_speed", 10)
     reference = node.create_publisher(Odometry, "reference/odom", 10)
@@ -213,16 +376,11 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
         node.destroy_node()
         rclpy.shutdown(context=ctx)
         _stop(proc)
-    lat = np.sort(np.asarray(latencies)) * 1000.0
     return {
         "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
                  f"{seconds:g} s measured" + (", adapting to a 10 Hz reference (window 60 s, "
                                               "period 5 s), fit worker included" if adapt
                                               else "")
                  + (f", heading from a gyro at {gyro_hz:g} Hz" if gyro_hz > 0 else ""),
-        "node_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / (wall1 - wall0), 2),
-        "odom_rate_hz": round(received[0] / (wall1 - wall0), 1),
-        "input_to_odom_latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2),
-                                     "p99": round(float(np.percentile(lat, 99)), 2),
-                                     "max": round(float(lat.max()), 2), "samples": int(lat.size)},
-    }
+        "cpu_s": cpu1 - cpu0, "wall_s": wall1 - wall0,
+        "latencies": np.asarray(latencies), "received": received[0]}
