@@ -93,3 +93,23 @@ def test_warm_up_loads_every_kernel_a_step_uses():
                          timeout=600)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]", f"compiled during the first step: {res.stdout}"
+
+
+def test_the_published_state_is_each_models_pose_and_twist(sand):
+    """The one-read state the node publishes is the models' pose + twist, bit for bit, fresh
+    and stale; an overflowing step mean is refused as before (the checked path)."""
+    st = FixedRateStepper(sand, 100.0, 0.5)
+    now = feed(st, 0.0, 3.0, 1.2, 2.3)
+    st.advance_to(now)
+    for name, m in (("dynamics", st.dynamics), ("kinematic", st.kinematic)):
+        assert m.pose_twist() == m.pose + m.twist
+        assert st.state_of(name) == m.pose + m.twist
+        assert len(set(m.pose + m.twist)) == 6            # every entry moved: the order shows
+    st.advance_to(now + 2 * NS)                          # stale: twist zero, pose held
+    assert st.state_of("dynamics") == st.dynamics.pose + (0.0, 0.0, 0.0)
+    st2 = FixedRateStepper(sand, 100.0, 0.5)
+    st2.add_sample(0, 0, 1.7e308)
+    st2.add_sample(0, 1, 1.7e308)
+    st2.add_sample(5_000_000, 0, 1.7e308)
+    with pytest.raises(ValueError, match="finite"):
+        st2.advance_to(30_000_000)

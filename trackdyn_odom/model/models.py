@@ -135,6 +135,13 @@ class _FixedRateModel:
         self._kernel(ul, ur, out)
         return out
 
+    def rows_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> np.ndarray:
+        """Like :meth:`run` without the input checks: 1-D float64 arrays of equal length and
+        finite values only (the stepper's hot path, which has checked them)."""
+        out = np.empty((u_l_mps.size, 6))
+        self._kernel(u_l_mps, u_r_mps, out)
+        return out
+
     def run_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> None:
         """Like :meth:`run` without output rows or input checks: float64 arrays of equal length
         and finite values only (the stepper's hot path)."""
@@ -190,6 +197,11 @@ class DynamicsModel(_FixedRateModel):
         """(v_x [m/s], v_y [m/s], omega [rad/s]) in base_link."""
         s = self._state
         return float(s[dyn.S_VX]), float(s[dyn.S_VY]), float(s[dyn.S_W])
+
+    def pose_twist(self) -> tuple[float, float, float, float, float, float]:
+        """:attr:`pose` + :attr:`twist` in one read of the state (the node's hot path)."""
+        vx, vy, w, th, x, y = self._state[:6].tolist()     # S_VX, ..., S_Y
+        return x, y, th, vx, vy, w
 
     def forces(self, u_l_mps: float, u_r_mps: float) -> dict[str, np.ndarray | float]:
         """Forces and loads at the current state for track speeds (u_l, u_r) [m/s].
@@ -258,3 +270,8 @@ class KinematicModel(_FixedRateModel):
     def twist(self) -> tuple[float, float, float]:
         s = self._state
         return float(s[3]), float(s[4]), float(s[5])
+
+    def pose_twist(self) -> tuple[float, float, float, float, float, float]:
+        """:attr:`pose` + :attr:`twist` in one read of the state (the node's hot path)."""
+        x, y, th, vx, vy, w = self._state[:6].tolist()
+        return x, y, th, vx, vy, w

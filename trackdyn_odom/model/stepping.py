@@ -177,7 +177,7 @@ class FixedRateStepper:
             return (float(f[0]), float(f[1]), float(f[2]), float(f[3]), float(f[4]),
                     float(f[5]))
         m = self.dynamics if k == 0 else self.kinematic
-        return m.pose + m.twist
+        return m.pose_twist()
 
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, t_ns: int, side: int, u_mps: float) -> bool:
@@ -382,10 +382,17 @@ class FixedRateStepper:
                 if self.stale:
                     res.became_fresh = True
                 self.stale = False
-                u_l, u_r = np.array(ul[a:b]), np.array(ur[a:b])
+                seg_l, seg_r = ul[a:b], ur[a:b]
+                u_l, u_r = np.array(seg_l), np.array(seg_r)
                 if self.gyro is None:
-                    self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
-                    self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
+                    # the steps' means of finite samples are finite unless they overflow
+                    # (a finite sum: all finite), which the checked run refuses
+                    if math.isfinite(sum(seg_l) + sum(seg_r)):
+                        self.dynamics_cov.propagate(self.dynamics.rows_trusted(u_l, u_r))
+                        self.kinematic_cov.propagate(self.kinematic.rows_trusted(u_l, u_r))
+                    else:
+                        self.dynamics_cov.propagate(self.dynamics.run(u_l, u_r))
+                        self.kinematic_cov.propagate(self.kinematic.run(u_l, u_r))
                     if self.observer is not None:
                         tg = self.terrain_gyro
                         w, ok = tg.steps(t_seg, self.dt_ns, u_l.size) if tg is not None \

@@ -16,7 +16,7 @@ from ..model.stepping import NS, FixedRateStepper
 from .params import StartupError
 
 #: indices of (x, y, yaw) in the row-major 6x6 Odometry covariance
-_PLANAR = [0, 1, 5, 6, 7, 11, 30, 31, 35]
+_PLANAR = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35], dtype=np.intp)
 
 
 def quaternion_z(theta: float) -> tuple[float, float]:
@@ -72,6 +72,11 @@ class OdometryOutputs:
         self._node = node
         self._stale_factor = cfg.stale_covariance_factor
         self._msgs = tuple(self._template(cfg) for _ in range(2))
+        # the fields written at every publication, looked up once (the same objects: the
+        # pose covariance, numpy float64[36], is written in place)
+        self._fields = tuple((m.header.stamp, m.pose.pose.position, m.pose.pose.orientation,
+                              m.twist.twist.linear, m.twist.twist.angular, m.pose.covariance)
+                             for m in self._msgs)
         self._pubs = tuple(node.create_publisher(Odometry, topic, 10, **publisher_options())
                            for topic in ("odom", "odom_kinematic"))
         self._twist_state: dict[int, bool] = {}
@@ -112,23 +117,24 @@ class OdometryOutputs:
         states = []
         for name, cov in zip(("dynamics", "kinematic"), covs):
             state = st.state_of(name)           # with the gyro: its heading
-            if not (math.isfinite(sum(state)) and np.all(np.isfinite(cov.matrix))):
+            # a finite sum: every entry finite (the exact test only when it is not)
+            if not (math.isfinite(sum(state)) and (math.isfinite(np.add.reduce(cov.matrix, None))
+                                                   or np.all(np.isfinite(cov.matrix)))):
                 self._node.get_logger().error("model state is not finite: both models reset")
                 st.reset()
                 return
             states.append(state)
-        for k, (msg, pub) in enumerate(zip(self._msgs, self._pubs)):
+        for k, (msg, pub, (stamp, position, orientation, linear, angular, pose_cov)) in \
+                enumerate(zip(self._msgs, self._pubs, self._fields)):
             x, y, th, vx, vy, om = states[k]
-            msg.header.stamp.sec = sec
-            msg.header.stamp.nanosec = nanosec
-            position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
+            stamp.sec = sec
+            stamp.nanosec = nanosec
             position.x = x
             position.y = y
             orientation.z, orientation.w = quaternion_z(th)
-            msg.twist.twist.linear.x = vx
-            msg.twist.twist.linear.y = vy
-            msg.twist.twist.angular.z = om
-            pose_cov = msg.pose.covariance       # numpy float64[36]: written in place
+            linear.x = vx
+            linear.y = vy
+            angular.z = om
             pose_cov[_PLANAR] = covs[k].matrix.ravel() * factor
             pose_cov[14] = self._pose_other[0] * factor
             pose_cov[21] = self._pose_other[1] * factor
