@@ -82,6 +82,8 @@ class OdometryOutputs:
         self._twist_state: dict[int, bool] = {}
         self.set_twist_noise(cfg)
         self._pose_other = [cfg.pose_covariance_diagonal[k] for k in (2, 3, 4)]
+        #: the factor each message's z, roll and pitch variances were last written with
+        self._pose_factor = [math.nan, math.nan]
         self._tf = TfBroadcaster(node, cfg) if cfg.publish_tf else None
         self.last_published_ns: Optional[int] = None     # stamp of the last odometry sent
 
@@ -135,10 +137,15 @@ class OdometryOutputs:
             linear.x = vx
             linear.y = vy
             angular.z = om
-            pose_cov[_PLANAR] = covs[k].matrix.ravel() * factor
-            pose_cov[14] = self._pose_other[0] * factor
-            pose_cov[21] = self._pose_other[1] * factor
-            pose_cov[28] = self._pose_other[2] * factor
+            if stale:
+                pose_cov[_PLANAR] = covs[k].matrix.ravel() * factor
+            else:                     # a factor of 1 (x * 1.0 is x): no product to make
+                pose_cov[_PLANAR] = covs[k].matrix.ravel()
+            if self._pose_factor[k] != factor:      # z, roll, pitch: only when it changes
+                pose_cov[14] = self._pose_other[0] * factor
+                pose_cov[21] = self._pose_other[1] * factor
+                pose_cov[28] = self._pose_other[2] * factor
+                self._pose_factor[k] = factor
             if self._twist_state.get(k) is not stale:     # only when staleness changes
                 msg.twist.covariance = self._twist_cov[stale][k]
                 self._twist_state[k] = stale
