@@ -221,7 +221,7 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
     return _node_report(m["setup"], [m])
 
 
-def node_against_bare(seconds: float = 20.0, rounds: int = 2,
+def node_against_bare(seconds: float = 20.0, rounds: int = 4,
                       input_hz: float = 50.0) -> dict[str, Any]:
     """:func:`node_load` and, alternately in ``rounds`` rounds of ``seconds / rounds`` each,
     the same for :func:`bare_node_main` (fed and measured the same way): the node's CPU, the
@@ -235,7 +235,9 @@ def node_against_bare(seconds: float = 20.0, rounds: int = 2,
         nodes.append(_measure(part, input_hz, diagnostics=diagnostics))
         env = {BARE_DIAGNOSTICS_ENV: _diagnostics_json(diagnostics[-1])} if diagnostics else {}
         bares.append(_measure(part, input_hz, bare_env=env))
-    out = _node_report(nodes[0]["setup"], nodes)
+    out = _node_report(nodes[0]["setup"].replace(f"{part:g} s measured",
+                                                 f"{seconds:g} s measured in {rounds} rounds"),
+                       nodes)
     out["node_cpu_percent_per_round"] = [_percent(m) for m in nodes]
     bare_pct = _percent_of(bares)
     out["bare_rclpy_node"] = {
