@@ -402,3 +402,23 @@ def test_input_queue_size_sets_the_depth_of_the_input_subscriptions(harness):
     for topic in ("/left_sprocket_speed", "/right_sprocket_speed"):
         assert subs[topic].depth == 123
         assert subs[topic].reliability == ReliabilityPolicy.BEST_EFFORT     # any publisher
+
+
+def test_a_covariance_not_finite_resets_and_a_huge_finite_one_is_published(harness):
+    """The finiteness test of what is published: an infinite covariance entry resets both
+    models and publishes nothing; entries whose sum overflows but are each finite are sent."""
+    h = harness()
+    t = np.arange(100) / 50.0
+    h.drive(t, np.full(100, 1.0), np.full(100, 1.2), clock_hz=100.0)
+    h.settle()
+    st, out = h.node.stepper, h.node.outputs
+    assert st.dynamics.pose[0] > 0.5
+    st.kinematic_cov.matrix[:] = 1e308                     # finite, their sum is not
+    out.last_published_ns = None
+    out.publish(st)
+    assert out.last_published_ns == st.time_ns and st.kinematic.pose[0] > 0.5  # sent
+    st.dynamics_cov.matrix[1, 1] = math.inf
+    out.last_published_ns = None
+    out.publish(st)
+    assert out.last_published_ns is None                   # nothing sent
+    assert st.dynamics.pose == (0.0, 0.0, 0.0) and st.kinematic.pose == (0.0, 0.0, 0.0)

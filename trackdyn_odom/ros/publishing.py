@@ -120,7 +120,7 @@ class OdometryOutputs:
         for name, cov in zip(("dynamics", "kinematic"), covs):
             state = st.state_of(name)           # with the gyro: its heading
             # a finite sum: every entry finite (the exact test only when it is not)
-            if not (math.isfinite(sum(state)) and (math.isfinite(np.add.reduce(cov.matrix, None))
+            if not (math.isfinite(sum(state)) and (math.isfinite(sum(cov.matrix.ravel().tolist()))
                                                    or np.all(np.isfinite(cov.matrix)))):
                 self._node.get_logger().error("model state is not finite: both models reset")
                 st.reset()
