@@ -236,7 +236,8 @@ def node_against_bare(seconds: float = 20.0, rounds: int = 4,
         env = {BARE_DIAGNOSTICS_ENV: _diagnostics_json(diagnostics[-1])} if diagnostics else {}
         bares.append(_measure(part, input_hz, bare_env=env))
     out = _node_report(nodes[0]["setup"].replace(f"{part:g} s measured",
-                                                 f"{seconds:g} s measured in {rounds} rounds"),
+                                                 f"{seconds:g} s measured in {rounds} round"
+                                                 + ("s" if rounds != 1 else "")),
                        nodes)
     out["node_cpu_percent_per_round"] = [_percent(m) for m in nodes]
     bare_pct = _percent_of(bares)

@@ -1,0 +1,20 @@
+"""bench's node measurement: the node and a bare rclpy node with its topics, fed alike."""
+from __future__ import annotations
+
+import pytest
+
+
+def test_the_node_is_measured_beside_a_bare_node_publishing_at_its_rate():
+    from trackdyn_odom.ros.tools.bench import node_against_bare
+
+    r = node_against_bare(2.0, rounds=1)
+    bare = r["bare_rclpy_node"]
+    # both processes ran, were fed and published odom at the timer's 100 Hz
+    assert 90.0 <= r["odom_rate_hz"] <= 110.0
+    assert 90.0 <= bare["odom_rate_hz"] <= 110.0
+    assert r["input_to_odom_latency_ms"]["samples"] >= 90
+    assert bare["cpu_percent_of_one_core"] > 0.0
+    assert r["ratio_to_bare"] == pytest.approx(
+        r["node_cpu_percent_of_one_core"] / bare["cpu_percent_of_one_core"], abs=2e-3)
+    assert r["setup"].endswith("2 s measured in 1 round")
+    assert len(bare["cpu_percent_per_round"]) == 1
