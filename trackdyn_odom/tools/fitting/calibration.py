@@ -369,7 +369,9 @@ class _Residuals:
     def groups(self, p: Parameters) -> dict[str, np.ndarray]:
         return residual_groups(p, self.runs, self.rate_hz, self.model, self.goal.window_s)
 
-    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
+    def evaluate(self, x: np.ndarray
+                 ) -> tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]:
+        """:meth:`__call__`'s two values and the unscaled groups (None on the wall)."""
         try:
             p = self.base.replace(dict(zip(self.names, x)))
         except ParameterError:
@@ -377,8 +379,13 @@ class _Residuals:
             # which the trust region steps back from
             if self.wall is None:
                 raise
-            return self.wall, True
-        return _scaled(self.groups(p), self.goal), False
+            return self.wall, True, None
+        groups = self.groups(p)
+        return _scaled(groups, self.goal), False, groups
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
+        r, out, _ = self.evaluate(x)
+        return r, out
 
 
 #: the residual function of the fit whose Jacobian a worker process evaluates (set once per
@@ -417,7 +424,8 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     model = models.pop()
     lb = np.array([BOUNDS[n][0] for n in names])
     ub = np.array([BOUNDS[n][1] for n in names])
-    x0 = np.clip(np.array([_start_value(base, n) for n in names]), lb, ub)
+    raw = np.array([_start_value(base, n) for n in names])
+    x0 = np.clip(raw, lb, ub)
     if objective not in OBJECTIVES:
         raise ParameterError(f"--objective {objective!r}: must be one of "
                              f"{', '.join(OBJECTIVES)}")
@@ -425,18 +433,34 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     count = [0]
     outside = [0]
     resid = _Residuals(runs, base, names, rate_hz, model, goal)
+    # the residuals of the points evaluated in this process, by x: the start is asked for by
+    # the report and by the search, the solution by the search and the report (the same
+    # evaluation each time, so it is run once); the start and the latest points are kept,
+    # enough for the solution and the Jacobian's columns after it
+    seen: dict[bytes, tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]] = {}
+    keep = len(names) + 3
+
+    def evaluate(x: np.ndarray) -> tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]:
+        key = np.asarray(x, dtype=float).tobytes()
+        if key not in seen:
+            count[0] += 1
+            r, out, groups = resid.evaluate(x)
+            outside[0] += out
+            if len(seen) > keep:
+                del seen[next(k for k in seen if k != x0.tobytes())]
+            seen[key] = (r, out, groups)
+        return seen[key]
 
     def fun(x: np.ndarray) -> np.ndarray:
-        count[0] += 1
-        r, out = resid(x)
-        outside[0] += out
-        return r
+        return evaluate(x)[0].copy()          # the search's own array, the cache's intact
 
-    def groups_of(p: Parameters) -> dict[str, np.ndarray]:
-        return resid.groups(p)
-
-    before = _rms(groups_of(base))
-    r0 = fun(x0)
+    if np.array_equal(raw, x0):
+        r0, _, groups0 = evaluate(x0)
+        assert groups0 is not None             # base itself is valid
+        before = _rms(groups0)
+    else:
+        before = _rms(resid.groups(base))
+        r0 = fun(x0)
     cost_before = float(np.sum(r0 ** 2))
     resid.wall = np.full(r0.size, math.sqrt(100.0 * max(cost_before, 1.0) / max(1, r0.size)))
     options = dict(bounds=(lb, ub), x_scale=np.maximum(np.abs(x0), 1e-3) * 0.3,
@@ -457,7 +481,8 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     else:
         res = least_squares(fun, x0, **options)
     fitted = base.replace(dict(zip(names, res.x)))
-    after = _rms(groups_of(fitted))
+    groups_after = evaluate(res.x)[2]
+    after = _rms(groups_after if groups_after is not None else resid.groups(fitted))
     jac = res.jac
     dof = max(1, res.fun.size - len(names))
     s2 = 2.0 * res.cost / dof
@@ -556,14 +581,16 @@ SCALE_MIN_TURN_RAD = 1.0
 
 
 def scale_errors(params: Parameters, run: Run, rate_hz: float = 100.0,
-                 model: str = "dynamics") -> tuple[float, float]:
+                 model: str = "dynamics", rows: Optional[np.ndarray] = None
+                 ) -> tuple[float, float]:
     """The model's relative (speed, yaw-rate) scale error on one run: the least-squares
     factors k with truth ≈ k × model of the forward speed and of the heading change since
     the run's first sample (integrated, so that rate noise does not bias k towards 0), minus
     1; NaN where the run hardly moves or turns (:data:`SCALE_MIN_PATH_M`,
     :data:`SCALE_MIN_TURN_RAD`). On a run the parameters were not fitted to, it is that
-    drive's own tread or slip: the error that lasts the whole drive."""
-    m = model_at_truth(params, run, rate_hz, model)
+    drive's own tread or slip: the error that lasts the whole drive. ``rows``: the model's
+    rows of every step of the run (:func:`run_model`), where they are known."""
+    m = (run_model(params, run, rate_hz, model) if rows is None else rows)[run.idx]
     vx, _ = _truth_body_velocity(run)
     heading_m = m[:, 2] - m[0, 2]
     heading_t = np.unwrap(run.yaw) - run.yaw[0]
@@ -617,20 +644,21 @@ class HeldOutErrors:
 def held_out_errors(params: Parameters, runs: Sequence[Run], variance: Sequence[float],
                     rate_hz: float = 100.0, model: str = "dynamics",
                     scale_error: Sequence[float] = (0.0, 0.0),
-                    scale_correlations_s: Sequence[float] = (SCALE_CONSTANT_S,)
-                    ) -> list[HeldOutErrors]:
+                    scale_correlations_s: Sequence[float] = (SCALE_CONSTANT_S,),
+                    rows: Optional[Sequence[np.ndarray]] = None) -> list[HeldOutErrors]:
     """Per run, the truth positions' errors (after the first) and the parts of their
     covariance: twist noise ``variance`` at τ = 1/2, and the scale error ``scale_error``
     (σ_v, σ_ω) at each of ``scale_correlations_s``, both tracks aligned at the run's first
     compared sample, as ``replay`` scores them. The twist noise's part grows linearly with τ
     (:mod:`..model.covariance`, P started at 0), so one model run and propagation serve every
     τ and correlation time. P starts at the first compared sample, where the tracks are
-    aligned (a piece of a bag replayed with a lead-in of inputs before its truth)."""
+    aligned (a piece of a bag replayed with a lead-in of inputs before its truth). ``rows``:
+    the model's rows of every step of each run (:func:`run_model`), where they are known."""
     from ...model.covariance import PoseCovariance
 
     out = []
-    for run in runs:
-        full = run_model(params, run, rate_hz, model)
+    for n, run in enumerate(runs):
+        full = run_model(params, run, rate_hz, model) if rows is None else rows[n]
         s0 = int(run.idx[0])
 
         def parts(t_s: float) -> tuple[np.ndarray, np.ndarray]:
