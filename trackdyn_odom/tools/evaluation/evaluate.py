@@ -220,7 +220,7 @@ def evaluate(train: Sequence[str], test: Sequence[str], base: Parameters, opts: 
             f"--accept-fit {opts.accept_shrink:g}, not cross-validated"
         progress(f"calibrating {', '.join(specs)}: {how}")
         choices = cross_validate(fit_folds, eval_folds, fit_all, specs, opts.rate_hz,
-                                 run_all, objectives, opts.accept_shrink, meter)
+                                 run_all, objectives, opts.accept_shrink, meter, jobs)
         for m, c in choices.items():
             progress(c.line(m))
         params = dict(starts)

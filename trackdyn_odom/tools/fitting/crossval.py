@@ -64,7 +64,7 @@ from ..io.bagio import NS, BagData, BagError
 from ..io.progress import Progress
 from .calibration import (NOISE_KEYS, FitResult, Run, calibrate, correlation_time_95,
                           _windows, default_fit, held_out_errors, model_at_truth, model_of,
-                          models_report, prepare,
+                          models_report, prepare, run_model,
                           scale_error_sd, scale_errors, twist_noise,
                           twist_variance, SCALE_CONSTANT_S)
 from ..metrics.replay import window_pose_errors
@@ -341,6 +341,14 @@ def _fit_job(args: tuple) -> FitResult:
                      jacobian_jobs=args[4] if len(args) > 4 else 1)
 
 
+def _jacobian_processes(spec: ModelSpec, processes: int) -> int:
+    """Processes of a fit's Jacobian: ``processes`` for the dynamics model, whose fold fits
+    differ in length (when the pool runs out of fits, the last ones spread their Jacobians
+    over the idle cores; while it is full, the extra processes only share the cores), one
+    for the kinematic baseline (its evaluations are shorter than a process's start)."""
+    return processes if spec.kernel == "dynamics" else 1
+
+
 def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
                    fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz: float,
                    map_fn: MapFn = map,
@@ -355,8 +363,9 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
     the final fit. ``accept_shrink`` (the user's override): no cross-validation, each model
     fitted on ``fit_all`` with the first of ``objectives`` and shrunk by it towards its start,
     its noise sized in-sample. ``meter``: counts the work done (fits, scored folds, noise).
-    ``processes``: those behind ``map_fn``; the final fits (a few, one slow) each evaluate
-    their Jacobians in that many. Returns each model's :class:`CVChoice`.
+    ``processes``: those behind ``map_fn``; the dynamics model's fits each evaluate their
+    Jacobians in that many (:func:`_jacobian_processes`). Returns each model's
+    :class:`CVChoice`.
     """
     meter = meter if meter is not None else Progress("", enabled=False)
     k_folds = len(fit_folds)
@@ -371,7 +380,8 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
         for k in range(k_folds):
             train = [r for j in range(k_folds) if j != k for r in fit_folds[j]]
             for obj in objectives:
-                jobs.append((name, k, obj, (train, spec, obj, rate_hz)))
+                jobs.append((name, k, obj, (train, spec, obj, rate_hz,
+                                            _jacobian_processes(spec, processes))))
     meter.start(f"fits on {k_folds} folds", len(jobs))
     results = list(meter.count(map_fn(_fit_job, [j[3] for j in jobs])))
     fold_fits: dict[tuple[str, int, str], FitResult] = {
@@ -401,7 +411,8 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
             # kept as fitted (never a claim that the start is better)
             choices[name] = CVChoice(spec.kernel, objectives[0], 1.0, {}, False, None,
                                      spec.start, windows=int(dist.size), unmeasured=unmeasured)
-            final_jobs.append((name, (list(fit_all), spec, objectives[0], rate_hz, processes)))
+            final_jobs.append((name, (list(fit_all), spec, objectives[0], rate_hz,
+                                      _jacobian_processes(spec, processes))))
             continue
         pooled = {label: np.concatenate(v) for label, v in errs.items()}
         scores = {label: window_score_pct(e, dist) for label, e in pooled.items()}
@@ -412,27 +423,48 @@ def cross_validate(fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequ
                                  spec.start, t_stats=t_stats, windows=int(dist.size),
                                  short_windows=short)
         if chosen is not None:
-            final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz, processes)))
-    meter.start("fits on all train bags", len(final_jobs))
-    for (name, _), res in zip(final_jobs, meter.count(map_fn(_fit_job,
-                                                             [j[1] for j in final_jobs]))):
-        c = choices[name]
-        c.fit = res
-        c.params = _shrunk(models[name].start, res, c.shrink)
-    meter.start("sizing the twist noise", len(models))
+            final_jobs.append((name, (list(fit_all), spec, chosen, rate_hz,
+                                      _jacobian_processes(spec, processes))))
+    # what follows the choice, as one batch of jobs so that both cores stay busy: the final
+    # fits (each with the twist variances of its shrunk values on all train runs), the start
+    # values' variances where the fit was refused, and per model and fold what sizes the
+    # held-out noise (the fold's variances on its training runs, its model rows and scale
+    # errors on its held-out runs); the long fits first
+    after: list[tuple[str, int, tuple]] = []
+    for name, fit_args in final_jobs:
+        after.append((name, -1, ("fit", fit_args, choices[name].shrink)))
     for name, spec in models.items():
         c = choices[name]
-        fold_params = []
+        if c.refused:
+            after.append((name, -1, ("variance", spec.start, list(fit_all), spec.kernel,
+                                     rate_hz)))
         for k in range(k_folds):
-            if c.refused:
-                fold_params.append(spec.start)
-            else:
-                fold_params.append(_shrunk(spec.start, fold_fits[(name, k, c.objective or "")],
-                                           c.shrink))
+            p = spec.start if c.refused else _shrunk(
+                spec.start, fold_fits[(name, k, c.objective or "")], c.shrink)
+            train = [r for j in range(k_folds) if j != k for r in fit_folds[j]]
+            after.append((name, k, ("fold", p, train, list(eval_folds[k]), spec.kernel,
+                                    rate_hz)))
+    after.sort(key=lambda job: (job[2][0] != "fit", job[2][0] == "fit" and
+                                models[job[0]].kernel != "dynamics"))
+    meter.start("fits on all train bags, twist noise", len(after))
+    variance_all: dict[str, list[float]] = {}
+    fold_parts: dict[tuple[str, int], tuple] = {}
+    for (name, k, job), got in zip(after, meter.count(map_fn(_after_choice_job,
+                                                             [j[2] for j in after]))):
+        if job[0] == "fit":
+            c = choices[name]
+            c.fit, variance_all[name] = got
+            c.params = _shrunk(models[name].start, c.fit, c.shrink)
+        elif job[0] == "variance":
+            variance_all[name] = got
+        else:
+            fold_parts[(name, k)] = (job[1], got)
+    for name, spec in models.items():
+        c = choices[name]
         (c.variance, c.correlation_s, c.scale_error, c.scale_correlation_s,
-         c.coverage_cv) = _cv_noise(
-            c.params, fold_params, fit_folds, eval_folds, fit_all, spec.kernel, rate_hz)
-        meter.advance()
+         c.coverage_cv) = _cv_noise(variance_all[name],
+                                    [fold_parts[(name, k)] for k in range(k_folds)],
+                                    eval_folds, spec.kernel, rate_hz)
     return choices
 
 
@@ -498,26 +530,44 @@ def _without_folds(fit_all: Sequence[Run], models: dict[str, ModelSpec], rate_hz
     return out
 
 
-def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
-              fit_folds: Sequence[Sequence[Run]], eval_folds: Sequence[Sequence[Run]],
-              fit_all: Sequence[Run], kernel: str, rate_hz: float
+def _after_choice_job(args: tuple) -> Any:
+    """One job of what follows the choice (see :func:`cross_validate`): ('fit', fit job,
+    shrink): the final fit and the twist variances of its shrunk values on its runs;
+    ('variance', params, runs, kernel, rate_hz): those variances; ('fold', params, train,
+    held_out, kernel, rate_hz): the twist variances on the training runs, and on each
+    held-out run the scale errors and the model's rows of every step."""
+    if args[0] == "fit":
+        fit_args, shrink = args[1], args[2]
+        res = _fit_job(fit_args)
+        runs, spec, _, rate_hz = fit_args[:4]
+        return res, twist_variance(_shrunk(spec.start, res, shrink), runs, rate_hz,
+                                   spec.kernel)
+    if args[0] == "variance":
+        _, params, runs, kernel, rate_hz = args
+        return twist_variance(params, runs, rate_hz, kernel)
+    _, params, train, held, kernel, rate_hz = args
+    rows = [run_model(params, r, rate_hz, kernel) for r in held]
+    return (twist_variance(params, train, rate_hz, kernel),
+            [scale_errors(params, r, rate_hz, kernel, m) for r, m in zip(held, rows)], rows)
+
+
+def _cv_noise(variance_all: list[float], fold_parts: Sequence[tuple[Parameters, tuple]],
+              eval_folds: Sequence[Sequence[Run]], kernel: str, rate_hz: float
               ) -> tuple[list[float], float, list[float], float, float]:
-    """Twist noise: (variances from ``params`` on all train runs; τ, the scale error and its
-    correlation time from the held-out folds (each with its fold's parameters and
-    variances); the held-out coverage with them)."""
-    variances, scales = [], []
-    for k, p in enumerate(fold_params):
-        train = [r for j in range(len(fit_folds)) if j != k for r in fit_folds[j]]
-        variances.append(twist_variance(p, train, rate_hz, kernel))
-        scales += [scale_errors(p, r, rate_hz, kernel) for r in eval_folds[k]]
+    """Twist noise: (``variance_all``, the chosen values' variances on all train runs; τ, the
+    scale error and its correlation time from the held-out folds, each with its fold's
+    parameters and variances; the held-out coverage with them). ``fold_parts``: per fold, its
+    parameters and what its ``'fold'`` job of :func:`_after_choice_job` returned."""
+    variances = [got[0] for _, got in fold_parts]
+    scales = [e for _, got in fold_parts for e in got[1]]
     scale = scale_error_sd(scales)
     # each part sized by its own held-out evidence and the two added: τ so that the twist
     # noise alone holds 95 % of the held-out folds' truth (it does not depend on T), the scale
     # error as measured on them; the sum errs on the safe side (part of it is in τ already)
     times = SCALE_CORRELATIONS_S if any(scale) else (SCALE_CONSTANT_S,)
-    held = [h for k, p in enumerate(fold_params)
+    held = [h for k, (p, got) in enumerate(fold_parts)
             for h in held_out_errors(p, eval_folds[k], variances[k], rate_hz, kernel, scale,
-                                     times)]
+                                     times, got[2])]
     tau = correlation_time_95(held)
     # (score: the worst held-out bag's coverage, up to 95 %; T; pooled coverage)
     best: Optional[tuple[float, float, float]] = None
@@ -530,7 +580,7 @@ def _cv_noise(params: Parameters, fold_params: Sequence[Parameters],
         if best is None or score >= best[0]:     # ties: the longer T (fewer assumptions)
             best = (score, t_s, pooled)
     assert best is not None
-    return twist_variance(params, fit_all, rate_hz, kernel), tau, scale, best[1], best[2]
+    return variance_all, tau, scale, best[1], best[2]
 
 
 def folds_note(datas: Sequence[BagData]) -> str:
@@ -561,13 +611,14 @@ def folds_note(datas: Sequence[BagData]) -> str:
     return f"{len(datas)} train bags in {n} folds (leave one fold out)"
 
 
-def _prepare_job(args: tuple) -> Optional[tuple[Run, Run]]:
+def _prepare_job(args: tuple) -> Optional[tuple[Optional[Run], Run]]:
     """A fold's runs for fitting and for scoring; None for a piece of a bag too short for
-    either (raised for a whole bag)."""
-    data, rate_hz, settle_s, settings, piece = args
+    either (raised for a whole bag). A sixth element False: the run for scoring only (the
+    caller has the one for fitting: None in its place)."""
+    data, rate_hz, settle_s, settings, piece = args[:5]
     try:
-        return (prepare(data, rate_hz, settle_s, settings),
-                prepare(data, rate_hz, 0.0, settings, stale_samples=True))
+        return (prepare(data, rate_hz, settle_s, settings) if len(args) < 6 or args[5]
+                else None, prepare(data, rate_hz, 0.0, settings, stale_samples=True))
     except BagError:
         if piece:
             return None
@@ -576,32 +627,43 @@ def _prepare_job(args: tuple) -> Optional[tuple[Run, Run]]:
 
 def prepare_folds(datas: Sequence[BagData], rate_hz: float, settle_s: float,
                   settings: Optional[NodeSettings] = None, map_fn: MapFn = map,
-                  meter: Optional[Progress] = None
+                  meter: Optional[Progress] = None, prepared: Optional[Sequence[Run]] = None
                   ) -> tuple[list[list[Run]], list[list[Run]], list[Run]]:
     """The train bags as folds (:func:`fold_pieces`): runs for fitting and for scoring per
     fold, and all train bags' fitting runs (whole bags, for the final fit). A single bag whose
     pieces are too short to fit or score (fewer than 10 truth samples after settling), or of
     whose pieces fewer than two hold ground truth, gives no folds: it is fitted without
-    cross-validation (:func:`cross_validate` and :func:`folds_note` say so)."""
+    cross-validation (:func:`cross_validate` and :func:`folds_note` say so). ``prepared``: the
+    whole bags' runs for fitting (:func:`calibration.prepare` with ``settle_s``), where the
+    caller has them already."""
+    def whole(i: int) -> Run:
+        return prepared[i] if prepared is not None else \
+            prepare(datas[i], rate_hz, settle_s, settings)
+
     folds = fold_pieces(datas)
     pieces = [d for fold in folds for d in fold]
     single = len(datas) == 1
     if single and len(folds) < 2:         # too few of its pieces hold ground truth
-        return [], [], [prepare(datas[0], rate_hz, settle_s, settings)]
+        return [], [], [whole(0)]
     meter = meter if meter is not None else Progress("", enabled=False)
     meter.start("preparing the folds' pieces", len(pieces))
-    prepared = list(meter.count(map_fn(_prepare_job, [(d, rate_hz, settle_s, settings, single)
-                                                      for d in pieces])))
-    if any(p is None for p in prepared):
-        return [], [], [prepare(datas[0], rate_hz, settle_s, settings)]
+    # a piece that is a whole bag has its fitting run already, where the caller gave them
+    known = {id(d): r for d, r in zip(datas, prepared)} if prepared is not None and \
+        not single else {}
+    got = list(meter.count(map_fn(
+        _prepare_job, [(d, rate_hz, settle_s, settings, single, id(d) not in known)
+                       for d in pieces])))
+    if any(p is None for p in got):
+        return [], [], [whole(0)]
+    prepared_pieces = [(p[0] if p[0] is not None else known[id(d)], p[1])
+                       for d, p in zip(pieces, got) if p is not None]
     fit_folds, eval_folds, k = [], [], 0
     for fold in folds:
-        fit_folds.append([prepared[k + i][0] for i in range(len(fold))])
-        eval_folds.append([prepared[k + i][1] for i in range(len(fold))])
+        fit_folds.append([prepared_pieces[k + i][0] for i in range(len(fold))])
+        eval_folds.append([prepared_pieces[k + i][1] for i in range(len(fold))])
         k += len(fold)
     # the final fit: the whole bag when the folds are its halves, else every fold's bags
-    fit_all = [prepare(datas[0], rate_hz, settle_s, settings)] if len(datas) == 1 else \
-        [r for fold in fit_folds for r in fold]
+    fit_all = [whole(0)] if len(datas) == 1 else [r for fold in fit_folds for r in fold]
     return fit_folds, eval_folds, fit_all
 
 
@@ -610,14 +672,17 @@ def calibrate_bags(datas: Sequence[BagData], base: Parameters,
                    settle_s: float = 5.0, settings: Optional[NodeSettings] = None,
                    objective: str = "auto", map_fn: MapFn = map,
                    accept_shrink: Optional[float] = None, meter: Optional[Progress] = None,
-                   jobs: int = 1) -> tuple[Parameters, dict[str, CVChoice]]:
+                   jobs: int = 1, prepared: Optional[Sequence[Run]] = None
+                   ) -> tuple[Parameters, dict[str, CVChoice]]:
     """What ``calibrate`` fits: the dynamics model (its ``fit`` names) and the configured
     kinematic baseline (the ``kinematic.*`` names), cross-validated over the train bags;
     ``fit`` None: :func:`calibration.default_fit`. ``objective`` 'auto' tries every one of
     :data:`OBJECTIVES` (with ``accept_shrink``, the override of :func:`cross_validate`: the
     first, ``rates``); ``meter`` counts the work; ``jobs``: the processes of ``map_fn``, which
-    the final fits' Jacobians use too. Returns the parameters with each model's chosen values,
-    and the choices (keyed 'dynamics', 'kinematic')."""
+    the fits' Jacobians use too; ``prepared``: each bag's run for fitting
+    (:func:`calibration.prepare` with ``settle_s`` and ``settings``), where the caller has
+    them. Returns the parameters with each model's chosen values, and the choices (keyed
+    'dynamics', 'kinematic')."""
     names = list(default_fit(base) if fit is None else fit)
     specs = {kernel: ModelSpec(kernel, base, tuple(n for n in names if model_of(n) == kernel))
              for kernel in ("dynamics", "kinematic")}
@@ -626,10 +691,11 @@ def calibrate_bags(datas: Sequence[BagData], base: Parameters,
     fit_folds: list[list[Run]] = []
     eval_folds: list[list[Run]] = []
     if accept_shrink is not None:      # no folds needed: the whole bags only
-        fit_all = [prepare(d, rate_hz, settle_s, settings) for d in datas]
+        fit_all = list(prepared) if prepared is not None else \
+            [prepare(d, rate_hz, settle_s, settings) for d in datas]
     else:
         fit_folds, eval_folds, fit_all = prepare_folds(datas, rate_hz, settle_s, settings,
-                                                       map_fn, meter)
+                                                       map_fn, meter, prepared)
     choices = cross_validate(fit_folds, eval_folds, fit_all, specs, rate_hz, map_fn,
                              objectives, accept_shrink, meter, jobs)
     merged = {n: choices[model_of(n)].params.get(n) for n in names}
