@@ -67,29 +67,52 @@ def main(args: argparse.Namespace) -> int:
 
 
 
+def _load_bag(job: tuple):
+    """One bag read as the node reads it and prepared for fitting (in a worker process):
+    (BagData, truth delay, Run); CliError with one line for a bag that cannot be used."""
+    from ..tools.io.bagio import BagError
+    from ..tools.fitting.calibration import prepare
+
+    args, bag, params, node_cfg = job
+    data, delay = _read_bag(args, bag, params, node_cfg)
+    try:
+        run = prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg)  # one line if unusable
+    except BagError as exc:
+        raise CliError(str(exc)) from None
+    return data, delay, run
+
+
 def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional[float],
                meter, t0: float) -> int:
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    jobs = args.jobs or os.cpu_count() or 1
+    # the bags read, the fits and the scorings in a pool of ``jobs`` processes; a dynamics
+    # fit evaluates its Jacobian's columns in ``jobs`` processes of its own
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return _calibrate_in(args, params, node_cfg, fit, accept, meter, t0, jobs,
+                             pool.map if jobs > 1 else map)
+
+
+def _calibrate_in(args: argparse.Namespace, params, node_cfg, fit, accept: Optional[float],
+                  meter, t0: float, jobs: int, map_fn) -> int:
     import time
 
     import numpy as np
 
-    from ..tools.io.bagio import BagError
-    from ..tools.fitting.calibration import prepare
-    from ..tools.fitting.crossval import calibration_report, noise_parameters
+    from ..tools.fitting.crossval import calibrate_bags, calibration_report, noise_parameters
     from ..tools.metrics.replay import input_warnings
     from ..tools.io.paramfile import write_parameter_file
 
-    datas, delays, paths_m, turns_rad = [], [], [], []
+    datas, runs, delays, paths_m, turns_rad = [], [], [], [], []
     meter.start("bags read", len(args.bags))
-    for bag in args.bags:
-        data, delay = _read_bag(args, bag, params, node_cfg)
+    for bag, (data, delay, run) in zip(args.bags, map_fn(
+            _load_bag, [(args, bag, params, node_cfg) for bag in args.bags])):
         delays.append(f"  {bag}: truth delay {delay['truth_delay_s']} s "
                       f"({delay['truth_delay_source']})")
-        try:
-            run = prepare(data, node_cfg.rate_hz, args.settle_s, node_cfg)  # one line if unusable
-        except BagError as exc:
-            raise CliError(str(exc)) from None
         datas.append(data)
+        runs.append(run)
         paths_m.append(float(np.hypot(np.diff(run.x), np.diff(run.y)).sum()))
         turns_rad.append(float(np.abs(np.diff(run.yaw)).sum()))      # yaw is unwrapped
         meter.line(delays[-1], sys.stdout)
@@ -116,18 +139,9 @@ def _calibrate(args: argparse.Namespace, params, node_cfg, fit, accept: Optional
                    f"{sum(paths_m):.2f} m in all and only turns ({sum(turns_rad):.2f} rad): "
                    "the fit and the twist noise know nothing of driving along (the speed's "
                    "noise is sized on turning in place)")
-    import os
-    from concurrent.futures import ProcessPoolExecutor
-
-    from ..tools.fitting.crossval import calibrate_bags
-
-    jobs = args.jobs or os.cpu_count() or 1
-    # the fits (and scorings) in a pool of ``jobs`` processes; a fit that runs alone (the
-    # final one) evaluates its Jacobian's columns in ``jobs`` processes of its own
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
-                                         node_cfg, args.objective,
-                                         pool.map if jobs > 1 else map, accept, meter, jobs)
+    fitted, choices = calibrate_bags(datas, params, fit, node_cfg.rate_hz, args.settle_s,
+                                     node_cfg, args.objective, map_fn, accept, meter, jobs,
+                                     runs)
     noise = noise_parameters(choices)
     gyro_lines = []
     if all(d.gyro is not None for d in datas):
