@@ -143,6 +143,26 @@ def test_jacobian_in_worker_processes_gives_the_same_fit_bit_for_bit(runs, sand)
     assert one.after == two.after and one.warnings == two.warnings
 
 
+def test_calibrate_writes_the_same_file_with_one_process_and_with_two(cli_cmd, tmp_path):
+    """``calibrate --jobs 1`` and ``--jobs 2`` on a short real-simulator bag (40 s, cut in
+    three pieces in time): the fits, the scoring, the noise sizing and the Jacobians spread
+    over processes or not, the same file to the last byte and the same figures printed."""
+    bag = REPO / "test/data/peer_tracked_terrain/cross_slick_grip_cut"
+    fit = ("terrain.rolling_resistance,terrain.lateral_shear_ratio,"
+           "kinematic.tread_multiplier,kinematic.left_speed_multiplier")
+    printed = {}
+    for jobs in ("1", "2"):
+        res = subprocess.run([*cli_cmd, "calibrate", str(bag), "--fit", fit, "--jobs", jobs,
+                              "--output", str(tmp_path / f"jobs{jobs}.yaml")],
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+        # all but the last line, 'wrote FILE (seconds)'
+        printed[jobs] = res.stdout.replace(f"jobs{jobs}.yaml", "").splitlines()[:-1]
+    assert "cross-validation: 1 train bag" in "\n".join(printed["1"])
+    assert printed["1"] == printed["2"]
+    assert (tmp_path / "jobs1.yaml").read_bytes() == (tmp_path / "jobs2.yaml").read_bytes()
+
+
 @pytest.mark.parametrize("jobs", ["0", "-1", "65"])
 def test_calibrate_refuses_a_bad_jobs_count_with_one_line(cli_cmd, tmp_path, jobs):
     """``calibrate --jobs N`` as ``evaluate``'s: 1 to 64 processes, else one line, exit 2,
