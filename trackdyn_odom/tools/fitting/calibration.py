@@ -257,14 +257,14 @@ def _windows(t: np.ndarray, window_s: float = WINDOW_S,
 
 
 def residual_groups(params: Parameters, runs: Sequence[Run], rate_hz: float = 100.0,
-                    model: str = "dynamics",
-                    window_s: float = WINDOW_S) -> dict[str, np.ndarray]:
+                    model: str = "dynamics", window_s: float = WINDOW_S,
+                    rows: Optional[Sequence[np.ndarray]] = None) -> dict[str, np.ndarray]:
     """Unscaled residuals by group: yaw rate [deg/s], speed [m/s], and over windows of
     ``window_s``: drift [m] (in the frame of the window's start heading) and heading change
-    [deg]."""
+    [deg]. ``rows``: each run's :func:`model_at_truth`, where they are known."""
     yaw, spd, drift, head = [], [], [], []
-    for run in runs:
-        m = model_at_truth(params, run, rate_hz, model)
+    for n, run in enumerate(runs):
+        m = model_at_truth(params, run, rate_hz, model) if rows is None else rows[n]
         yaw.append(np.degrees(m[:, 5] - run.omega))
         spd.append(np.hypot(m[:, 3], m[:, 4]) - run.speed)
         for i, j in _windows(run.t_s, window_s, run):
@@ -366,12 +366,17 @@ class _Residuals:
         self.rate_hz, self.model, self.goal = rate_hz, model, goal
         self.wall: Optional[np.ndarray] = None
 
-    def groups(self, p: Parameters) -> dict[str, np.ndarray]:
-        return residual_groups(p, self.runs, self.rate_hz, self.model, self.goal.window_s)
+    def groups(self, p: Parameters, rows: Optional[Sequence[np.ndarray]] = None
+               ) -> dict[str, np.ndarray]:
+        return residual_groups(p, self.runs, self.rate_hz, self.model, self.goal.window_s,
+                               rows)
 
-    def evaluate(self, x: np.ndarray
+    def evaluate(self, x: np.ndarray,
+                 rows_of: Optional[Callable[[np.ndarray], Sequence[np.ndarray]]] = None
                  ) -> tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]:
-        """:meth:`__call__`'s two values and the unscaled groups (None on the wall)."""
+        """:meth:`__call__`'s two values and the unscaled groups (None on the wall);
+        ``rows_of(x)``: each run's model rows at its truth samples (e.g. from other
+        processes; default: run here)."""
         try:
             p = self.base.replace(dict(zip(self.names, x)))
         except ParameterError:
@@ -380,7 +385,7 @@ class _Residuals:
             if self.wall is None:
                 raise
             return self.wall, True, None
-        groups = self.groups(p)
+        groups = self.groups(p, rows_of(x) if rows_of is not None else None)
         return _scaled(groups, self.goal), False, groups
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -401,6 +406,15 @@ def _jacobian_column(x: np.ndarray) -> tuple[np.ndarray, bool]:
     return _WORKER_RESIDUALS[0](x)
 
 
+def _truth_rows(job: tuple[np.ndarray, int]) -> np.ndarray:
+    """The model rows at the truth samples of run ``i`` of the worker's fit at ``x`` (valid:
+    checked by the caller)."""
+    x, i = job
+    res = _WORKER_RESIDUALS[0]
+    return model_at_truth(res.base.replace(dict(zip(res.names, x))), res.runs[i],
+                          res.rate_hz, res.model)
+
+
 def calibrate(runs: Sequence[Run], base: Parameters,
               fit: Sequence[str] = DEFAULT_FIT, rate_hz: float = 100.0,
               objective: str = "rates", max_evaluations: int = 200,
@@ -410,8 +424,9 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     The names decide the model: ``kinematic.*`` names fit the kinematic baseline (as
     configured by ``kinematic.model`` in ``base``), any others the dynamics model.
     ``objective`` names the residuals minimised (:data:`OBJECTIVES`). ``jacobian_jobs`` > 1
-    evaluates the finite-difference Jacobian's columns in that many worker processes: the same
-    evaluations, so the same result bit for bit, in less time.
+    evaluates the finite-difference Jacobian's columns in that many worker processes, and the
+    runs of each point the search tries side by side in them: the same evaluations, so the
+    same result bit for bit, in less time.
     """
     from scipy.optimize import least_squares
 
@@ -439,12 +454,14 @@ def calibrate(runs: Sequence[Run], base: Parameters,
     # enough for the solution and the Jacobian's columns after it
     seen: dict[bytes, tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]] = {}
     keep = len(names) + 3
+    # where the runs of a point are evaluated (None: here, one after the other)
+    rows_of: list[Optional[Callable[[np.ndarray], Sequence[np.ndarray]]]] = [None]
 
     def evaluate(x: np.ndarray) -> tuple[np.ndarray, bool, Optional[dict[str, np.ndarray]]]:
         key = np.asarray(x, dtype=float).tobytes()
         if key not in seen:
             count[0] += 1
-            r, out, groups = resid.evaluate(x)
+            r, out, groups = resid.evaluate(x, rows_of[0])
             outside[0] += out
             if len(seen) > keep:
                 del seen[next(k for k in seen if k != x0.tobytes())]
@@ -477,7 +494,12 @@ def calibrate(runs: Sequence[Run], base: Parameters,
                 count[0] += len(got)
                 outside[0] += sum(out for _, out in got)
                 return [r for r, _ in got]
+            if len(runs) > 1:
+                # the search's own points too: their runs side by side in the workers
+                rows_of[0] = lambda x: list(pool.map(_truth_rows,
+                                                     [(x, i) for i in range(len(runs))]))
             res = least_squares(fun, x0, workers=columns, **options)
+            rows_of[0] = None
     else:
         res = least_squares(fun, x0, **options)
     fitted = base.replace(dict(zip(names, res.x)))
