@@ -2,8 +2,8 @@
 x86-64 (no AVX, no FMA, in numba and in the C library) give bit-identical trajectories and
 covariances.
 
-Two real processes, each with its own empty numba cache, one as on this host and one as on an
-old x86-64: ``NUMBA_CPU_NAME=generic`` (SSE2 code, 2-lane vectors, no FMA) and glibc's FMA and
+Two real processes: one as on this host (with the kernels this session compiled on it) and one
+as on an old x86-64 with an empty numba cache of its own: ``NUMBA_CPU_NAME=generic`` (SSE2 code, 2-lane vectors, no FMA) and glibc's FMA and
 AVX builds of its maths switched off (``GLIBC_TUNABLES``), OpenBLAS and numpy held to their
 oldest kernels too. With the old ``fastmath`` shear sums the trajectories differed from the
 first turn (in the 13th digit; the calibration's flat valleys turned that into different fits).
@@ -48,7 +48,7 @@ rng = np.random.default_rng(7)
 hold = rng.integers(50, 300, size=n)
 ul = np.repeat(rng.uniform(-2, 2, size=n), hold)[:n]
 ur = np.repeat(rng.uniform(-2, 2, size=n), hold)[:n]
-p = paramfile.load("config/marmotte.yaml")[0]
+p = paramfile.load(sys.argv[2])[0]
 dyn = DynamicsModel(p).run(ul, ur)
 kin = KinematicModel(p).run(ul, ur)
 cov = PoseCovariance([0.0] * 6, [0.01, 0.01, 0, 0, 0, 0.02], 0.5, 0.01, 0.3, (0.05, 0.2), 60.0)
@@ -62,18 +62,28 @@ print(json.dumps({name: hashlib.sha256(np.ascontiguousarray(a, dtype=float).toby
 """
 
 
-def _probe_env(tmp_path: Path, name: str, extra: dict[str, str]) -> dict[str, str]:
+def _probe_env(tmp_path: Path, name: str, extra: dict[str, str],
+               checkout: bool = True) -> dict[str, str]:
+    """The environment of a probe process: ``extra`` on this one without its CPU settings, an
+    empty numba cache of its own; ``checkout``: this checkout's package first (else the one
+    this test session imports, with the session's cache when ``extra`` is empty: the host's
+    kernels, already compiled on this host)."""
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("NUMBA_", "GLIBC_TUNABLES", "OPENBLAS_", "NPY_"))}
     env.update(extra)
-    env["TRACKDYN_ODOM_CACHE_DIR"] = str(tmp_path / f"cache_{name}")   # empty: compiles
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    if checkout or extra:
+        env["TRACKDYN_ODOM_CACHE_DIR"] = str(tmp_path / f"cache_{name}")   # empty: compiles
+    if checkout:
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     return env
 
 
 def _run_both(tmp_path: Path, steps: int) -> tuple[dict, dict]:
-    procs = {name: subprocess.Popen([sys.executable, "-c", _PROBE, str(steps)], cwd=REPO,
-                                    env=_probe_env(tmp_path, name, extra),
+    # the package this session tests, in both; the generic CPU's kernels compiled afresh, the
+    # host's as this session compiled them (the same code: one cold compile, not two)
+    procs = {name: subprocess.Popen([sys.executable, "-c", _PROBE, str(steps),
+                                     str(REPO / "config" / "marmotte.yaml")], cwd=tmp_path,
+                                    env=_probe_env(tmp_path, name, extra, checkout=False),
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for name, extra in (("host", {}), ("old_cpu", OLD_CPU_ENV))}
     out = {}
@@ -86,7 +96,8 @@ def _run_both(tmp_path: Path, steps: int) -> tuple[dict, dict]:
 
 def test_kernels_bit_identical_on_host_and_generic_cpu(tmp_path: Path) -> None:
     """Dynamics and kinematic stepping, the covariance kernel and the maths: every float64
-    byte the same under the host's code and a generic x86-64's (fresh caches, compiles both)."""
+    byte the same under the host's code (the session's kernels) and a generic x86-64's
+    (compiled afresh in an empty cache)."""
     host, old = _run_both(tmp_path, 3000)
     assert host == old
 
