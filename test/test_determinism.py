@@ -3,10 +3,11 @@ x86-64 (no AVX, no FMA, in numba and in the C library) give bit-identical trajec
 covariances.
 
 Two real processes: one as on this host (with the kernels this session compiled on it) and one
-as on an old x86-64 with an empty numba cache of its own: ``NUMBA_CPU_NAME=generic`` (SSE2 code, 2-lane vectors, no FMA) and glibc's FMA and
-AVX builds of its maths switched off (``GLIBC_TUNABLES``), OpenBLAS and numpy held to their
-oldest kernels too. With the old ``fastmath`` shear sums the trajectories differed from the
-first turn (in the 13th digit; the calibration's flat valleys turned that into different fits).
+as on an old x86-64 with an empty numba cache of its own: ``NUMBA_CPU_NAME=generic`` (SSE2
+code, 2-lane vectors, no FMA) and glibc's FMA and AVX builds of its maths switched off
+(``GLIBC_TUNABLES``), OpenBLAS and numpy held to their oldest kernels too. With the old
+``fastmath`` shear sums the trajectories differed from the first turn (in the 13th digit; the
+calibration's flat valleys turned that into different fits).
 """
 from __future__ import annotations
 
