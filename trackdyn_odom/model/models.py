@@ -130,10 +130,7 @@ class _FixedRateModel:
 
     def run(self, u_l_mps, u_r_mps) -> np.ndarray:
         """Advance one step per input pair; returns (k, 6) rows of :data:`COLUMNS`."""
-        ul, ur = _inputs(u_l_mps, u_r_mps)
-        out = np.empty((ul.size, 6))
-        self._kernel(ul, ur, out)
-        return out
+        return self.rows_trusted(*_inputs(u_l_mps, u_r_mps))
 
     def rows_trusted(self, u_l_mps: np.ndarray, u_r_mps: np.ndarray) -> np.ndarray:
         """Like :meth:`run` without the input checks: 1-D float64 arrays of equal length and
