@@ -41,6 +41,13 @@ from ..tools.io.paramfile import write_parameter_file
 __all__ = ["OnlineAdaptation", "reference_yaw"]
 
 
+def worker_process() -> ProcessPoolExecutor:
+    """One spawned worker process for the node's model runs over a window (the adaptation's
+    fits, the terrain choice's reference checks): spawned, it shares no DDS threads with the
+    node, and those runs never hold the node's GIL."""
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+
+
 def reference_yaw(q) -> float:
     """The reference's yaw, by the bag reader's rule (normalised; a zero quaternion gives
     NaN, which the window rejects)."""
@@ -146,8 +153,7 @@ class OnlineAdaptation:
         if window is None:
             return
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1,
-                                             mp_context=multiprocessing.get_context("spawn"))
+            self._pool = worker_process()
         self._future = self._pool.submit(refit_models, window, dict(self.adapter.params),
                                          self._cfg.rate_hz, self.adapter.settings,
                                          dict(self.adapter.anchor), dict(self.adapter.pending),

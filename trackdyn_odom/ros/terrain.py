@@ -24,7 +24,6 @@ Which terrain is active and the switches themselves are the pure
 """
 from __future__ import annotations
 
-import multiprocessing
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Callable, Optional
@@ -42,7 +41,7 @@ from ..model.terrain_auto import AutoTerrain
 from ..model.terrains import Switch, TerrainLibrary, TerrainSelector, TerrainSwitcher
 from ..tools.adaptation.reference import ReferenceCheck, judge
 from ..tools.io.terrainfile import load_library
-from .adaptation import reference_yaw
+from .adaptation import reference_yaw, worker_process
 from .health import HealthTask, Report
 from .inputs import input_qos
 
@@ -206,10 +205,7 @@ class NodeTerrain:
         if window is None:
             return
         if self._pool is None:
-            # spawned: no DDS threads shared with the node, and the model run over the
-            # window never holds the node's GIL (as the adaptation's fits)
-            self._pool = ProcessPoolExecutor(max_workers=1,
-                                             mp_context=multiprocessing.get_context("spawn"))
+            self._pool = worker_process()
         self._future = self._pool.submit(judge, window, switcher.start_values()[0],
                                          check.rate_hz, check.settings)
 
