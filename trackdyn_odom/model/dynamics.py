@@ -65,7 +65,12 @@ def _helper(**options):
     """@njit for the kernels' helpers: cached, numpy error model (x/0 gives inf, caught by the
     finiteness checks, instead of raising), and without numba's reference counting. The helpers
     allocate nothing and only borrow the arrays of :func:`dynamics_run`, which owns them; the
-    atomic increments and decrements on every array argument were 40 % of the run time."""
+    atomic increments and decrements on every array argument were 40 % of the run time.
+
+    Only the contact-point helpers are inlined by numba (``inline="always"``: the point loop
+    must see their bodies to be vectorised). Numba's inlining types a helper again inside
+    every caller; the others are plain calls, which compile in two thirds of the time and
+    step faster, with the same bits."""
     options.setdefault("cache", True)
     options.setdefault("error_model", "numpy")
     options["_nrt"] = False
@@ -274,7 +279,7 @@ def _wheel_sums(al, ar, vy, om, tc, xm, xp2, wp2, nq, inv_k, literal, jac, out, 
                 out[side, s, k] = acc
 
 
-@_helper(inline="always")
+@_helper()
 def _tension(prm, xw, tl1, tln, tr1, trn, tens):
     """Wheel-load changes [N] from track tension (Eqs. 11-17 as rederived in doc/model.md 5).
 
@@ -297,7 +302,7 @@ def _tension(prm, xw, tl1, tln, tr1, trn, tens):
         tens[1, s] = k * xw[s] + dr - (tr1 if s == 0 else 0.0) - (trn if s == n - 1 else 0.0)
 
 
-@_helper(inline="always")
+@_helper()
 def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
     """Per-wheel pressure coefficients and per-track normal loads (doc/model.md 5).
 
@@ -361,7 +366,7 @@ def _wheel_loads(prm, xw, ax, ay, fxl, fxr, pc, nload, tens):
         pc[1, s] = prm[I_CB] + (pc[1, s] * fr) * prm[I_TANPHI_L]
 
 
-@_helper(inline="always")
+@_helper()
 def _derivs(prm, sums, pc, nload, trl, trr, vx, vy, om, jac, f, jm, fxt, d):
     """Velocity derivatives f = (dv_x, dv_y, domega) (Eq. 25) and, if jac, df/d(v_x, v_y, omega).
 
@@ -449,7 +454,7 @@ LW_SIZE = 13                                       # plus 2 n for the per-wheel 
 LOAD_TOL = 1e-7   # load fixed point residual, in g
 
 
-@_helper(inline="always")
+@_helper()
 def _load_map(prm, xw, sums, trl, trr, lw, pc, nload, tens):
     """The load loop as a map: the accelerations and tractive forces that given loads produce.
 
@@ -477,7 +482,7 @@ def _load_map(prm, xw, sums, trl, trr, lw, pc, nload, tens):
     lw[LW_G + 3] = fxl - fxr
 
 
-@_helper(inline="always")
+@_helper()
 def _map_column(prm, xw, sums, trl, trr, pc, lw, dn_l, dn_r, amat, j, tens):
     """Column j of the load map's Jacobian from per-wheel load changes lw[LW_DW + side*n + s]
     [N per unit] and track load changes dn_side [N per unit]; unloaded wheels (pc == CB) do not
@@ -556,7 +561,7 @@ def _load_jacobian(prm, xw, sums, trl, trr, lw, pc, tens, amat, nu):
         amat[i, 3] = 0.5 * (cl - cr)
 
 
-@_helper(inline="always")
+@_helper()
 def _rolling_signs(prm, vx, om):
     """Smoothed signs tanh(g/v_eps) of the rolling resistance of the left and right track, g the
     hull's ground speed at the track, v_x - omega*y (doc/model.md 10; not the belt speed of Eq. 22).
@@ -642,7 +647,7 @@ def _consistent_derivs(prm, xw, sums, pc, nload, vx, vy, om, jac, f, jm, fxt, dw
     ld[3] = fxt[1]
 
 
-@_helper(inline="always")
+@_helper()
 def _lu3(w, piv):
     """In-place LU of a 3x3 matrix with partial pivoting; False if singular or not finite."""
     for k in range(3):
@@ -667,7 +672,7 @@ def _lu3(w, piv):
     return True
 
 
-@_helper(inline="always")
+@_helper()
 def _lusolve3(lu, piv, b, x):
     for i in range(3):
         x[i] = b[i]
@@ -686,7 +691,7 @@ def _lusolve3(lu, piv, b, x):
         x[i] /= lu[i, i]
 
 
-@_helper(inline="always")
+@_helper()
 def _pose_rate(vx, vy, om, th, fp):
     """(dtheta, dX, dY) of the pose at heading th [rad] for body twist (vx, vy, om)."""
     c = dm.cos(th)
@@ -774,7 +779,7 @@ def _ros34pw2_step(geo, inp, tol, y0, f0, fp0, jm, ld, h, work):
     return err
 
 
-@_helper(inline="always")
+@_helper()
 def _all_sums(prm, xp2, wp2, nq, tc, xm, ul, ur, vx, vy, om, jac, sums, pt):
     half_b = 0.5 * prm[I_B]
     # left: a = vx - om*(+B/2) - ul ; right: a = vx - om*(-B/2) - ur (mirror-exact)
