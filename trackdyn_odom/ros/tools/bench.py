@@ -11,7 +11,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -223,40 +223,32 @@ def node_load(seconds: float = 20.0, input_hz: float = 50.0,
 
 def node_against_bare(seconds: float = 20.0, rounds: int = 4,
                       input_hz: float = 50.0) -> dict[str, Any]:
-    """:func:`node_load` and, alternately in ``rounds`` rounds of ``seconds / rounds`` each,
-    the same for :func:`bare_node_main` (fed and measured the same way): the node's CPU, the
-    bare node's, and their ratio (what the node costs beyond rclpy's own handling of the same
-    topics and timers)."""
-    part = seconds / rounds
-    nodes: list[dict[str, Any]] = []
-    bares: list[dict[str, Any]] = []
-    diagnostics: list[Any] = []
-    for _ in range(rounds):
-        nodes.append(_measure(part, input_hz, diagnostics=diagnostics))
-        env = {BARE_DIAGNOSTICS_ENV: _diagnostics_json(diagnostics[-1])} if diagnostics else {}
-        bares.append(_measure(part, input_hz, bare_env=env))
-    out = _node_report(nodes[0]["setup"].replace(f"{part:g} s measured",
-                                                 f"{seconds:g} s measured in {rounds} round"
-                                                 + ("s" if rounds != 1 else "")),
-                       nodes)
-    out["node_cpu_percent_per_round"] = [_percent(m) for m in nodes]
-    bare_pct = _percent_of(bares)
+    """:func:`node_load` with :func:`bare_node_main` running beside the node at the same time,
+    fed by the same publications and measured over the same ``rounds`` intervals of
+    ``seconds / rounds``: the node's CPU, the bare node's, and their ratio (what the node costs
+    beyond rclpy's own handling of the same topics and timers). Measured together, the load of
+    other jobs moves both alike; the per-round ratios show what is left of it."""
+    m = _measure(seconds, input_hz, rounds=rounds, beside_bare=True)
+    out = _node_report(m["setup"], [m])
+    node_pct = [_percent_of([r]) for r in m["rounds"]]
+    bare_rounds = [{"cpu_s": r["bare_cpu_s"], "wall_s": r["wall_s"]} for r in m["rounds"]]
+    bare_pct = _percent_of(bare_rounds)
+    out["node_cpu_percent_per_round"] = node_pct
     out["bare_rclpy_node"] = {
         "setup": "a bare rclpy node (the node's executor) with the same subscriptions, timers, "
-                 "service and publications (odom, odom_kinematic at every timer call, its "
-                 "/diagnostics status at 1 Hz), computing nothing; fed the same way, "
-                 f"alternately with the node, {rounds} rounds of {part:g} s each",
+                 "service and publications (odom, odom_kinematic at every timer call, remapped "
+                 "to bare/odom and bare/odom_kinematic; the node's /diagnostics status at "
+                 "1 Hz), computing nothing; running beside the node, fed by the same "
+                 f"publications, measured over the same {rounds} intervals",
         "cpu_percent_of_one_core": bare_pct,
-        "cpu_percent_per_round": [_percent(m) for m in bares],
-        "odom_rate_hz": round(sum(m["received"] for m in bares)
-                              / sum(m["wall_s"] for m in bares), 1)}
+        "cpu_percent_per_round": [_percent_of([r]) for r in bare_rounds],
+        "odom_rate_hz": round(m["bare_received"] / m["wall_s"], 1)}
     out["ratio_to_bare"] = round(out["node_cpu_percent_of_one_core"] / bare_pct, 3) \
         if bare_pct > 0 else None
+    out["ratio_to_bare_per_round"] = [round(n / b, 3) if b > 0 else None
+                                      for n, b in zip(node_pct, out["bare_rclpy_node"]
+                                                      ["cpu_percent_per_round"])]
     return out
-
-
-def _percent(m: dict[str, Any]) -> float:
-    return round(100.0 * m["cpu_s"] / m["wall_s"], 2)
 
 
 def _percent_of(ms: list[dict[str, Any]]) -> float:
@@ -277,12 +269,14 @@ def _node_report(setup: str, ms: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
-             gyro_hz: float = 0.0, bare_env: Optional[dict[str, str]] = None,
-             diagnostics: Optional[list] = None) -> dict[str, Any]:
-    """One process fed and measured: the node (or, with ``bare_env``, :func:`bare_node_main`
-    with that environment). Returns its CPU and wall time [s], the latencies [s], the odometry
-    messages received and the setup line; the last /diagnostics message received is appended
-    to ``diagnostics``."""
+             gyro_hz: float = 0.0, rounds: int = 1, beside_bare: bool = False
+             ) -> dict[str, Any]:
+    """The node process fed and measured over ``rounds`` intervals of ``seconds / rounds``;
+    with ``beside_bare``, :func:`bare_node_main` runs beside it (started once the node has sent
+    its first /diagnostics status, which it is handed to publish alike), fed by the same
+    publications and measured over the same intervals. Returns the node's CPU and wall time
+    [s] (in total and per round, with the bare node's CPU), the latencies [s], the odometry
+    messages received (the bare node's on ``bare/odom``) and the setup line."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
@@ -291,24 +285,22 @@ def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
     from std_msgs.msg import Float64
 
     domain = 150 + os.getpid() % 80
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), **(bare_env or {}))
-    if bare_env is not None:
-        cmd = [sys.executable, "-c",
-               "from trackdyn_odom.ros.tools.bench import bare_node_main; bare_node_main()"]
-    else:
-        cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
-        ros_args = (["-p", "adapt:=true"] if adapt else []) + \
-            (["-p", "heading_source:=imu"] if gyro_hz > 0 else [])
-        if ros_args:
-            cmd += ["--ros-args", *ros_args]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    cmd = [sys.executable, "-m", "trackdyn_odom.cli", "node"]
+    ros_args = (["-p", "adapt:=true"] if adapt else []) + \
+        (["-p", "heading_source:=imu"] if gyro_hz > 0 else [])
+    if ros_args:
+        cmd += ["--ros-args", *ros_args]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
+    bare: Optional[subprocess.Popen] = None
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("trackdyn_bench", context=ctx)
     pending: list[float] = []
     latencies: list[float] = []
-    received = [0]
+    received = [0, 0]          # odom messages of the node, of the bare node
+    diagnostics: list[Any] = []
 
     def on_odom(_msg) -> None:
         now = time.perf_counter()
@@ -316,13 +308,16 @@ def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
         latencies.extend(now - t for t in pending)
         pending.clear()
 
-    node.create_subscription(Odometry, "odom", on_odom, 50)
-    if diagnostics is not None:
-        def on_diagnostics(msg: Any) -> None:
-            if msg.status:
-                diagnostics[:] = [msg]
+    def on_bare_odom(_msg) -> None:
+        received[1] += 1
 
-        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+    def on_diagnostics(msg: Any) -> None:
+        if msg.status and not diagnostics:
+            diagnostics.append(msg)
+
+    node.create_subscription(Odometry, "odom", on_odom, 50)
+    node.create_subscription(Odometry, "bare/odom", on_bare_odom, 50)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
     left = node.create_publisher(Float64, "left_sprocket_speed", 10)
     right = node.create_publisher(Float64, "right_sprocket_speed", 10)
     reference = node.create_publisher(Odometry, "reference/odom", 10)
@@ -331,12 +326,27 @@ def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
     pose = [0.0, 0.0, 0.0]
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
-    try:
+
+    def wait_for(what: str, ready: Callable[[], bool]) -> None:
         deadline = time.monotonic() + 120.0
-        while left.get_subscription_count() == 0:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("the node did not start")
+        while not ready():
+            if proc.poll() is not None or (bare is not None and bare.poll() is not None) \
+                    or time.monotonic() > deadline:
+                raise RuntimeError(f"{what} did not start")
             executor.spin_once(timeout_sec=0.05)
+
+    try:
+        wait_for("the node", lambda: left.get_subscription_count() >= 1)
+        if beside_bare:
+            wait_for("the node's /diagnostics", lambda: bool(diagnostics))
+            bare_env = dict(env, **{BARE_DIAGNOSTICS_ENV: _diagnostics_json(diagnostics[0])})
+            bare = subprocess.Popen(
+                [sys.executable, "-c", "from trackdyn_odom.ros.tools.bench import "
+                 "bare_node_main; bare_node_main()", "--ros-args",
+                 "-r", "odom:=bare/odom", "-r", "odom_kinematic:=bare/odom_kinematic"],
+                env=bare_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            wait_for("the bare rclpy node", lambda: left.get_subscription_count() >= 2
+                     and received[1] > 0)
 
         def drive(duration: float, record: bool) -> None:
             t_end = time.monotonic() + duration
@@ -370,20 +380,33 @@ def _measure(seconds: float, input_hz: float = 50.0, adapt: bool = False,
 
         drive(3.0, record=False)                 # warm-up
         latencies.clear()
-        received[0] = 0
-        cpu0, wall0 = _tree_cpu_s(proc.pid), time.monotonic()
-        drive(seconds, record=True)
-        cpu1, wall1 = _tree_cpu_s(proc.pid), time.monotonic()
+        received[:] = [0, 0]
+        per_round = []
+        for _ in range(max(1, rounds)):
+            cpu0 = _tree_cpu_s(proc.pid)
+            bare0 = _proc_cpu_s(bare.pid) if bare is not None else 0.0
+            wall0 = time.monotonic()
+            drive(seconds / max(1, rounds), record=True)
+            per_round.append({"cpu_s": _tree_cpu_s(proc.pid) - cpu0,
+                              "bare_cpu_s": (_proc_cpu_s(bare.pid) - bare0
+                                             if bare is not None else 0.0),
+                              "wall_s": time.monotonic() - wall0})
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
-        _stop(proc)
+        for p in (proc, bare):
+            if p is not None:
+                _stop(p)
+    n = len(per_round)
     return {
         "setup": f"node process at 100 Hz (wall clock), left/right inputs at {input_hz:g} Hz, "
-                 f"{seconds:g} s measured" + (", adapting to a 10 Hz reference (window 60 s, "
-                                              "period 5 s), fit worker included" if adapt
-                                              else "")
-                 + (f", heading from a gyro at {gyro_hz:g} Hz" if gyro_hz > 0 else ""),
-        "cpu_s": cpu1 - cpu0, "wall_s": wall1 - wall0,
-        "latencies": np.asarray(latencies), "received": received[0]}
+                 f"{seconds:g} s measured" + (f" in {n} rounds" if n > 1 else "")
+                 + (", adapting to a 10 Hz reference (window 60 s, "
+                    "period 5 s), fit worker included" if adapt else "")
+                 + (f", heading from a gyro at {gyro_hz:g} Hz" if gyro_hz > 0 else "")
+                 + (", a bare rclpy node beside it" if beside_bare else ""),
+        "cpu_s": sum(r["cpu_s"] for r in per_round),
+        "wall_s": sum(r["wall_s"] for r in per_round), "rounds": per_round,
+        "latencies": np.asarray(latencies), "received": received[0],
+        "bare_received": received[1]}
