@@ -286,8 +286,15 @@ def test_node_process_publishes_at_rate(context, cli_cmd, executor):
         n0 = len(listener.odom)
         t0 = time.monotonic()
         listener.run(2.0)
-        rate = (len(listener.odom) - n0) / (time.monotonic() - t0)
-        assert 80.0 < rate < 120.0, rate
+        got = listener.odom[n0:]
+        rate = len(got) / (time.monotonic() - t0)
+        # one message per 10 ms step at the 100 Hz timer: consecutive stamps one step apart
+        # (a starved process skips timer periods, which a count over wall time would take
+        # for a slower timer; the stamps' spacing is the timer's own)
+        gaps = np.diff([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                        for m in got])
+        assert np.median(gaps) == 10_000_000 and np.all(gaps > 0), np.unique(gaps)
+        assert 40.0 < rate < 120.0, rate
         last = listener.odom[-1]
         assert last.header.frame_id == "odom" and last.child_frame_id == "base_link"
         assert last.twist.twist.linear.x > 1.5 and last.twist.twist.angular.z > 0.0
