@@ -26,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds of 100 Hz stepping over which terrain_select auto's extra "
                              "CPU per library size is measured (0: skip; JSON 'terrain_auto')")
     parser.add_argument("--node-seconds", type=float, default=20.0,
-                        help="length of the node CPU/latency measurement and of the bare "
-                             "rclpy node's beside it, alternately (0 skips them; default 20)")
+                        help="length of the node CPU/latency measurement, a bare rclpy node "
+                             "measured beside it at the same time (0 skips them; default 20)")
     parser.add_argument("--against", metavar="DIR",
                         help="also time the dynamics model of the source tree DIR (an earlier "
                              "checkout) in the same run, alternately with this one; prints the "
@@ -53,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
     report = run_benchmarks(hours=args.hours, accuracy_runs=not args.no_accuracy,
                             against=None if args.against is None else Path(args.against))
     if args.node_seconds > 0:
-        # the node and a bare rclpy node with its topics and timers, alternately, same run
+        # the node and a bare rclpy node with its topics and timers, side by side
         report["node"] = node_against_bare(args.node_seconds)
     if args.terrain_seconds > 0:
         from ..tools.evaluation.terrain_bench import terrain_cost
