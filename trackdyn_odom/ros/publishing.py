@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import struct
 from typing import Optional, Sequence
 
 import numpy as np
@@ -9,6 +10,7 @@ from nav_msgs.msg import Odometry
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.serialization import serialize_message
 
 from ..model.covariance import STALE_TWIST_VARIANCE, twist_covariance_6x6
 from ..model.parameters import NodeSettings
@@ -28,6 +30,93 @@ def publisher_options() -> dict:
     (qos_overrides./topic.publisher.<policy>) as rclpy reads them."""
     return {"event_callbacks": PublisherEventCallbacks(use_default_callbacks=False),
             "qos_overriding_options": QoSOverridingOptions.with_default_policies()}
+
+
+class SerializedOdometry:
+    """One nav_msgs/Odometry kept as rclpy serializes it (CDR), its changing fields written
+    into those bytes in place and sent with ``Publisher.publish(bytes)``: rclpy's conversion of
+    the message into its C struct and the serialization are skipped at every publication
+    (about half the CPU of publishing the message: doc/performance.md).
+
+    Where each field lies is read from rclpy's own serialization of a message that carries a
+    distinct value in every field written here; the frames' names and every other field are
+    those of ``template``. So the bytes are what ``serialize_message`` gives for the same
+    values (test_node_outputs.py). :meth:`of` returns None where the layout cannot be read
+    (the node then publishes messages)."""
+
+    _SEC, _NANOSEC = 0x5A3C1E0F, 0x3B2D4C1A
+
+    def __init__(self, data: bytes, offsets: dict[str, int]) -> None:
+        self._buf = bytearray(data)
+        self._stamp = offsets["sec"]
+        self._xy = offsets["x"]
+        self._zw = offsets["qz"]
+        self._vxy = offsets["vx"]
+        self._wz = offsets["wz"]
+        #: the pose and twist covariances (row-major 6x6), views of the bytes
+        self.pose_covariance = np.frombuffer(self._buf, "<f8", 36, offsets["pose_cov"])
+        self.twist_covariance = np.frombuffer(self._buf, "<f8", 36, offsets["twist_cov"])
+
+    @classmethod
+    def of(cls, template: Odometry) -> Optional["SerializedOdometry"]:
+        probe = Odometry()
+        probe.header.frame_id, probe.child_frame_id = template.header.frame_id, \
+            template.child_frame_id
+        probe.header.stamp.sec, probe.header.stamp.nanosec = cls._SEC, cls._NANOSEC
+        mark = [math.ldexp(1.0 + k / 128.0, -900) for k in range(79)]   # no field holds these
+        p, q, tw = probe.pose.pose.position, probe.pose.pose.orientation, probe.twist.twist
+        p.x, p.y, q.z, q.w, tw.linear.x, tw.linear.y, tw.angular.z = mark[:7]
+        probe.pose.covariance = np.array(mark[7:43])
+        probe.twist.covariance = np.array(mark[43:79])
+        data = serialize_message(probe)
+
+        def at(value: bytes) -> int:
+            return data.find(value) if data.count(value) == 1 else -1
+
+        offsets = {"sec": at(struct.pack("<iI", cls._SEC, cls._NANOSEC))}
+        for name, k in (("x", 0), ("qz", 2), ("vx", 4), ("pose_cov", 7), ("twist_cov", 43)):
+            offsets[name] = at(struct.pack("<2d", *mark[k:k + 2]))
+        offsets["wz"] = at(struct.pack("<d", mark[6]))
+        if min(offsets.values()) < 0 or \
+                at(struct.pack("<36d", *mark[7:43])) != offsets["pose_cov"] or \
+                at(struct.pack("<36d", *mark[43:79])) != offsets["twist_cov"]:
+            return None                 # not the little-endian CDR this reads
+        return cls(serialize_message(template), offsets)
+
+    def write(self, sec: int, nanosec: int, x: float, y: float, qz: float, qw: float,
+              vx: float, vy: float, wz: float) -> None:
+        buf = self._buf
+        struct.pack_into("<iI", buf, self._stamp, sec, nanosec)
+        struct.pack_into("<2d", buf, self._xy, x, y)
+        struct.pack_into("<2d", buf, self._zw, qz, qw)
+        struct.pack_into("<2d", buf, self._vxy, vx, vy)
+        struct.pack_into("<d", buf, self._wz, wz)
+
+    def data(self) -> bytes:
+        """The serialized message as it stands."""
+        return bytes(self._buf)
+
+
+class MessageOdometry:
+    """:class:`SerializedOdometry`'s interface over the message itself (published as a message:
+    where the serialized layout cannot be read)."""
+
+    def __init__(self, msg: Odometry) -> None:
+        self._msg = msg
+        self._stamp, self._position = msg.header.stamp, msg.pose.pose.position
+        self._orientation, self._twist = msg.pose.pose.orientation, msg.twist.twist
+        self.pose_covariance = msg.pose.covariance        # numpy float64[36], written in place
+        self.twist_covariance = msg.twist.covariance
+
+    def write(self, sec: int, nanosec: int, x: float, y: float, qz: float, qw: float,
+              vx: float, vy: float, wz: float) -> None:
+        self._stamp.sec, self._stamp.nanosec = sec, nanosec
+        self._position.x, self._position.y = x, y
+        self._orientation.z, self._orientation.w = qz, qw
+        self._twist.linear.x, self._twist.linear.y, self._twist.angular.z = vx, vy, wz
+
+    def data(self) -> Odometry:
+        return self._msg
 
 
 class TfBroadcaster:
@@ -71,12 +160,11 @@ class OdometryOutputs:
     def __init__(self, node: Node, cfg: NodeSettings) -> None:
         self._node = node
         self._stale_factor = cfg.stale_covariance_factor
-        self._msgs = tuple(self._template(cfg) for _ in range(2))
-        # the fields written at every publication, looked up once (the same objects: the
-        # pose covariance, numpy float64[36], is written in place)
-        self._fields = tuple((m.header.stamp, m.pose.pose.position, m.pose.pose.orientation,
-                              m.twist.twist.linear, m.twist.twist.angular, m.pose.covariance)
-                             for m in self._msgs)
+        # each model's message kept serialized, its fields written in place (or the message
+        # itself where the serialized layout cannot be read)
+        self._out: tuple[SerializedOdometry | MessageOdometry, ...] = tuple(
+            SerializedOdometry.of(m) or MessageOdometry(m)
+            for m in (self._template(cfg) for _ in range(2)))
         self._pubs = tuple(node.create_publisher(Odometry, topic, 10, **publisher_options())
                            for topic in ("odom", "odom_kinematic"))
         self._twist_state: dict[int, bool] = {}
@@ -126,17 +214,11 @@ class OdometryOutputs:
                 st.reset()
                 return
             states.append(state)
-        for k, (msg, pub, (stamp, position, orientation, linear, angular, pose_cov)) in \
-                enumerate(zip(self._msgs, self._pubs, self._fields)):
+        for k, (out, pub) in enumerate(zip(self._out, self._pubs)):
             x, y, th, vx, vy, om = states[k]
-            stamp.sec = sec
-            stamp.nanosec = nanosec
-            position.x = x
-            position.y = y
-            orientation.z, orientation.w = quaternion_z(th)
-            linear.x = vx
-            linear.y = vy
-            angular.z = om
+            qz, qw = quaternion_z(th)
+            out.write(sec, nanosec, x, y, qz, qw, vx, vy, om)
+            pose_cov = out.pose_covariance
             if stale:
                 pose_cov[_PLANAR] = covs[k].matrix.ravel() * factor
             else:                     # a factor of 1 (x * 1.0 is x): no product to make
@@ -147,9 +229,9 @@ class OdometryOutputs:
                 pose_cov[28] = self._pose_other[2] * factor
                 self._pose_factor[k] = factor
             if self._twist_state.get(k) is not stale:     # only when staleness changes
-                msg.twist.covariance = self._twist_cov[stale][k]
+                out.twist_covariance[:] = self._twist_cov[stale][k]
                 self._twist_state[k] = stale
-            pub.publish(msg)
+            pub.publish(out.data())
         if self._tf is not None:
             self._tf.publish(sec, nanosec, states[self._tf.model_index])
         self.last_published_ns = st.time_ns
