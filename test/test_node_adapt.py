@@ -174,8 +174,8 @@ def test_a_reference_that_jumps_and_stays_becomes_a_new_frame(context, sand):
         drive.run(2.0)
         adapt = h.node._adapt
         assert not adapt.frozen
-        level, message = _status(drive, lambda lv, m: "adaptation frozen" not in m)
-        assert level == DiagnosticStatus.OK, message
+        # the jump comes after 2 s of reference, short of the 10 s a fit needs: no fit is in
+        # flight (waiting for the diagnostics here would let the drive run on, into a fit)
         buffer = adapt.adapter.buffer
         rejected = buffer.rejected_reference
         drive.offset_m = (5000.0, 0.0)
@@ -195,6 +195,8 @@ def test_a_reference_that_jumps_and_stays_becomes_a_new_frame(context, sand):
         values = h.diagnostics_when(lambda d: d.get("reference_frame_changes") == "1")
         assert "5000 m jump" in values["reference_last_frame_change"]
         assert values["adapt_state"] == "adapting"
+        # referenced in the new frame, the status is OK again
+        _status(drive, lambda lv, m: lv == DiagnosticStatus.OK and "frozen" not in m)
         # the adaptation resumes in the new frame: a fit is handed over once it holds 10 s
         # (take_window schedules the next fit a period after the hand-over)
         frame_ns = buffer.last_frame_change[0]
